@@ -1,0 +1,28 @@
+# Every target does its own set-up from a fresh clone: a virtual environment in .venv,
+# the CPU build of torch pinned to 2.13.0 (an unpinned torch pulls a multi-GB CUDA build),
+# then the project with the extras its tests and benchmarks use.
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: test bench perf clean
+
+$(STAMP): pyproject.toml
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q torch==2.13.0
+	$(PY) -m pip install -q -e ".[dev,bench,perf,maniskill]"
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(PY) -m pytest -q -p no:cacheprovider
+
+bench: $(STAMP)
+	$(PY) -m bench toy --profile quick --out results/toy-quick --resume
+
+perf: $(STAMP)
+	$(PY) -m bench perf --out results/perf
+
+clean:
+	rm -rf $(VENV) results .pytest_cache .hypothesis
