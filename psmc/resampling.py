@@ -1,0 +1,60 @@
+"""Resampling from unnormalised log weights: systematic (the paper's), stratified, multinomial.
+
+Each scheme returns ``int32[num]`` ancestor indices in [0, N). Edge cases handled for all:
+- NaN weights are treated as -inf; a zero-weight particle (at either end of the array, or in the
+  middle) is never selected;
+- the float32 cumulative sum may end below the total: positions are scaled by the computed total
+  and clamped strictly below it with ``nextafter``, and the search uses ``side="right"``, so a
+  trailing run of zero-weight particles can never be hit;
+- when every weight is -inf/NaN the weights are taken as uniform (``weights.all_invalid`` flags it).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from psmc.weights import all_invalid, sanitize_log_weights
+
+Array = jax.Array
+
+
+def _cumulative_weights(log_weights: Array) -> Array:
+    """float[N] unnormalised log weights -> float[N] cumulative (unnormalised, max-shifted) weights."""
+    lw = sanitize_log_weights(log_weights)
+    lw = jnp.where(all_invalid(lw), 0.0, lw)
+    lw = jnp.where(lw == jnp.inf, 0.0, jnp.where(jnp.any(lw == jnp.inf), -jnp.inf, lw))
+    weights = jnp.exp(lw - jnp.max(lw))
+    return jnp.cumsum(weights)
+
+
+def _invert_cdf(cumulative: Array, uniforms: Array) -> Array:
+    """Indices i with cumulative[i-1] <= u * total < cumulative[i], for uniforms u in [0, 1)."""
+    total = cumulative[-1]
+    positions = jnp.minimum(uniforms * total, jnp.nextafter(total, jnp.zeros_like(total)))
+    idx = jnp.searchsorted(cumulative, positions, side="right")
+    return jnp.clip(idx, 0, cumulative.shape[0] - 1).astype(jnp.int32)
+
+
+def systematic_resample(key: Array, log_weights: Array, num: int) -> Array:
+    """int32[num]: systematic resampling, u_k = (k + U) / num with one U ~ Unif[0, 1) (paper.md 3.2)."""
+    u = (jnp.arange(num) + jax.random.uniform(key, ())) / num
+    return _invert_cdf(_cumulative_weights(log_weights), u)
+
+
+def stratified_resample(key: Array, log_weights: Array, num: int) -> Array:
+    """int32[num]: stratified resampling, u_k = (k + U_k) / num with independent U_k ~ Unif[0, 1)."""
+    u = (jnp.arange(num) + jax.random.uniform(key, (num,))) / num
+    return _invert_cdf(_cumulative_weights(log_weights), u)
+
+
+def multinomial_resample(key: Array, log_weights: Array, num: int) -> Array:
+    """int32[num]: multinomial resampling, num i.i.d. draws from the normalised weights."""
+    u = jax.random.uniform(key, (num,))
+    return _invert_cdf(_cumulative_weights(log_weights), u)
+
+
+RESAMPLERS = {
+    "systematic": systematic_resample,
+    "stratified": stratified_resample,
+    "multinomial": multinomial_resample,
+}

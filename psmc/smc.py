@@ -1,0 +1,230 @@
+"""Chunk-level Power-SMC, Algorithm A1 of paper.md (sections 3.2, A.2, A.6, C).
+
+Particles are imagined action-chunk rollouts. At chunk m every particle samples A_m from the
+tempered chunk policy q_{theta, 1/a_m}, rolls the world one chunk, and multiplies its weight by
+
+    q(A_m | x_m)^{a_m} / q_{1/a_m}(A_m | x_m)                         (target "policy", 3.2)
+    q(A_m | x_m)^{a_m} / q_{1/a_m}(A_m | x_m) * T_m(xi_m)^{a_m - 1}   (target "full", A.2)
+
+then the exact ramp reweighting of A.6 is applied, the ESS is checked on the schedule, and the
+population is resampled (systematically) when ESS < kappa * N. ``lax.scan`` runs over chunks,
+``vmap`` over particles. Tokens are stored per chunk with the resampling ancestors and the full
+ancestral plans are recovered at the end by one backward pass over the genealogy (no copying of
+token histories at each resampling).
+"""
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from psmc import chunk_distribution as cd
+from psmc.config import PowerSMCConfig
+from psmc.resampling import RESAMPLERS
+from psmc.schedule import chunk_exponents, resample_checks, stage_reweighting
+from psmc.weights import all_invalid, ess, log_evidence_increment, normalize
+
+Array = jax.Array
+
+
+class SMCState(NamedTuple):
+    """What carries from one chunk to the next (N particles)."""
+
+    world_states: Any  # pytree, leading axis N: boundary states s_m of the particles
+    log_weights: Array  # float[N], unnormalised, relative to the last resampling
+    log_score: Array  # float[N], sum_j log q(A_j | x_j) (+ log T_j for "full") along the ancestral path
+    log_evidence: Array  # float[], log Z estimate accumulated so far
+    degenerate: Array  # bool[], every weight was -inf/NaN at some chunk
+
+
+class ChunkInfo(NamedTuple):
+    """Per-chunk diagnostics (stacked over chunks by the scan); never carried."""
+
+    tokens: Array  # int32[N, J], tokens sampled at this chunk by the pre-resampling population
+    ancestors: Array  # int32[N], ancestor of each particle after this chunk (identity if none)
+    ess: Array  # float[], ESS after this chunk's reweighting, before any resampling
+    resampled: Array  # bool[]
+    incremental_log_weights: Array  # float[N], a_m log q - log q_beta (+ full term), before A.6 ramp
+    log_evidence_increment: Array  # float[]
+
+
+class SMCOutput(NamedTuple):
+    """Result of ``power_smc`` (API.md). N particles, P chunks, J token slots."""
+
+    tokens: Array  # int32[N, P, J] full ancestral plan of every terminal particle
+    log_weights: Array  # float[N] normalised terminal log weights (logsumexp == 0)
+    log_evidence: Array  # float[] log of the SMC estimate of the target's normalising constant Z
+    ess: Array  # float[P] ESS after each chunk, before any resampling at that chunk
+    resampled: Array  # bool[P]
+    ancestors: Array  # int32[P, N]
+    degenerate: Array  # bool[] every weight was -inf/NaN (log_weights then uniform)
+    final_states: Any  # pytree [N, ...] boundary states s_P of the terminal particles
+    incremental_log_weights: Array  # float[P, N] per-chunk increments (pre-resampling population order)
+    log_evidence_increments: Array  # float[P]
+    exponents: Array  # float[P] stage exponents a_m (proposal temperature 1 / a_m)
+
+
+def _check_inputs(policy: Any, world: Any, config: Any) -> None:
+    if not isinstance(config, PowerSMCConfig):
+        raise ValueError(f"config must be a psmc.PowerSMCConfig, got {type(config).__name__}")
+    for name, obj, methods in (("policy", policy, ("logits", "decode")), ("world", world, ("observe", "step"))):
+        missing = [m for m in methods if not callable(getattr(obj, m, None))]
+        if missing:
+            raise ValueError(f"{name} must implement {methods}; {type(obj).__name__} lacks {missing}")
+
+
+def broadcast_state(state: Any, num: int) -> Any:
+    """Stacks ``num`` copies of one (unbatched) world state along a new leading axis."""
+    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (num,) + jnp.shape(x)), state)
+
+
+def take_particles(tree: Any, index: Array) -> Any:
+    """Gathers particles ``index`` (int32[N]) from every leaf of a batched pytree."""
+    return jax.tree_util.tree_map(lambda x: jnp.take(x, index, axis=0), tree)
+
+
+def policy_log_probs(policy: Any, obs: Any, inverse_temperature: Array, top_k: int | None):
+    """Batched policy forward pass: (base log q, proposal log q_beta, valid) for N observations.
+
+    Returns float[N, J, B], float[N, J, B], bool[N]. Invalid logits (NaN, +inf, an empty slot)
+    are replaced by uniform ones for sampling and flagged so the particle gets weight -inf.
+    """
+    logits = jax.vmap(policy.logits)(obs)
+    cd.check_logits_shape(logits[0] if logits.ndim >= 1 else logits)
+    clean, valid = jax.vmap(cd.sanitize_logits)(logits)
+    base = cd.base_log_probs(clean)
+    proposal = jax.vmap(lambda z: cd.tempered_log_probs(z, inverse_temperature, top_k))(clean)
+    return base, proposal, valid
+
+
+def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Array, top_k: int | None):
+    """Extends every particle by one chunk (Algorithm A1, lines 6-8).
+
+    Returns tokens int32[N, J], log q float[N], log q_beta float[N], valid bool[N], next states, info.
+    """
+    num = jax.tree_util.tree_leaves(states)[0].shape[0]
+    k_tokens, k_world = jax.random.split(key)
+    obs = jax.vmap(world.observe)(states)
+    base, proposal, valid = policy_log_probs(policy, obs, exponent, top_k)
+    tokens = jax.vmap(cd.sample_tokens)(jax.random.split(k_tokens, num), proposal)
+    log_q = jax.vmap(cd.chunk_log_prob)(base, tokens)
+    log_q_beta = jax.vmap(cd.chunk_log_prob)(proposal, tokens)
+    actions = jax.vmap(policy.decode)(tokens)
+    next_states, info = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num))
+    return tokens, log_q, log_q_beta, valid, next_states, info
+
+
+def _segment_log_prob(info: dict, num: int, target: str) -> Array:
+    """float[N] log T_m(xi_m) for target "full" (from info["log_prob"]), zeros for "policy"."""
+    if target == "policy":
+        return jnp.zeros((num,))
+    if "log_prob" not in info:
+        raise ValueError('target="full" needs the world to return info["log_prob"] = log T(xi | s, A)')
+    return jnp.reshape(info["log_prob"], (num,))
+
+
+def _finite_or_neg_inf(x: Array) -> Array:
+    """Maps NaN and +inf to -inf: such a particle drops out instead of poisoning the population."""
+    return jnp.where(jnp.isnan(x) | (x == jnp.inf), -jnp.inf, x)
+
+
+def backtrack_plans(tokens: Array, ancestors: Array) -> Array:
+    """int32[P, N, J], int32[P, N] -> int32[N, P, J]: the ancestral plan of each terminal particle.
+
+    Particle n after chunk m descends from particle ancestors[m, n] of chunk m's population, whose
+    chunk-m tokens are tokens[m, ancestors[m, n]]; walking m = P-1, ..., 0 recovers whole plans.
+    """
+    num = tokens.shape[1]
+
+    def back(lineage, chunk):
+        chunk_tokens, chunk_ancestors = chunk
+        lineage = chunk_ancestors[lineage]
+        return lineage, chunk_tokens[lineage]
+
+    _, plans = jax.lax.scan(back, jnp.arange(num), (tokens, ancestors), reverse=True)
+    return jnp.swapaxes(plans, 0, 1)
+
+
+def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> SMCOutput:
+    """Chunk-level Power-SMC (Algorithm A1) from one boundary state ``state0``.
+
+    Jittable as ``jax.jit(psmc.power_smc)`` (config is a pytree: alpha and ess_threshold traced);
+    vmappable over key / state0 / policy / world leaves / alpha.
+    """
+    _check_inputs(policy, world, config)
+    num, horizon, target, top_k = config.num_particles, config.horizon, config.target, config.top_k
+    resample = RESAMPLERS[config.resampling]
+    exponents = chunk_exponents(config.alpha, horizon, config.ramp_chunks)
+    checks = resample_checks(horizon, config.resample_every)
+    threshold = config.ess_threshold * num
+
+    def chunk_step(carry: SMCState, xs):
+        key_m, a_now, a_next, check = xs
+        k_prop, k_res = jax.random.split(key_m)
+        tokens, log_q, log_q_beta, valid, next_states, info = propose_chunk(
+            k_prop, policy, world, carry.world_states, a_now, top_k
+        )
+        log_t = _segment_log_prob(info, num, target)
+        increment = a_now * log_q - log_q_beta + jnp.where(a_now == 1.0, 0.0, (a_now - 1.0) * log_t)
+        increment = jnp.where(valid, _finite_or_neg_inf(increment), -jnp.inf)
+        log_score = carry.log_score + jnp.where(valid, _finite_or_neg_inf(log_q + log_t), -jnp.inf)
+        log_w = carry.log_weights + increment + stage_reweighting(a_now, a_next, log_score)
+        log_w = _finite_or_neg_inf(log_w)
+
+        evidence_inc = log_evidence_increment(log_w, carry.log_weights)
+        ess_m = ess(log_w)
+        degenerate_now = all_invalid(log_w)
+        do_resample = check & (ess_m < threshold)
+
+        def with_resampling(_):
+            idx = resample(k_res, log_w, num)
+            return idx, take_particles(next_states, idx), log_score[idx], jnp.zeros_like(log_w)
+
+        def without_resampling(_):
+            return jnp.arange(num, dtype=jnp.int32), next_states, log_score, log_w
+
+        idx, states, log_score, log_w = jax.lax.cond(do_resample, with_resampling, without_resampling, None)
+        new_carry = SMCState(
+            world_states=states,
+            log_weights=log_w,
+            log_score=log_score,
+            log_evidence=carry.log_evidence + evidence_inc,
+            degenerate=carry.degenerate | degenerate_now,
+        )
+        info_m = ChunkInfo(tokens, idx, ess_m, do_resample, increment, evidence_inc)
+        return new_carry, info_m
+
+    init = SMCState(
+        world_states=broadcast_state(state0, num),
+        log_weights=jnp.zeros((num,)),
+        log_score=jnp.zeros((num,)),
+        log_evidence=jnp.zeros(()),
+        degenerate=jnp.zeros((), dtype=bool),
+    )
+    xs = (jax.random.split(key, horizon), exponents[:-1], exponents[1:], checks)
+    final, infos = jax.lax.scan(chunk_step, init, xs)
+    degenerate = final.degenerate | all_invalid(final.log_weights)
+    return SMCOutput(
+        tokens=backtrack_plans(infos.tokens, infos.ancestors),
+        log_weights=normalize(final.log_weights),
+        log_evidence=jnp.where(degenerate, -jnp.inf, final.log_evidence),
+        ess=infos.ess,
+        resampled=infos.resampled,
+        ancestors=infos.ancestors,
+        degenerate=degenerate,
+        final_states=final.world_states,
+        incremental_log_weights=infos.incremental_log_weights,
+        log_evidence_increments=infos.log_evidence_increment,
+        exponents=exponents[:-1],
+    )
+
+
+def select_index(key: Array, out: SMCOutput) -> Array:
+    """int32[]: index of one terminal particle drawn from the normalised terminal weights."""
+    return jax.random.categorical(key, out.log_weights).astype(jnp.int32)
+
+
+def select_plan(key: Array, out: SMCOutput) -> Array:
+    """int32[P, J]: one plan drawn from the terminal weighted particles (Algorithm A1, line 18)."""
+    return out.tokens[select_index(key, out)]

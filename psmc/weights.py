@@ -1,0 +1,73 @@
+"""Log-weight utilities for importance weights kept in log space (paper.md 3.2, Algorithm A1).
+
+All functions take *unnormalised* log weights ``float[N]``. NaN entries are treated as ``-inf``
+(a particle that produced a NaN drops out rather than poisoning the population).
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+Array = jax.Array
+
+
+def sanitize_log_weights(log_weights: Array) -> Array:
+    """float[N] -> float[N] with NaN replaced by -inf (and +inf kept: it dominates, as it should)."""
+    log_weights = jnp.asarray(log_weights)
+    return jnp.where(jnp.isnan(log_weights), -jnp.inf, log_weights)
+
+
+def all_invalid(log_weights: Array) -> Array:
+    """bool[]: True when no particle has a finite-or-positive weight (every entry -inf or NaN)."""
+    return jnp.all(sanitize_log_weights(log_weights) == -jnp.inf)
+
+
+def logsumexp(log_weights: Array) -> Array:
+    """float[]: log sum_i exp(w_i), -inf when every weight is -inf/NaN (never NaN)."""
+    lw = sanitize_log_weights(log_weights)
+    peak = jnp.max(lw)
+    safe_peak = jnp.where(jnp.isfinite(peak), peak, 0.0)
+    total = jnp.sum(jnp.exp(lw - safe_peak))
+    return jnp.where(total > 0, jnp.log(total) + safe_peak, -jnp.inf)
+
+
+def normalize(log_weights: Array) -> Array:
+    """float[N] -> float[N] normalised log weights W_i (logsumexp == 0).
+
+    When every weight is -inf/NaN the result is uniform, ``-log N`` each (see ``all_invalid``).
+    """
+    lw = sanitize_log_weights(log_weights)
+    n = lw.shape[0]
+    lse = logsumexp(lw)
+    uniform = jnp.full_like(lw, -jnp.log(n))
+    return jnp.where(jnp.isfinite(lse), lw - lse, uniform)
+
+
+def ess(log_weights: Array) -> Array:
+    """float[]: effective sample size ESS = (sum_i W_i^2)^-1 of paper.md 3.2, from unnormalised logs.
+
+    Computed as exp(2 lse(w) - lse(2w)); 0 when every weight is -inf/NaN.
+    """
+    lw = sanitize_log_weights(log_weights)
+    lse1 = logsumexp(lw)
+    lse2 = logsumexp(2.0 * lw)
+    return jnp.where(jnp.isfinite(lse1), jnp.exp(2.0 * lse1 - lse2), 0.0)
+
+
+def log_mean_exp(log_weights: Array) -> Array:
+    """float[]: log (1/N) sum_i exp(w_i); -inf when every weight is -inf/NaN."""
+    lw = jnp.asarray(log_weights)
+    return logsumexp(lw) - jnp.log(lw.shape[0])
+
+
+def log_evidence_increment(new_log_weights: Array, old_log_weights: Array) -> Array:
+    """float[]: lse(new) - lse(old), the log of the SMC estimate of Z_{m+1} / Z_m.
+
+    ``old`` are the weights right after the last reset (zeros after a resampling), ``new`` the same
+    particles after reweighting. Summed over chunks this telescopes to the standard SMC evidence
+    estimator, prod over resampling epochs of the mean incremental weight, so it stays unbiased
+    under adaptive (ESS-triggered) resampling. -inf (never NaN) once the population is degenerate.
+    """
+    old = logsumexp(old_log_weights)
+    new = logsumexp(new_log_weights)
+    return jnp.where(jnp.isfinite(old), new - old, -jnp.inf)
