@@ -1,0 +1,212 @@
+"""ManiSkill3 as a world model for the jitted planner (issue 4): ``ManiSkillWorld``.
+
+A particle is a :class:`ManiSkillState`, a JAX pytree holding everything a restore needs (flat physics
+state, controller state for ``*_target_*`` control modes, elapsed step count, task state outside
+physics) plus the boundary observation. ``world.step(state, actions[K, d_act], key)`` restores the
+particle in a real ManiSkill env, executes the K low-level actions and returns the next boundary state
+and ``info = {"success": bool[K], "reward": float32[K], "log_prob": float32[]}``.
+
+The simulator runs on the host through ``jax.pure_callback(..., vmap_method="expand_dims")``: under
+``jax.vmap`` over N particles (as ``psmc.power_smc`` calls it) the callback receives the whole batch,
+so one chunk of N particles is ONE host call, which the executor spreads over its worker processes
+(:class:`worldmodels.maniskill_pool.WorkerPool`) or the rows of one GPU env
+(:class:`worldmodels.maniskill_gpu.GpuExecutor`).
+
+Randomness: ManiSkill physics is deterministic. With ``action_noise > 0`` the world perturbs each
+low-level action by Gaussian noise xi ~ N(0, action_noise^2) drawn from ``key`` (fresh randomness per
+particle and chunk) and reports ``info["log_prob"] = log N(xi; 0, action_noise^2 I)`` summed over the
+chunk, so ``target="full"`` works; with ``action_noise == 0`` (default) ``log_prob`` is 0 and imagined
+rollouts equal reality from the same state.
+
+The world object is a pytree whose only leaf is ``action_noise``; the executor is static (referenced by
+an integer handle), so changing the noise does not recompile and two worlds on one executor share code.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from worldmodels.maniskill_env import BOUNDARY_FIELDS, EnvSpec, StateLayout
+
+_EXECUTORS: dict[int, Any] = {}
+_NEXT_HANDLE = itertools.count(1)
+
+
+class ManiSkillState(NamedTuple):
+    """One particle at a replanning boundary (leading batch axes allowed on every leaf).
+
+    physics float32[D_phys], controller float32[D_ctrl], elapsed int32[], task float32[D_task],
+    obs float32[D_obs] (the observation ``observe`` returns; a cache of the restored state's obs).
+    """
+
+    physics: jax.Array
+    controller: jax.Array
+    elapsed: jax.Array
+    task: jax.Array
+    obs: jax.Array
+
+
+def _batch_shape(arrays, core_ranks) -> tuple:
+    lead = [a.shape[: a.ndim - r] for a, r in zip(arrays, core_ranks)]
+    return np.broadcast_shapes(*lead)
+
+
+def _flatten_batch(arrays, core_ranks):
+    """Broadcast leading (vmapped) axes of all arrays to one batch shape and flatten it to n."""
+    bshape = _batch_shape(arrays, core_ranks)
+    n = int(np.prod(bshape, dtype=np.int64))
+    flat = []
+    for a, r in zip(arrays, core_ranks):
+        a = np.asarray(a)
+        core = a.shape[a.ndim - r:]
+        flat.append(np.broadcast_to(a, bshape + core).reshape((n,) + core))
+    return bshape, flat
+
+
+def _host_step(handle, physics, controller, elapsed, task, actions):
+    """pure_callback target: all (vmapped) particles of one chunk in one call."""
+    executor = _EXECUTORS[handle]
+    bshape, (p, c, e, t, a) = _flatten_batch(
+        (physics, controller, elapsed, task, actions), (1, 1, 0, 1, 2))
+    out = executor.step(dict(physics=p, controller=c, elapsed=e, task=t), np.asarray(a, np.float32))
+    return tuple(out[k].reshape(bshape + out[k].shape[1:]) for k in BOUNDARY_FIELDS + ("success", "reward"))
+
+
+def _host_refresh(handle, physics, controller, elapsed, task):
+    executor = _EXECUTORS[handle]
+    bshape, (p, c, e, t) = _flatten_batch((physics, controller, elapsed, task), (1, 1, 0, 1))
+    out = executor.refresh(dict(physics=p, controller=c, elapsed=e, task=t))
+    return tuple(out[k].reshape(bshape + out[k].shape[1:]) for k in BOUNDARY_FIELDS)
+
+
+def register_executor(executor) -> int:
+    """Make a host executor reachable from traced code; returns its handle."""
+    handle = next(_NEXT_HANDLE)
+    _EXECUTORS[handle] = executor
+    return handle
+
+
+def release_executor(handle: int) -> None:
+    """Close and forget an executor (its worlds stop working)."""
+    ex = _EXECUTORS.pop(handle, None)
+    if ex is not None:
+        ex.close()
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["action_noise"],
+                   meta_fields=["handle", "layout", "chunk_len"])
+@dataclasses.dataclass(frozen=True)
+class ManiSkillWorld:
+    """WorldModel over a ManiSkill3 task (see module doc). Build with :func:`make_world`.
+
+    handle: executor handle (static); layout: :class:`StateLayout` (static); chunk_len: K (static);
+    action_noise: float32[] std of the per-step Gaussian action noise (traced).
+    """
+
+    handle: int
+    layout: StateLayout
+    chunk_len: int
+    action_noise: Any = 0.0
+
+    # ---- WorldModel protocol -------------------------------------------------------------
+    def observe(self, state: ManiSkillState) -> jax.Array:
+        """float32[D_obs]: the state observation the policy sees at this boundary."""
+        return state.obs
+
+    def step(self, state: ManiSkillState, actions, key) -> tuple[ManiSkillState, dict]:
+        """Roll one chunk: restore ``state``, execute ``actions`` float[K, d_act], return the next state.
+
+        info: "success" bool[K] (ManiSkill's per-step success), "reward" float32[K], "log_prob" float32[]
+        (log density of the realised action noise, 0 without noise).
+        """
+        K, A = self.chunk_len, self.layout.act_dim
+        actions = jnp.asarray(actions, jnp.float32)
+        if actions.shape != (K, A):
+            raise ValueError(f"actions must have shape (chunk_len, act_dim) = ({K}, {A}), got {actions.shape}")
+        noise_std = jnp.asarray(self.action_noise, jnp.float32)
+        xi = jax.random.normal(key, (K, A), jnp.float32) * noise_std
+        safe_std = jnp.where(noise_std > 0, noise_std, 1.0)
+        log_prob = jnp.where(
+            noise_std > 0,
+            jnp.sum(-0.5 * (xi / safe_std) ** 2 - jnp.log(safe_std) - 0.5 * jnp.log(2 * jnp.pi)),
+            0.0)
+        shapes = self._record_shapes() + (jax.ShapeDtypeStruct((K,), jnp.bool_),
+                                          jax.ShapeDtypeStruct((K,), jnp.float32))
+        out = jax.pure_callback(functools.partial(_host_step, self.handle), shapes,
+                                state.physics, state.controller, state.elapsed, state.task,
+                                actions + xi, vmap_method="expand_dims")
+        nxt = ManiSkillState(*out[:5])
+        return nxt, {"success": out[5], "reward": out[6], "log_prob": log_prob}
+
+    # ---- helpers ---------------------------------------------------------------------------
+    def _record_shapes(self) -> tuple:
+        L = self.layout
+        return (jax.ShapeDtypeStruct((L.physics_dim,), jnp.float32),
+                jax.ShapeDtypeStruct((L.controller_dim,), jnp.float32),
+                jax.ShapeDtypeStruct((), jnp.int32),
+                jax.ShapeDtypeStruct((L.task_dim,), jnp.float32),
+                jax.ShapeDtypeStruct((L.obs_dim,), jnp.float32))
+
+    def refresh(self, state: ManiSkillState) -> ManiSkillState:
+        """Restore ``state`` and re-read it with its observation (after editing leaves by hand,
+        e.g. moving the cube). Jittable and vmappable like ``step``."""
+        out = jax.pure_callback(functools.partial(_host_refresh, self.handle), self._record_shapes(),
+                                state.physics, state.controller, state.elapsed, state.task,
+                                vmap_method="expand_dims")
+        return ManiSkillState(*out)
+
+    def reset(self, key) -> ManiSkillState:
+        """A new episode with ManiSkill's own randomisation, seeded from ``key`` (host call, not jittable)."""
+        seed = int(jax.random.randint(key, (), 0, 2**31 - 1))
+        rec = _EXECUTORS[self.handle].reset(seed)
+        return ManiSkillState(*(jnp.asarray(rec[k][0]) for k in BOUNDARY_FIELDS))
+
+    @property
+    def executor(self):
+        return _EXECUTORS[self.handle]
+
+    def close(self) -> None:
+        """Close the executor behind this world (and every world sharing its handle)."""
+        release_executor(self.handle)
+
+
+def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos", *,
+               backend: str = "pool", num_workers: int | None = None, num_envs: int = 64,
+               chunk_len: int = 8, action_noise: float = 0.0, env_kwargs: dict | None = None,
+               reward_mode: str = "sparse", task_hook: str | None = None, seed: int = 0,
+               **pool_kwargs) -> ManiSkillWorld:
+    """Build a :class:`ManiSkillWorld` and its executor.
+
+    backend: "local" (one physx_cpu env in this process), "pool" (``num_workers`` spawned physx_cpu
+    workers), or "gpu" (one physx_cuda env with ``num_envs`` rows; needs a GPU and the PhysX GPU library).
+    Call ``world.close()`` when done (it stops worker processes).
+    """
+    if int(chunk_len) < 1:
+        raise ValueError(f"chunk_len must be >= 1, got {chunk_len}")
+    if not np.isfinite(action_noise) or action_noise < 0:
+        raise ValueError(f"action_noise must be finite and >= 0, got {action_noise}")
+    spec = EnvSpec(env_id=env_id, control_mode=control_mode, reward_mode=reward_mode,
+                   sim_backend="physx_cuda" if backend == "gpu" else "physx_cpu",
+                   task_hook=task_hook, env_kwargs=tuple(sorted((env_kwargs or {}).items())))
+    if backend == "local":
+        from worldmodels.maniskill_pool import LocalExecutor
+
+        executor = LocalExecutor(spec, seed=seed)
+    elif backend == "pool":
+        from worldmodels.maniskill_pool import WorkerPool
+
+        executor = WorkerPool(spec, num_workers=num_workers, **pool_kwargs)
+    elif backend == "gpu":
+        from worldmodels.maniskill_gpu import GpuExecutor
+
+        executor = GpuExecutor(spec, num_envs=num_envs, seed=seed)
+    else:
+        raise ValueError(f"backend must be 'local', 'pool' or 'gpu', got {backend!r}")
+    return ManiSkillWorld(register_executor(executor), executor.layout, int(chunk_len),
+                          jnp.float32(action_noise))

@@ -1,0 +1,87 @@
+"""GPU executor: all N particles in ONE physx_cuda env with num_envs=N (written, not run here).
+
+One chunk for N particles is one batched ``set_state`` (+ controller state, elapsed steps) and K
+batched ``env.step`` calls, instead of N * K single-env steps. Host arrays enter torch through DLPack
+(``torch.from_dlpack`` on the numpy buffer, then one copy to the GPU); results leave through one copy
+to the host and ``np.from_dlpack`` (see ``worldmodels.maniskill_env._to_np``).
+
+A batch smaller than ``num_envs`` is padded by repeating its last particle (the padding rows are
+stepped and dropped); a larger one is processed in groups of ``num_envs``.
+
+Status on this machine: NOT RUN. SAPIEN's GPU PhysX downloads its CUDA library at run time and this
+machine has no GPU and no network, so the tests of this path are marked ``@pytest.mark.gpu`` and
+skipped unless :func:`gpu_physx_available` is True. The numerical behaviour of GPU PhysX (e.g.
+whether restores are bit-exact there) is therefore unverified.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from worldmodels.maniskill_env import EnvSpec, SimEnv
+
+
+def gpu_physx_available() -> bool:
+    """True when torch sees a CUDA device and SAPIEN can create a GPU PhysX system here."""
+    try:
+        import torch
+
+        if not torch.cuda.is_available():
+            return False
+        import sapien
+
+        sapien.physx.PhysxGpuSystem()  # needs the PhysX GPU library (downloaded by SAPIEN on first use)
+        return True
+    except Exception:
+        return False
+
+
+class GpuExecutor:
+    """N particles as the N rows of one physx_cuda env (same interface as ``LocalExecutor``)."""
+
+    def __init__(self, spec: EnvSpec, num_envs: int, seed: int = 0):
+        import dataclasses
+
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        if spec.sim_backend != "physx_cuda":
+            spec = dataclasses.replace(spec, sim_backend="physx_cuda")
+        self.spec = spec
+        self.num_envs = int(num_envs)
+        self.sim = SimEnv(spec, num_envs=self.num_envs, seed=seed)
+        self.layout = self.sim.layout
+        self.num_workers = 1
+
+    def _pad(self, batch: dict, lo: int, hi: int) -> dict:
+        idx = np.minimum(np.arange(lo, lo + self.num_envs), hi - 1)
+        return {k: v[idx] for k, v in batch.items()}
+
+    def _groups(self, n: int):
+        for lo in range(0, n, self.num_envs):
+            yield lo, min(lo + self.num_envs, n)
+
+    def step(self, batch: dict, actions: np.ndarray) -> dict:
+        n, outs = actions.shape[0], []
+        for lo, hi in self._groups(n):
+            b = self._pad(batch, lo, hi)
+            a = self._pad({"a": actions}, lo, hi)["a"]
+            self.sim.restore(b["physics"], b["controller"], b["elapsed"], b["task"])
+            out = self.sim.step_chunk(a)
+            outs.append({k: v[:hi - lo] for k, v in out.items()})
+        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
+
+    def refresh(self, batch: dict) -> dict:
+        n, outs = batch["physics"].shape[0], []
+        for lo, hi in self._groups(n):
+            b = self._pad(batch, lo, hi)
+            self.sim.restore(b["physics"], b["controller"], b["elapsed"], b["task"])
+            rec = self.sim.read()
+            rec["obs"] = self.sim.observe()
+            outs.append({k: v[:hi - lo] for k, v in rec.items()})
+        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
+
+    def reset(self, seed: int) -> dict:
+        rec = self.sim.reset(seed)
+        return {k: v[:1] for k, v in rec.items()}
+
+    def close(self) -> None:
+        self.sim.close()

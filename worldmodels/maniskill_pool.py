@@ -1,0 +1,273 @@
+"""Executors that step a batch of particles on ManiSkill's CPU backend (physx_cpu, num_envs=1).
+
+* :class:`LocalExecutor`: one env in this process; particles stepped one after another.
+* :class:`WorkerPool`: W worker processes (multiprocessing, ``spawn``), each with its own env. A batch
+  of N particles is split into W contiguous slices, stepped in parallel, and concatenated back in
+  order, so results are identical to :class:`LocalExecutor` (restores are bit-exact on CPU).
+
+Fault handling in the pool: a worker that dies (EOF on its pipe, process gone) or does not answer
+within ``step_timeout`` seconds (hung) is killed, restarted with a fresh env, and its slice is sent
+again; every restart is logged with ``warnings.warn``. A slice that fails ``max_retries + 1`` times
+raises :class:`WorkerPoolError` naming the worker, the slice and the last failure. A Python exception
+raised inside a worker (a deterministic error, e.g. bad input) is not retried: it is re-raised at once
+as :class:`WorkerPoolError` with the worker's traceback. No particle is ever silently dropped: a call
+either returns all N results or raises.
+
+All executors share one interface: ``layout``, ``step(batch, actions)``, ``refresh(batch)``,
+``reset(seed)``, ``close()`` over the boundary records of :mod:`worldmodels.maniskill_env`.
+"""
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import time
+import traceback
+import warnings
+
+import numpy as np
+
+from worldmodels.maniskill_env import EnvSpec, SimEnv, refresh_records, step_records
+
+
+class WorkerPoolError(RuntimeError):
+    """A worker failed repeatedly (crash/hang) or raised an exception; carries the details."""
+
+
+class LocalExecutor:
+    """One physx_cpu env in the calling process (the single-process reference)."""
+
+    def __init__(self, spec: EnvSpec, seed: int = 0):
+        self.spec = spec
+        self.sim = SimEnv(spec, num_envs=1, seed=seed)
+        self.layout = self.sim.layout
+        self.num_workers = 1
+
+    def step(self, batch: dict, actions: np.ndarray) -> dict:
+        return step_records(self.sim, batch, actions)
+
+    def refresh(self, batch: dict) -> dict:
+        return refresh_records(self.sim, batch)
+
+    def reset(self, seed: int) -> dict:
+        return self.sim.reset(seed)
+
+    def close(self) -> None:
+        self.sim.close()
+
+
+def _worker_main(conn, spec: EnvSpec, seed: int, hook_modules: tuple) -> None:
+    """Worker process: build one env, then serve (op, seq, payload) requests until 'close'."""
+    try:
+        import importlib
+
+        import torch
+
+        torch.set_num_threads(1)  # one core per worker; the pool is the parallelism
+        for name in hook_modules:
+            importlib.import_module(name)
+        sim = SimEnv(spec, num_envs=1, seed=seed)
+        conn.send(("ready", os.getpid(), sim.layout))
+    except Exception:  # report start-up failures instead of dying silently
+        conn.send(("error", -1, traceback.format_exc()))
+        return
+    while True:
+        try:
+            op, seq, payload = conn.recv()
+        except (EOFError, OSError):
+            return
+        if op == "close":
+            return
+        try:
+            if op == "step":
+                out = step_records(sim, payload[0], payload[1])
+            elif op == "refresh":
+                out = refresh_records(sim, payload)
+            elif op == "reset":
+                out = sim.reset(payload)
+            else:
+                raise ValueError(f"unknown worker op {op!r}")
+            conn.send(("ok", seq, out))
+        except Exception:
+            conn.send(("error", seq, traceback.format_exc()))
+
+
+class _Worker:
+    def __init__(self, proc, conn, pid):
+        self.proc, self.conn, self.pid = proc, conn, pid
+
+
+class WorkerPool:
+    """W spawned worker processes, one physx_cpu env each (see module doc for fault handling).
+
+    Args:
+      spec: the env every worker builds.
+      num_workers: W >= 1 (default: the number of CPU cores this process may use).
+      step_timeout: seconds a worker may take for one slice before it counts as hung.
+      start_timeout: seconds a worker may take to import ManiSkill and build its env.
+      max_retries: restarts per slice before :class:`WorkerPoolError`.
+      hook_modules: modules each worker imports first (e.g. ones that register TaskHooks).
+    """
+
+    def __init__(self, spec: EnvSpec, num_workers: int | None = None, step_timeout: float = 120.0,
+                 start_timeout: float = 300.0, max_retries: int = 2, hook_modules: tuple = ()):
+        if num_workers is None:
+            num_workers = max(1, len(os.sched_getaffinity(0)))
+        if int(num_workers) < 1:
+            raise ValueError(f"num_workers must be >= 1, got {num_workers}")
+        if not step_timeout > 0:
+            raise ValueError(f"step_timeout must be > 0, got {step_timeout}")
+        if int(max_retries) < 0:
+            raise ValueError(f"max_retries must be >= 0, got {max_retries}")
+        self.spec = spec
+        self.num_workers = int(num_workers)
+        self.step_timeout = float(step_timeout)
+        self.start_timeout = float(start_timeout)
+        self.max_retries = int(max_retries)
+        self.hook_modules = tuple(hook_modules)
+        self.restarts = 0
+        self._seq = 0
+        self._ctx = mp.get_context("spawn")
+        self.layout = None
+        self._workers: list[_Worker | None] = [None] * self.num_workers
+        procs = [self._launch(i) for i in range(self.num_workers)]  # start all, then wait for all
+        for i, (proc, conn) in enumerate(procs):
+            self._workers[i] = self._await_ready(i, proc, conn)
+
+    # ---- process management ----------------------------------------------------------------
+    def _launch(self, i: int):
+        parent, child = self._ctx.Pipe(duplex=True)
+        proc = self._ctx.Process(target=_worker_main, args=(child, self.spec, i, self.hook_modules),
+                                 daemon=True, name=f"maniskill-worker-{i}")
+        proc.start()
+        child.close()
+        return proc, parent
+
+    def _await_ready(self, i: int, proc, conn) -> _Worker:
+        if not conn.poll(self.start_timeout):
+            proc.kill()
+            raise WorkerPoolError(f"worker {i} did not start within start_timeout={self.start_timeout}s")
+        try:
+            msg = conn.recv()
+        except EOFError:
+            raise WorkerPoolError(f"worker {i} died while starting (exit code {proc.exitcode})") from None
+        if msg[0] != "ready":
+            proc.kill()
+            raise WorkerPoolError(f"worker {i} failed to build its env:\n{msg[2]}")
+        if self.layout is None:
+            self.layout = msg[2]
+        return _Worker(proc, conn, msg[1])
+
+    def _kill(self, i: int) -> None:
+        w = self._workers[i]
+        if w is None:
+            return
+        try:
+            w.proc.kill()
+            w.proc.join(timeout=10)
+        finally:
+            w.conn.close()
+            self._workers[i] = None
+
+    def _restart(self, i: int, why: str) -> None:
+        self._kill(i)
+        self.restarts += 1
+        warnings.warn(f"ManiSkill worker {i} {why}; restarting it (restart #{self.restarts})",
+                      RuntimeWarning, stacklevel=3)
+        self._workers[i] = self._await_ready(i, *self._launch(i))
+
+    @property
+    def pids(self) -> list[int]:
+        """Process ids of the live workers (for monitoring and fault-injection tests)."""
+        return [w.pid for w in self._workers if w is not None]
+
+    # ---- requests ----------------------------------------------------------------------------
+    def _send(self, i: int, op: str, payload) -> int:
+        self._seq += 1
+        self._workers[i].conn.send((op, self._seq, payload))
+        return self._seq
+
+    def _run(self, op: str, payloads: list) -> list:
+        """Send payloads[i] to worker i, collect all answers, restarting and retrying failures."""
+        attempts = [0] * len(payloads)
+        results: list = [None] * len(payloads)
+        pending: dict[int, tuple[int, float]] = {}
+        for i, p in enumerate(payloads):
+            pending[i] = (self._send_or_fail(i, op, p, attempts), time.monotonic())
+        while pending:
+            for i in list(pending):
+                seq, t0 = pending[i]
+                w = self._workers[i]
+                failure = None
+                try:
+                    if w.conn.poll(0.002):
+                        status, rseq, out = w.conn.recv()
+                        if rseq != seq:
+                            continue  # a stale answer; keep waiting for ours
+                        if status == "error":
+                            raise WorkerPoolError(f"worker {i} raised during {op!r} on its slice:\n{out}")
+                        results[i] = out
+                        del pending[i]
+                        continue
+                    if not w.proc.is_alive():
+                        failure = f"crashed (exit code {w.proc.exitcode}) during {op!r}"
+                    elif time.monotonic() - t0 > self.step_timeout:
+                        failure = f"hung: no answer to {op!r} within step_timeout={self.step_timeout}s"
+                except (EOFError, OSError, BrokenPipeError) as e:
+                    failure = f"crashed during {op!r} ({type(e).__name__})"
+                if failure is not None:
+                    attempts[i] += 1
+                    if attempts[i] > self.max_retries:
+                        self._kill(i)
+                        self._restart(i, failure + " (giving up on this call)")
+                        raise WorkerPoolError(
+                            f"worker {i} failed {attempts[i]} times on {op!r} (slice {i} of "
+                            f"{len(payloads)}); last failure: {failure}. No result was dropped: the "
+                            f"whole call failed.")
+                    self._restart(i, failure)
+                    pending[i] = (self._send_or_fail(i, op, payloads[i], attempts), time.monotonic())
+        return results
+
+    def _send_or_fail(self, i, op, payload, attempts) -> int:
+        while True:
+            try:
+                return self._send(i, op, payload)
+            except (BrokenPipeError, OSError) as e:
+                attempts[i] += 1
+                if attempts[i] > self.max_retries:
+                    raise WorkerPoolError(f"worker {i} unreachable for {op!r}: {e}") from e
+                self._restart(i, f"unreachable ({type(e).__name__})")
+
+    def _split(self, n: int) -> list[slice]:
+        bounds = np.linspace(0, n, min(self.num_workers, max(n, 1)) + 1).round().astype(int)
+        return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+
+    def step(self, batch: dict, actions: np.ndarray) -> dict:
+        """Step N particles split over the workers; results in particle order."""
+        slices = self._split(actions.shape[0])
+        outs = self._run("step", [({k: v[s] for k, v in batch.items()}, actions[s]) for s in slices])
+        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
+
+    def refresh(self, batch: dict) -> dict:
+        slices = self._split(batch["physics"].shape[0])
+        outs = self._run("refresh", [{k: v[s] for k, v in batch.items()} for s in slices])
+        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
+
+    def reset(self, seed: int) -> dict:
+        return self._run("reset", [int(seed)])[0]
+
+    def close(self) -> None:
+        for i, w in enumerate(self._workers):
+            if w is None:
+                continue
+            try:
+                w.conn.send(("close", 0, None))
+                w.proc.join(timeout=10)
+            except (BrokenPipeError, OSError):
+                pass
+            self._kill(i)
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
