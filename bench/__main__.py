@@ -1,0 +1,95 @@
+"""``python -m bench``: the benchmark runs, one subcommand each (``python -m bench --help`` lists them).
+
+Plug-in convention for a run NAME (e.g. ``toy``, ``maniskill``, ``perf``):
+
+- it lives in the module ``bench/NAME.py`` and is listed in ``RUNS`` below with a one-line help
+  (the only line to add here; the owner of this file adds it on request);
+- the module exposes
+      ``add_arguments(parser: argparse.ArgumentParser) -> None``  adds its options to its subparser
+      ``main(args: argparse.Namespace) -> int | None``           runs it; returns the exit status
+  and optionally ``DESCRIPTION: str`` (shown above the options by ``python -m bench NAME --help``);
+- the module is imported only when NAME is selected, so ``python -m bench --help`` and every other
+  run never import its dependencies (torch, ManiSkill, ...); a missing module gives a clear message;
+- closed-loop runs reuse ``bench.options.add_run_options`` / ``resolve_run_options`` (the same
+  --profile/--methods/--settings/--episodes/--out/--resume/... as ``toy``), ``bench.experiment``
+  (runner, resumable store, report) and ``bench.profiles.Profile``;
+- bad input: call ``parser.error`` (exit 2) for a bad option; raise ``bench.store.RunFolderError``
+  for an unusable --out folder (printed as ``error: ...`` with exit 2, no traceback).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+# name -> (module, one-line help, owner)
+RUNS = {
+    "toy": ("bench.toy", "closed-loop OOD benchmark on the analytic toy pick-and-place world "
+                         "(16 settings, 5 methods; paper.md Tables A2-A5)", "bench helper"),
+    "maniskill": ("bench.maniskill", "closed-loop benchmark on ManiSkill3 PickCube (training + execution axis)",
+                  "maniskill helper"),
+    "perf": ("bench.perf", "planner performance: propagation limit, other implementations, scaling "
+                           "(paper.md Appendix I)", "perf helper"),
+}
+
+
+def _selected(argv: list[str]) -> str | None:
+    """The subcommand named in argv (the first argument that is not an option), if any."""
+    for arg in argv:
+        if arg == "--":
+            return None
+        if not arg.startswith("-"):
+            return arg
+    return None
+
+
+def _load(name: str):
+    module, _, owner = RUNS[name]
+    try:
+        return importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        if err.name == module:
+            raise SystemExit(f"bench {name}: not available yet: the module {module} "
+                             f"({module.replace('.', '/')}.py, owned by the {owner}) is not there") from None
+        raise
+
+
+def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
+    parser = argparse.ArgumentParser(
+        prog="python -m bench",
+        description="psmc benchmark runs. `python -m bench RUN --help` explains each run's options.",
+    )
+    sub = parser.add_subparsers(dest="run", metavar="RUN", title="runs")
+    selected = _selected(argv)
+    modules = {}
+    for name, (_, help_text, _) in RUNS.items():
+        if name == selected:
+            mod = _load(name)
+            p = sub.add_parser(name, help=help_text, description=getattr(mod, "DESCRIPTION", help_text),
+                               formatter_class=argparse.RawDescriptionHelpFormatter)
+            mod.add_arguments(p)
+            modules[name] = mod
+        else:
+            sub.add_parser(name, help=help_text, add_help=False)
+    return parser, modules
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser, modules = build_parser(argv)
+    args = parser.parse_args(argv)
+    if args.run is None:
+        parser.print_help()
+        return 2
+    from bench.store import RunFolderError
+
+    try:
+        status = modules[args.run].main(args)
+    except RunFolderError as err:
+        print(f"python -m bench {args.run}: error: {err}", file=sys.stderr)
+        return 2
+    return int(status or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,280 @@
+"""A whole closed-loop study: settings x methods x episodes, resumable, with a progress bar, then the
+report (markdown tables, JSON summary, PNG plot). Generic over the world: a run module (bench/toy.py,
+bench/maniskill.py) supplies ``world_for_setting``, the policy, the axes and the profile.
+
+Order of work: setting by setting; within a setting every method is warmed up (compiled) first,
+then episodes are interleaved across methods (episode 0 of every method, then episode 1, ...), so
+the latency ratios see the same background load on this shared machine.
+"""
+from __future__ import annotations
+
+import dataclasses
+import datetime
+import hashlib
+import json
+import os
+import platform
+import socket
+import sys
+import uuid
+from typing import Any, Callable, Mapping, Sequence
+
+from bench.metrics import CONVENTIONS, episode_arrays
+from bench.names import TRAINING_AXIS
+from bench.profiles import Profile
+from bench.store import RunStore, normalise, write_json_atomic
+
+FORMAT_VERSION = 1
+
+
+class StopRun(Exception):
+    """Raised internally when ``stop_after`` new episodes have been written."""
+
+
+@dataclasses.dataclass
+class Experiment:
+    run: str                                  # the subcommand, e.g. "toy"
+    profile: Profile
+    methods: tuple[str, ...]                  # selection, in table order
+    settings: tuple[str, ...]                 # selection, in table order
+    axes: Mapping[str, Sequence[str]]         # axis -> settings (all of the world's settings)
+    episodes: int                             # episodes 0 .. episodes-1 per setting and method
+    seed: int
+    replan_every: int
+    world_for_setting: Callable[[str], Any] | None = None
+    policy: Any = None
+    world_info: Mapping | None = None         # what identifies the world (name, horizon, version)
+    policy_info: Mapping | None = None        # what identifies the policy (e.g. weights hash)
+    model_world_for_setting: Callable[[str], Any] | None = None  # planner's world model (default: same)
+    episode_steps: int | None = None          # override of world.episode_steps (worlds without it)
+    chunk_len: int | None = None              # override of world.chunk_len
+
+    def __post_init__(self):
+        if self.episodes < 1:
+            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        unknown = [m for m in self.methods if m not in self.profile.method_names]
+        if unknown:
+            raise ValueError(f"methods {unknown} not in profile {self.profile.name!r} "
+                             f"(known: {list(self.profile.method_names)})")
+        for m in self.methods:
+            from bench.runner import check_replan_every
+            check_replan_every(self.replan_every, self.profile.method(m).plan_chunks, m)
+
+    def selected_axes(self) -> dict[str, tuple[str, ...]]:
+        chosen = set(self.settings)
+        out = {a: tuple(s for s in ss if s in chosen) for a, ss in self.axes.items()}
+        listed = {s for ss in out.values() for s in ss}
+        extra = tuple(s for s in self.settings if s not in listed)
+        if extra:
+            out["other"] = extra
+        return {a: ss for a, ss in out.items() if ss}
+
+
+def pytree_fingerprint(tree: Any) -> str:
+    """sha256 (first 16 hex) of a pytree's structure and leaf bytes: identifies policy weights."""
+    import jax
+    import numpy as np
+
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    h = hashlib.sha256(str(treedef).encode())
+    for leaf in leaves:
+        arr = np.asarray(leaf)
+        h.update(str((arr.dtype, arr.shape)).encode())
+        h.update(np.ascontiguousarray(arr).tobytes())
+    return h.hexdigest()[:16]
+
+
+def run_config(exp: Experiment) -> dict:
+    """What fixes each episode's result; stored as DIR/config.json and compared on --resume.
+
+    The selection (--methods, --settings, --episodes) is not part of it: an episode's result does
+    not depend on which other episodes run, so a resumed run may add episodes, settings or methods.
+    """
+    return normalise({
+        "format": FORMAT_VERSION,
+        "run": exp.run,
+        "profile": exp.profile.name,
+        "profile_note": exp.profile.note,
+        "seed": exp.seed,
+        "replan_every": exp.replan_every,
+        "methods": {m.name: m.to_json() for m in exp.profile.methods},
+        "world": dict(exp.world_info or {}),
+        "policy": dict(exp.policy_info or {}),
+    })
+
+
+def _progress_bar(total: int, desc: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=desc, unit="ep", disable=not enabled, dynamic_ncols=True,
+                file=sys.stderr, smoothing=0.1, mininterval=0.5)
+
+
+def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop_after: int | None = None,
+                   log: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> dict:
+    """Runs every missing (setting, method, episode) of the selection and writes each as it finishes.
+
+    Episodes already in ``store`` are skipped (never repeated). ``stop_after``: stop cleanly after
+    that many new episodes (time-boxed runs, and the tests' simulated kill). Returns counts and the
+    warm-up seconds per (setting, method).
+    """
+    from bench.methods import make_planner
+    from bench.runner import episode_keys, episode_shape, run_episode, warm_up
+
+    planners = {m: make_planner(exp.profile.method(m)) for m in exp.methods}
+    pending = {(s, m): [e for e in range(exp.episodes) if e not in store.finished(s, m)]
+               for s in exp.settings for m in exp.methods}
+    total = sum(len(v) for v in pending.values())
+    already = len(exp.settings) * len(exp.methods) * exp.episodes - total
+    session = {"session": uuid.uuid4().hex[:12], "pid": os.getpid(), "host": socket.gethostname(),
+               "started": datetime.datetime.now().isoformat(timespec="seconds"),
+               "selection": {"methods": exp.methods, "settings": exp.settings, "episodes": exp.episodes},
+               "warmup_s": {}, "written": 0}
+    if already:
+        log(f"resuming: {already} episodes already on disk are kept, {total} to run")
+    written = 0
+    bar = _progress_bar(total, f"{exp.run} {exp.profile.name}", progress)
+    try:
+        for s in exp.settings:
+            if not any(pending[(s, m)] for m in exp.methods):
+                continue
+            world = exp.world_for_setting(s)
+            model_world = exp.model_world_for_setting(s) if exp.model_world_for_setting else world
+            steps, _, chunks = episode_shape(world, exp.episode_steps, exp.chunk_len)
+            for m in exp.methods:
+                if pending[(s, m)]:
+                    bar.set_postfix_str(f"{s}: compiling {m}")
+                    session["warmup_s"][f"{s}/{m}"] = round(
+                        warm_up(planners[m], world, exp.policy, model_world=model_world, seed=exp.seed), 3)
+            bar.unpause()  # the ETA counts episodes only, not the warm-up compilation
+            for e in sorted({e for m in exp.methods for e in pending[(s, m)]}):
+                keys = episode_keys(exp.seed, s, e, chunks)
+                for m in exp.methods:
+                    if e not in pending[(s, m)]:
+                        continue
+                    bar.set_postfix_str(f"{s} / {m}")
+                    result = run_episode(planners[m], world, exp.policy, keys, replan_every=exp.replan_every,
+                                         episode_steps=steps, model_world=model_world)
+                    store.write({"setting": s, "method": m, "episode": e, "seed": exp.seed, "horizon": steps,
+                                 "session": session["session"], **result})
+                    written += 1
+                    bar.update(1)
+                    if stop_after is not None and written >= stop_after:
+                        raise StopRun
+    except StopRun:
+        log(f"stopped after {written} new episodes (--stop-after); rerun with --resume to continue")
+    finally:
+        bar.close()
+        session["written"] = written
+        store.log_session(session)
+    return {"written": written, "skipped": already, "pending": total - written, "warmup_s": session["warmup_s"]}
+
+
+# -- report ---------------------------------------------------------------------------------------
+
+def describe_method(name: str, spec: Mapping) -> str:
+    kind = spec.get("kind")
+    if kind == "decode":
+        return f"{name}: T={spec['temperature']:g}"
+    if kind == "psmc":
+        return (f"{name}: N={spec['num_particles']}, P={spec['horizon']}, alpha={spec['alpha']:g}, "
+                f"kappa={spec['ess_threshold']:g}, {spec['ramp_chunks']} ramp chunks, "
+                f"ESS check every {spec['resample_every']}, target={spec['target']}")
+    if kind == "mh":
+        return (f"{name}: P={spec['horizon']}, B={spec['block_size']}, M={spec['num_steps']}, "
+                f"alpha={spec['alpha']:g}, T={spec['temperature']:g}")
+    return f"{name}: {dict(spec)}"
+
+
+def machine_line() -> str:
+    try:
+        import jax
+
+        backend = f"jax {jax.__version__} on {jax.default_backend()}"
+    except Exception:  # noqa: BLE001 - the report must still render
+        backend = "jax unavailable"
+    return f"{os.cpu_count()}-core {platform.machine()} {platform.system()}, {backend}"
+
+
+def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, sessions: int,
+                  horizon: int | None, chunk_len: int | None) -> str:
+    """The paragraph printed above every table: scale, protocol, intervals, conventions, machine."""
+    replan = config["replan_every"]
+    horizon_text = f"{horizon} low-level steps" if horizon else "the world's horizon"
+    chunk_text = f" ({-(-horizon // chunk_len)} chunks of {chunk_len})" if horizon and chunk_len else ""
+    planners = [m for m in methods if config["methods"][m]["kind"] != "decode"]
+    decoders = [m for m in methods if config["methods"][m]["kind"] == "decode"]
+    lines = [
+        f"**Run** `{config['run']}`, profile `{config['profile']}` ({config['profile_note']}); seed {config['seed']}.",
+        "**Methods**: " + "; ".join(describe_method(m, config["methods"][m]) for m in methods) + ".",
+        f"**Protocol**: closed loop, episode horizon {horizon_text}{chunk_text}. "
+        + (f"Planners ({', '.join(planners)}) plan from the true state with the same simulator as world model "
+           f"(fresh randomness) and replan every {replan} chunk{'s' if replan != 1 else ''}; " if planners else "")
+        + (f"decoding methods ({', '.join(decoders)}) sample one chunk from the real observation at every "
+           "chunk boundary. " if decoders else "")
+        + "Episode i has the same initial state and environment noise for every method.",
+        f"**Intervals**: 95% percentile bootstrap over episodes ({num_resamples} resamples, paired across "
+        "methods within a setting, stratified over settings); axis rows are means over their settings, "
+        "the OOD average is axis-balanced.",
+        "**Conventions**: " + CONVENTIONS.format(horizon=horizon or "T") + " Latency is measured in one "
+        "process per run" + (f"; these results come from {sessions} processes (resumed)" if sessions > 1 else "")
+        + ".",
+        f"**Machine**: {machine_line()}; {datetime.date.today().isoformat()}.",
+    ]
+    return "\n".join(lines)
+
+
+def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, make_plot: bool = True,
+                 level: float = 0.95) -> str:
+    """Reads the selection's episodes from ``store`` and writes DIR/results.md, DIR/summary.json and
+    DIR/summary.png; returns the markdown."""
+    from bench.summary import summarize
+    from bench.tables import report_markdown
+
+    cells = {}
+    horizon = chunk_len = None
+    sessions = set()
+    for s in exp.settings:
+        for m in exp.methods:
+            records = store.load(s, m, range(exp.episodes))
+            if records:
+                cells[(s, m)] = episode_arrays(records)
+                horizon = horizon or int(records[0].get("horizon", 0)) or None
+                sessions.update(r.get("session") for r in records)
+    chunk_len = exp.chunk_len or store.config.get("world", {}).get("chunk_len")
+    axes = exp.selected_axes()
+    summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
+                        level=level, seed=exp.seed)
+    header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)
+    markdown = report_markdown(summary, header, title=f"Closed-loop benchmark: {exp.run} ({exp.profile.name})")
+    out = store.out_dir
+    tmp = os.path.join(out, f".results.md.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        f.write(markdown)
+    os.replace(tmp, os.path.join(out, "results.md"))
+    write_json_atomic(os.path.join(out, "summary.json"), summary_to_json(summary))
+    if make_plot and cells:
+        from bench.plot import plot_summary
+
+        plot_summary(summary, os.path.join(out, "summary.png"),
+                     title=f"{exp.run} / {exp.profile.name}: 95% bootstrap intervals")
+    return markdown
+
+
+def summary_to_json(summary) -> dict:
+    def est(e):
+        return None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
+
+    def block(by_method):
+        return {m: {k: est(v) for k, v in d.items()} for m, d in by_method.items()}
+
+    return {
+        "methods": list(summary.methods),
+        "baseline": summary.baseline,
+        "axis_settings": {a: list(ss) for a, ss in summary.axis_settings.items()},
+        "settings": {s: block(d) for s, d in summary.settings.items()},
+        "axes": {a: block(d) for a, d in summary.axes.items()},
+        "ood_average": block(summary.ood_average),
+        "counts": summary.counts,
+        "training_axis": TRAINING_AXIS,
+    }

@@ -1,0 +1,79 @@
+"""Display names of settings, axes and methods, in the wording of paper.md Tables A2-A5.
+
+Unknown names fall back to a readable form of the identifier, so other worlds (ManiSkill) can reuse
+the tables without registering anything here.
+"""
+from __future__ import annotations
+
+SETTING_LABELS = {
+    "training": "Training (IND)",
+    "unseen_table": "Unseen table",
+    "dynamic_texture_weak": "Dynamic texture (weak)",
+    "dynamic_texture_strong": "Dynamic texture (strong)",
+    "dynamic_noise_weak": "Dynamic noise (weak)",
+    "dynamic_noise_strong": "Dynamic noise (strong)",
+    "unseen_objects": "Unseen objects",
+    "unseen_receptacles": "Unseen receptacles",
+    "unseen_instruction": "Unseen instructions",
+    "multi_object_seen": "Multi-object (both seen)",
+    "multi_object_unseen": "Multi-object (both unseen)",
+    "distractive_receptacle": "Distractive receptacle",
+    "multi_receptacle_unseen": "Multi-receptacle (both unseen)",
+    "unseen_position": "Unseen position (object & receptacle)",
+    "unseen_robot_init": "Unseen robot init pose",
+    "mid_episode_reposition": "Mid-episode object reposition",
+}
+
+# The in-distribution axis; every other axis is out-of-distribution (OOD).
+TRAINING_AXIS = "training"
+
+AXIS_LABELS = {
+    "training": "Training (IND)",
+    "vision": "Vision (OOD)",
+    "semantic": "Semantic (OOD)",
+    "execution": "Execution (OOD)",
+}
+
+METHOD_LABELS = {
+    "baseline": "Baseline (0.6)",
+    "lt0.4": "Low temp (0.4)",
+    "lt0.25": "Low temp (0.25)",
+    "mh": "MH-sampling",
+    "psmc": "Power-SMC",
+}
+
+
+def _readable(name: str) -> str:
+    text = name.replace("_", " ").strip()
+    return text[:1].upper() + text[1:]
+
+
+def setting_label(name: str) -> str:
+    return SETTING_LABELS.get(name, _readable(name))
+
+
+def axis_label(name: str) -> str:
+    if name in AXIS_LABELS:
+        return AXIS_LABELS[name]
+    suffix = "IND" if name == TRAINING_AXIS else "OOD"
+    return f"{_readable(name)} ({suffix})"
+
+
+def axis_short_label(name: str) -> str:
+    """'Vision avg.' as in the first block of Tables A3-A5."""
+    return f"{_readable(name)} avg."
+
+
+def method_label(name: str) -> str:
+    return METHOD_LABELS.get(name, name)
+
+
+# The settings of paper.md E.1 by axis, in the order of Tables A2-A5 (the toy world mirrors them).
+PAPER_AXES = {
+    "training": ["training"],
+    "vision": ["unseen_table", "dynamic_texture_weak", "dynamic_texture_strong", "dynamic_noise_weak",
+               "dynamic_noise_strong"],
+    "semantic": ["unseen_objects", "unseen_receptacles", "unseen_instruction", "multi_object_seen",
+                 "multi_object_unseen", "distractive_receptacle", "multi_receptacle_unseen"],
+    "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"],
+}

@@ -1,0 +1,108 @@
+"""Command-line options shared by the closed-loop runs (``bench toy``; ``bench maniskill`` may reuse
+them): ``add_run_options`` adds them to a subparser, ``resolve_run_options`` validates them against
+the run's profiles, methods and settings and reports a bad value with ``parser.error`` (exit 2,
+naming the option) before any work starts."""
+from __future__ import annotations
+
+import argparse
+from typing import Mapping, Sequence
+
+from bench.profiles import Profile
+
+
+def _names(text: str) -> list[str]:
+    return [t for t in text.replace(",", " ").split() if t]
+
+
+def _positive_int(option: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be an integer, got {text!r}") from None
+        if value < 1:
+            raise argparse.ArgumentTypeError(f"{option} must be >= 1, got {value}")
+        return value
+    return parse
+
+
+def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapping[str, Profile],
+                    default_profile: str, axes: Mapping[str, Sequence[str]]) -> None:
+    settings = [s for ss in axes.values() for s in ss]
+    methods = list(profiles[default_profile].method_names)
+    p_help = "; ".join(p.note for p in profiles.values())
+    parser.add_argument("--profile", choices=list(profiles), default=default_profile,
+                        help=f"scale of the run (default: {default_profile}). {p_help}.")
+    parser.add_argument("--methods", nargs="+", metavar="M", default=None,
+                        help=f"methods to run, space or comma separated, in table order (default: all): "
+                             f"{', '.join(methods)}. baseline/lt0.4/lt0.25 decode one chunk per boundary at "
+                             "temperature 0.6/0.4/0.25; mh = suffix-regeneration MH (Algorithm A2); "
+                             "psmc = chunk-level Power-SMC (Algorithm A1).")
+    parser.add_argument("--settings", nargs="+", metavar="S", default=None,
+                        help="settings to run: setting names, axis names (" + ", ".join(axes) +
+                             ") or 'all' (default: all " + str(len(settings)) + "): " + ", ".join(settings) + ".")
+    parser.add_argument("--episodes", type=_positive_int("--episodes"), default=None, metavar="N",
+                        help="episodes per setting and method, indices 0..N-1 (default: the profile's; "
+                             "episode i has the same initial state for every method).")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help=f"output folder (default: results/{run}-<profile>): config.json, one JSON per "
+                             "episode under episodes/, results.md, summary.json, summary.png.")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out: finished episodes are kept and never rerun, missing "
+                             "ones run. Refused if the folder's config.json (profile, method parameters, seed, "
+                             "replan interval, world, policy weights) differs; --episodes/--settings/--methods "
+                             "may differ (they only select episodes).")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the episode keys (initial states, environment and planner noise; default 0).")
+    parser.add_argument("--replan-every", type=_positive_int("--replan-every"), default=None, metavar="R",
+                        help="planners (psmc, mh) execute R chunks of each plan before replanning "
+                             "(default: the profile's, the planning horizon P=10: one plan per 80-step "
+                             "episode as in the paper; 1 = receding horizon). Decoding always replans every chunk.")
+    parser.add_argument("--bootstrap", type=_positive_int("--bootstrap"), default=2000, metavar="B",
+                        help="bootstrap resamples for the 95%% intervals (default 2000).")
+    parser.add_argument("--stop-after", type=_positive_int("--stop-after"), default=None, metavar="K",
+                        help="stop cleanly after K new episodes (a time-boxed run; continue with --resume).")
+    parser.add_argument("--report-only", action="store_true",
+                        help="run nothing: rebuild the tables and plot from the episodes already in --out.")
+    parser.add_argument("--no-plot", action="store_true", help="do not write summary.png.")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr.")
+
+
+def _expand(parser, option: str, given: Sequence[str] | None, known: Sequence[str],
+            groups: Mapping[str, Sequence[str]] | None = None) -> tuple[str, ...]:
+    if not given:
+        return tuple(known)
+    wanted: list[str] = []
+    for item in (n for g in given for n in _names(g)):
+        if item == "all":
+            wanted += list(known)
+        elif groups and item in groups:
+            wanted += list(groups[item])
+        elif item in known:
+            wanted.append(item)
+        else:
+            choices = list(known) + (list(groups) if groups else []) + ["all"]
+            parser.error(f"argument {option}: unknown name {item!r} (choose from {', '.join(choices)})")
+    # keep table order, drop duplicates
+    return tuple(n for n in known if n in set(wanted))
+
+
+def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespace, *, run: str,
+                        profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]]):
+    """Validates the options; returns (profile, methods, settings, episodes, replan_every, out)."""
+    profile = profiles[args.profile]
+    settings_all = [s for ss in axes.values() for s in ss]
+    methods = _expand(parser, "--methods", args.methods, profile.method_names)
+    settings = _expand(parser, "--settings", args.settings, settings_all, axes)
+    if not methods:
+        parser.error("argument --methods: no method selected")
+    if not settings:
+        parser.error("argument --settings: no setting selected")
+    episodes = args.episodes if args.episodes is not None else profile.episodes
+    replan = args.replan_every if args.replan_every is not None else profile.replan_every
+    for m in methods:
+        chunks = profile.method(m).plan_chunks
+        if chunks > 1 and replan > chunks:
+            parser.error(f"argument --replan-every: {replan} exceeds the planning horizon of {m} ({chunks} chunks)")
+    out = args.out or f"results/{run}-{profile.name}"
+    return profile, methods, settings, episodes, replan, out

@@ -1,0 +1,82 @@
+"""Run profiles: the paper's configuration (Table A1) and scaled-down ones, each with its scale
+printed in every table header.
+
+``paper``: 128 episodes per setting and method; baseline T=0.6, lt0.4, lt0.25; psmc N=64, P=10,
+alpha=2.5, kappa=0.5, 7 ramping chunks, ESS check every 2 chunks; mh P=B=10, M=64, alpha=2.5,
+T=0.6; planners replan every P=10 chunks (one plan per 80-step episode, as in the paper).
+``quick``: what ``make bench`` runs: all settings and methods with fewer episodes and a cheaper MH,
+sized to finish in about 10 minutes on a 2-core CPU (its note says how it is scaled).
+``smoke``: a seconds-long plumbing check (2 episodes, 8 particles, 4 MH moves); not a result.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from bench.methods import MethodSpec
+
+METHOD_ORDER = ("baseline", "lt0.4", "lt0.25", "mh", "psmc")
+
+
+@dataclasses.dataclass(frozen=True)
+class Profile:
+    name: str
+    episodes: int                  # episodes per setting and method
+    methods: tuple                 # MethodSpec, in METHOD_ORDER
+    replan_every: int              # chunks executed per plan (planners); decoding replans every chunk
+    note: str                      # the scale, printed in every table header
+
+    def method(self, name: str) -> MethodSpec:
+        for m in self.methods:
+            if m.name == name:
+                return m
+        raise KeyError(name)
+
+    @property
+    def method_names(self) -> tuple[str, ...]:
+        return tuple(m.name for m in self.methods)
+
+
+def _methods(psmc_fields: dict, mh_fields: dict) -> tuple:
+    return (
+        MethodSpec.decoding("baseline", 0.6),
+        MethodSpec.decoding("lt0.4", 0.4),
+        MethodSpec.decoding("lt0.25", 0.25),
+        MethodSpec.mh("mh", **mh_fields),
+        MethodSpec.power_smc("psmc", **psmc_fields),
+    )
+
+
+PAPER_PSMC = dict(num_particles=64, horizon=10, alpha=2.5, ess_threshold=0.5, ramp_chunks=7, resample_every=2)
+PAPER_MH = dict(horizon=10, block_size=10, num_steps=64, alpha=2.5, temperature=0.6)
+
+PAPER = Profile(
+    name="paper",
+    episodes=128,
+    methods=_methods(PAPER_PSMC, PAPER_MH),
+    replan_every=10,
+    note="paper scale: 128 episodes per setting and method, Table A1 settings",
+)
+
+QUICK_EPISODES = 16
+QUICK_MH = dict(PAPER_MH, num_steps=16)
+QUICK = Profile(
+    name="quick",
+    episodes=QUICK_EPISODES,
+    methods=_methods(PAPER_PSMC, QUICK_MH),
+    replan_every=10,
+    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128); "
+          f"psmc at Table A1 settings; mh with M={QUICK_MH['num_steps']} moves per block (paper: 64)"),
+)
+
+SMOKE_PSMC = dict(PAPER_PSMC, num_particles=8)
+SMOKE_MH = dict(PAPER_MH, num_steps=4)
+SMOKE = Profile(
+    name="smoke",
+    episodes=2,
+    methods=_methods(SMOKE_PSMC, SMOKE_MH),
+    replan_every=10,
+    note=(f"smoke scale (a plumbing check, not a result): 2 episodes per setting and method, "
+          f"psmc N={SMOKE_PSMC['num_particles']}, mh M={SMOKE_MH['num_steps']}"),
+)
+
+PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}

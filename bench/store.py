@@ -1,0 +1,232 @@
+"""Resumable on-disk results: one JSON file per finished episode, written atomically.
+
+Layout of a run folder::
+
+    DIR/config.json                          what fixes every episode's result (checked on --resume)
+    DIR/episodes/<setting>/<method>/<i>.json one finished episode (i zero-padded)
+    DIR/sessions.jsonl                       one line per process that ran episodes (warm-up times)
+    DIR/.lock                                pid of the process writing into DIR (removed on exit)
+
+An episode file is written to a temporary name in the same folder, flushed to disk, then renamed
+(``os.replace`` is atomic on POSIX), so a kill at any moment leaves either the whole episode or
+nothing; temporary leftovers are ignored and removed. On resume, the episodes on disk are skipped
+(never repeated) and only the missing ones run.
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import socket
+from typing import Any, Iterable
+
+CONFIG_NAME = "config.json"
+LOCK_NAME = ".lock"
+_SAFE_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
+
+
+class RunFolderError(ValueError):
+    """The output folder cannot be used as asked (existing run without --resume, lock, ...)."""
+
+
+class ConfigMismatchError(RunFolderError):
+    """--resume into a folder whose config.json differs from this run's config."""
+
+
+def write_json_atomic(path: str, obj: Any) -> None:
+    """Writes ``obj`` as JSON to ``path`` via a temporary file in the same folder and a rename."""
+    folder = os.path.dirname(path) or "."
+    os.makedirs(folder, exist_ok=True)
+    tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        json.dump(obj, f, indent=None, separators=(",", ":"), sort_keys=True)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def normalise(obj: Any) -> Any:
+    """The JSON image of ``obj`` (tuples -> lists, keys -> str), so stored and new configs compare."""
+    return json.loads(json.dumps(obj, sort_keys=True))
+
+
+def config_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:
+    """Human-readable paths where two JSON configs differ, e.g. "methods.psmc.num_particles: 64 != 16"."""
+    if isinstance(stored, dict) and isinstance(new, dict):
+        out = []
+        for key in sorted(set(stored) | set(new)):
+            path = f"{prefix}.{key}" if prefix else str(key)
+            if key not in stored:
+                out.append(f"{path}: absent in the folder, {new[key]!r} now")
+            elif key not in new:
+                out.append(f"{path}: {stored[key]!r} in the folder, absent now")
+            else:
+                out += config_differences(stored[key], new[key], path)
+        return out
+    return [] if stored == new else [f"{prefix}: {stored!r} in the folder != {new!r} now"]
+
+
+def _check_name(kind: str, name: str) -> str:
+    if not isinstance(name, str) or not _SAFE_NAME.match(name):
+        raise ValueError(f"{kind} name {name!r} must match {_SAFE_NAME.pattern} (it becomes a folder name)")
+    return name
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class RunStore:
+    """A run folder: config check, lock, atomic per-episode records. Use ``RunStore.open``."""
+
+    def __init__(self, out_dir: str, config: dict):
+        self.out_dir = out_dir
+        self.config = config
+        self._locked = False
+
+    # -- opening -----------------------------------------------------------------------------
+    @classmethod
+    def open(cls, out_dir: str, config: dict, resume: bool) -> "RunStore":
+        """Opens ``out_dir`` for writing ``config``'s episodes.
+
+        Without ``resume`` the folder must not hold a run yet (so nothing is overwritten); with it,
+        the folder's config.json must equal ``config`` (ConfigMismatchError lists the differences).
+        A folder without config.json is started fresh either way.
+        """
+        config = normalise(config)
+        path = os.path.join(out_dir, CONFIG_NAME)
+        if os.path.exists(path):
+            if not resume:
+                raise RunFolderError(
+                    f"--out {out_dir!r} already holds a run ({path}); pass --resume to continue it, "
+                    "or choose another --out")
+            try:
+                with open(path) as f:
+                    stored = json.load(f)
+            except (OSError, json.JSONDecodeError) as err:
+                raise RunFolderError(f"cannot read {path}: {err}") from None
+            diffs = config_differences(stored, config)
+            if diffs:
+                raise ConfigMismatchError(
+                    f"--resume: the run in {out_dir!r} was made with a different config, refusing to "
+                    "mix results; use another --out or the same options. Differences:\n  "
+                    + "\n  ".join(diffs))
+        store = cls(out_dir, config)
+        store._acquire_lock()
+        store._remove_temporaries()
+        if not os.path.exists(path):
+            write_json_atomic(path, config)
+        return store
+
+    @classmethod
+    def open_readonly(cls, out_dir: str) -> "RunStore":
+        """Opens an existing run folder for reading (no lock, nothing written but the report)."""
+        path = os.path.join(out_dir, CONFIG_NAME)
+        try:
+            with open(path) as f:
+                config = json.load(f)
+        except FileNotFoundError:
+            raise RunFolderError(f"--out {out_dir!r} holds no run (no {CONFIG_NAME})") from None
+        except (OSError, json.JSONDecodeError) as err:
+            raise RunFolderError(f"cannot read {path}: {err}") from None
+        return cls(out_dir, config)
+
+    def _acquire_lock(self) -> None:
+        os.makedirs(self.out_dir, exist_ok=True)
+        lock = os.path.join(self.out_dir, LOCK_NAME)
+        me = {"pid": os.getpid(), "host": socket.gethostname()}
+        for _ in range(2):
+            try:
+                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+            except FileExistsError:
+                try:
+                    with open(lock) as f:
+                        other = json.load(f)
+                except (OSError, json.JSONDecodeError):
+                    other = {}
+                pid = int(other.get("pid", -1))
+                if other.get("host") == me["host"] and pid > 0 and pid != me["pid"] and _pid_alive(pid):
+                    raise RunFolderError(
+                        f"--out {self.out_dir!r} is being written by another process (pid {pid}); "
+                        f"wait for it or remove {lock} if that process is gone") from None
+                os.remove(lock)  # stale lock of a killed run (or our own pid)
+                continue
+            with os.fdopen(fd, "w") as f:
+                json.dump(me, f)
+            self._locked = True
+            return
+        raise RunFolderError(f"could not take the lock {lock}")
+
+    def _remove_temporaries(self) -> None:
+        """Deletes the temporary files of a killed writer (their episodes did not finish)."""
+        for root, _, names in os.walk(os.path.join(self.out_dir, "episodes")):
+            for name in names:
+                if name.startswith(".") and ".tmp" in name:
+                    os.remove(os.path.join(root, name))
+
+    def close(self) -> None:
+        if self._locked:
+            try:
+                os.remove(os.path.join(self.out_dir, LOCK_NAME))
+            except FileNotFoundError:
+                pass
+            self._locked = False
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    # -- episodes ------------------------------------------------------------------------------
+    def episode_path(self, setting: str, method: str, episode: int) -> str:
+        _check_name("setting", setting)
+        _check_name("method", method)
+        return os.path.join(self.out_dir, "episodes", setting, method, f"{int(episode):05d}.json")
+
+    def has(self, setting: str, method: str, episode: int) -> bool:
+        return os.path.exists(self.episode_path(setting, method, episode))
+
+    def write(self, record: dict) -> str:
+        """Atomically writes one finished episode; refuses to overwrite a finished one."""
+        path = self.episode_path(record["setting"], record["method"], record["episode"])
+        if os.path.exists(path):
+            raise RunFolderError(f"episode already on disk, refusing to repeat it: {path}")
+        write_json_atomic(path, normalise(record))
+        return path
+
+    def finished(self, setting: str, method: str) -> set[int]:
+        """Episode indices on disk for a cell (temporary files of unfinished writes are not counted)."""
+        folder = os.path.dirname(self.episode_path(setting, method, 0))
+        if not os.path.isdir(folder):
+            return set()
+        done = set()
+        for name in os.listdir(folder):
+            if re.fullmatch(r"\d+\.json", name):
+                done.add(int(name[:-5]))
+        return done
+
+    def load(self, setting: str, method: str, episodes: Iterable[int] | None = None) -> list[dict]:
+        """The records of a cell (all on disk, or those of ``episodes``), ordered by episode."""
+        wanted = sorted(self.finished(setting, method) if episodes is None
+                        else set(episodes) & self.finished(setting, method))
+        out = []
+        for i in wanted:
+            path = self.episode_path(setting, method, i)
+            try:
+                with open(path) as f:
+                    out.append(json.load(f))
+            except json.JSONDecodeError:
+                os.replace(path, path + ".corrupt")  # never counted; resume will run it again
+        return out
+
+    def log_session(self, entry: dict) -> None:
+        """Appends one JSON line describing this process (host, pid, warm-up seconds, ...)."""
+        with open(os.path.join(self.out_dir, "sessions.jsonl"), "a") as f:
+            f.write(json.dumps(normalise(entry), sort_keys=True) + "\n")

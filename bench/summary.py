@@ -1,0 +1,123 @@
+"""Per-setting, per-axis and OOD-average metrics with bootstrap intervals (paper.md Tables A2-A5).
+
+Axis values are the mean over the axis's settings of the per-setting values (as in the paper:
+e.g. "Vision avg." is the plain mean of its five rows); the OOD average is axis-balanced: the mean
+over the OOD axes of the axis values. Latency is the ratio of a method's mean per-episode wall clock
+to the baseline's in the same setting; axis latency is the mean of the per-setting ratios.
+"""
+from __future__ import annotations
+
+import zlib
+from typing import Mapping, NamedTuple, Sequence
+
+import numpy as np
+
+from bench.bootstrap import Estimate, bootstrap_mean, percentile_interval, resample_indices
+from bench.metrics import METRICS
+from bench.names import TRAINING_AXIS
+
+OOD_AVERAGE = "ood_average"
+
+
+class Summary(NamedTuple):
+    """Estimates keyed [name][method][metric] -> Estimate | None (None: not available)."""
+
+    methods: tuple[str, ...]
+    settings: dict      # setting -> method -> metric -> Estimate | None
+    axes: dict          # axis -> method -> metric -> Estimate | None
+    ood_average: dict   # method -> metric -> Estimate | None
+    axis_settings: dict  # axis -> tuple of settings (those present in the run)
+    counts: dict        # setting -> method -> number of episodes
+    baseline: str | None
+
+
+def _setting_seed(seed: int, setting: str) -> list[int]:
+    return [int(seed), zlib.crc32(setting.encode())]
+
+
+def _cell_replicates(cells: Mapping, setting: str, methods: Sequence[str], baseline: str | None,
+                     num_resamples: int, seed: int) -> dict:
+    """method -> metric -> (point float, replicates float[B]) for one setting (paired draws)."""
+    rng = np.random.default_rng(_setting_seed(seed, setting))
+    draws: dict[int, np.ndarray] = {}
+    present = [m for m in methods if (setting, m) in cells and cells[(setting, m)]["episode"].size]
+    for n in sorted({cells[(setting, m)]["episode"].size for m in present}):
+        draws[n] = resample_indices(rng, n, num_resamples)
+    out: dict = {}
+    walls = {}
+    for m in present:
+        arr = cells[(setting, m)]
+        idx = draws[arr["episode"].size]
+        out[m] = {k: (float(arr[k].mean()), bootstrap_mean(arr[k], idx))
+                  for k in ("success_once", "success_at_end", "actions")}
+        walls[m] = (float(arr["wall_s"].mean()), bootstrap_mean(arr["wall_s"], idx))
+    if baseline in walls:
+        base_point, base_reps = walls[baseline]
+        for m in present:
+            point, reps = walls[m]
+            if m == baseline:
+                out[m]["latency"] = (1.0, np.ones_like(reps))
+            else:
+                out[m]["latency"] = (point / base_point, reps / base_reps)
+    return out
+
+
+def _estimate(point: float, reps: np.ndarray, n: int, level: float) -> Estimate:
+    low, high = percentile_interval(reps, level)
+    return Estimate(point, low, high, n)
+
+
+def summarize(cells: Mapping, axes: Mapping[str, Sequence[str]], methods: Sequence[str],
+              baseline: str | None = "baseline", num_resamples: int = 2000, level: float = 0.95,
+              seed: int = 0) -> Summary:
+    """Builds the Summary from ``cells``: (setting, method) -> ``metrics.episode_arrays`` output.
+
+    ``axes``: axis -> settings (the run's selection, in table order); settings with no episodes for
+    any method are dropped. A method lacking a setting of an axis gets None for that axis (and for
+    the OOD average when the axis is OOD), never an average over a different set of settings.
+    """
+    methods = tuple(methods)
+    axis_settings = {a: tuple(s for s in ss if any((s, m) in cells for m in methods)) for a, ss in axes.items()}
+    axis_settings = {a: ss for a, ss in axis_settings.items() if ss}
+    base = baseline if baseline in methods else None
+    per_setting_reps = {s: _cell_replicates(cells, s, methods, base, num_resamples, seed)
+                        for ss in axis_settings.values() for s in ss}
+    counts = {s: {m: int(cells[(s, m)]["episode"].size) for m in methods if (s, m) in cells}
+              for s in per_setting_reps}
+
+    settings_est: dict = {}
+    for s, by_method in per_setting_reps.items():
+        settings_est[s] = {m: {k: (_estimate(*by_method[m][k], counts[s][m], level)
+                                   if m in by_method and k in by_method[m] else None)
+                               for k in METRICS} for m in methods}
+
+    axis_reps: dict = {}
+    axes_est: dict = {}
+    for a, ss in axis_settings.items():
+        axis_reps[a], axes_est[a] = {}, {}
+        for m in methods:
+            axis_reps[a][m], axes_est[a][m] = {}, {}
+            for k in METRICS:
+                parts = [per_setting_reps[s].get(m, {}).get(k) for s in ss]
+                if any(p is None for p in parts):
+                    axes_est[a][m][k] = None
+                    continue
+                point = float(np.mean([p[0] for p in parts]))
+                reps = np.mean([p[1] for p in parts], axis=0)
+                axis_reps[a][m][k] = (point, reps)
+                axes_est[a][m][k] = _estimate(point, reps, sum(counts[s][m] for s in ss), level)
+
+    ood_axes = [a for a in axis_settings if a != TRAINING_AXIS]
+    ood_est: dict = {}
+    for m in methods:
+        ood_est[m] = {}
+        for k in METRICS:
+            parts = [axis_reps[a][m].get(k) for a in ood_axes]
+            if not parts or any(p is None for p in parts):
+                ood_est[m][k] = None
+                continue
+            point = float(np.mean([p[0] for p in parts]))
+            reps = np.mean([p[1] for p in parts], axis=0)
+            n = sum(counts[s][m] for a in ood_axes for s in axis_settings[a])
+            ood_est[m][k] = _estimate(point, reps, n, level)
+    return Summary(methods, settings_est, axes_est, ood_est, axis_settings, counts, base)

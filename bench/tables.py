@@ -1,0 +1,111 @@
+"""Markdown tables in the layout of paper.md Table A2 (axis summary) and Tables A3-A5 (per setting).
+
+Each table is preceded by the run's header (scale of the profile, protocol, metric conventions,
+interval method) so a table copied on its own still says what it measured. Cells read
+``value [low, high]`` with the 95% bootstrap interval; the best value of each row is bold (ties
+included, compared at the printed precision), higher-is-better for success, lower for Actions and
+Latency, as in the paper.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+from bench.bootstrap import Estimate
+from bench.metrics import HIGHER_IS_BETTER, METRIC_LABELS, METRICS
+from bench.names import TRAINING_AXIS, axis_label, axis_short_label, method_label, setting_label
+from bench.summary import Summary
+
+DECIMALS = {"success_once": 3, "success_at_end": 3, "actions": 2, "latency": 3}
+MISSING = "—"
+
+
+def format_value(metric: str, value: float) -> str:
+    return f"{value:.{DECIMALS[metric]}f}"
+
+
+def format_cell(metric: str, est: Estimate | None, bold: bool = False, intervals: bool = True) -> str:
+    if est is None:
+        return MISSING
+    text = format_value(metric, est.value)
+    if bold:
+        text = f"**{text}**"
+    if intervals:
+        text += f" [{format_value(metric, est.low)}, {format_value(metric, est.high)}]"
+    return text
+
+
+def _best(metric: str, row: Sequence[Estimate | None]) -> set[int]:
+    printed = [(i, float(format_value(metric, e.value))) for i, e in enumerate(row) if e is not None]
+    if len(printed) < 2:
+        return set()
+    pick = max if HIGHER_IS_BETTER[metric] else min
+    target = pick(v for _, v in printed)
+    return {i for i, v in printed if v == target}
+
+
+def _metric_rows(split: str, by_method: dict, methods: Sequence[str], intervals: bool) -> list[str]:
+    rows = []
+    for j, metric in enumerate(METRICS):
+        row = [by_method.get(m, {}).get(metric) for m in methods]
+        best = _best(metric, row)
+        cells = [format_cell(metric, e, i in best, intervals) for i, e in enumerate(row)]
+        rows.append("| " + " | ".join([split if j == 0 else "", METRIC_LABELS[metric], *cells]) + " |")
+    return rows
+
+
+def _table(title: str, header: str, blocks: list[tuple[str, dict]], methods: Sequence[str],
+           intervals: bool) -> str:
+    lines = [f"### {title}", ""]
+    if header:
+        lines += [header, ""]
+    lines.append("| Split | Metric | " + " | ".join(method_label(m) for m in methods) + " |")
+    lines.append("|---|---|" + "---|" * len(methods))
+    for split, by_method in blocks:
+        lines += _metric_rows(split, by_method, methods, intervals)
+    return "\n".join(lines) + "\n"
+
+
+def axis_summary_table(summary: Summary, header: str = "", intervals: bool = True) -> str:
+    """Table A2: the training setting, each OOD axis, and the axis-balanced OOD average."""
+    blocks = [(axis_label(a), summary.axes[a]) for a in summary.axis_settings]
+    if any(a != TRAINING_AXIS for a in summary.axis_settings):
+        ood = [a for a in summary.axis_settings if a != TRAINING_AXIS]
+        blocks.append((f"OOD average ({len(ood)} axes, axis-balanced)", summary.ood_average))
+    return _table("Table A2. Summary over the training setting and the OOD axes", header, blocks,
+                  summary.methods, intervals)
+
+
+def axis_detail_table(summary: Summary, axis: str, number: str, header: str = "",
+                      intervals: bool = True) -> str:
+    """Tables A3-A5: the axis average ("Vision avg.") then one block per setting of the axis."""
+    blocks = [(axis_short_label(axis), summary.axes[axis])]
+    blocks += [(setting_label(s), summary.settings[s]) for s in summary.axis_settings[axis]]
+    title = f"Table {number}. Detailed {axis}-shift results" if axis != TRAINING_AXIS else \
+        f"Table {number}. Detailed training-setting results"
+    return _table(title, header, blocks, summary.methods, intervals)
+
+
+def counts_note(summary: Summary) -> str:
+    """One line on how many episodes each cell holds (uniform or the range)."""
+    counts = [n for by_m in summary.counts.values() for n in by_m.values()]
+    if not counts:
+        return "No episodes."
+    if min(counts) == max(counts):
+        return f"Episodes per setting and method: {counts[0]}."
+    missing = [f"{s}/{m}: {n}" for s, by_m in summary.counts.items() for m, n in by_m.items() if n != max(counts)]
+    return (f"Episodes per setting and method vary from {min(counts)} to {max(counts)} "
+            f"(incomplete cells: {', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''}).")
+
+
+def report_markdown(summary: Summary, header: str, intervals: bool = True, title: str | None = None) -> str:
+    """All tables: A2 first, then one detail table per axis with more than one setting or any OOD axis."""
+    full_header = header + ("\n\n" if header else "") + counts_note(summary)
+    parts = [f"## {title}\n" if title else ""]
+    parts.append(axis_summary_table(summary, full_header, intervals))
+    number = 3
+    for axis, settings in summary.axis_settings.items():
+        if axis == TRAINING_AXIS and len(settings) < 2:
+            continue
+        parts.append(axis_detail_table(summary, axis, f"A{number}", full_header, intervals))
+        number += 1
+    return "\n".join(p for p in parts if p)

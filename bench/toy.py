@@ -1,0 +1,93 @@
+"""``python -m bench toy``: the closed-loop OOD benchmark on the analytic toy pick-and-place world.
+
+World: ``worldmodels.toy`` (16 settings mirroring paper.md E.1: training, 5 vision, 7 semantic,
+3 execution); policy: the BC-trained binned chunk policy of ``policies.toy_policy`` (trained on the
+training setting only, cached under --policy-cache). Methods, metrics, tables, intervals, plot and
+resume are the generic ones of ``bench.experiment``.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from bench.names import PAPER_AXES
+from bench.options import add_run_options, resolve_run_options
+from bench.profiles import PROFILES
+
+DESCRIPTION = __doc__ + """
+Examples:
+  python -m bench toy --profile quick --out results/toy-quick            # what `make bench` runs
+  python -m bench toy --profile quick --out results/toy-quick --resume   # continue after a kill
+  python -m bench toy --profile paper --settings execution --methods baseline mh psmc
+  python -m bench toy --out results/toy-quick --report-only              # tables from what is on disk
+"""
+
+
+def _axes():
+    """The toy world's axes if it is importable (it defines them), else paper.md E.1's (same names)."""
+    try:
+        from worldmodels import toy
+    except ImportError:
+        return PAPER_AXES
+    return {a: list(ss) for a, ss in toy.AXES.items()}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=_axes())
+    parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
+                        help="where the trained toy policy is cached (.npz + JSON); trained there if absent "
+                             "(default: .cache/policies).")
+    parser.add_argument("--policy-seed", type=int, default=0, help="training seed of the toy policy (default 0).")
+    parser.set_defaults(_parser=parser)
+
+
+def _world_fingerprint(toy, settings) -> str:
+    from bench.experiment import pytree_fingerprint
+
+    return pytree_fingerprint([toy.make_world(s) for s in settings])
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.experiment import Experiment, build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.store import RunStore
+
+    parser = args._parser
+    axes = _axes()
+    profile, methods, settings, episodes, replan, out = resolve_run_options(
+        parser, args, run="toy", profiles=PROFILES, axes=axes)
+    exp = Experiment(run="toy", profile=profile, methods=methods, settings=settings, axes=axes,
+                     episodes=episodes, seed=args.seed, replan_every=replan)
+    if args.report_only:
+        store = RunStore.open_readonly(out)
+        exp.profile = PROFILES.get(store.config.get("profile"), profile)
+        print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+        return 0
+
+    from worldmodels import toy
+
+    try:
+        from policies.toy_policy import load_or_train_toy_policy
+    except ImportError as err:
+        raise SystemExit(f"bench toy: the toy policy is not available ({err}); it comes from policies/toy_policy.py") from None
+    print(f"bench toy: loading (or training) the toy policy in {args.policy_cache} ...", file=sys.stderr)
+    policy = load_or_train_toy_policy(cache_dir=args.policy_cache, seed=args.policy_seed)
+    worlds: dict = {}
+
+    def world_for_setting(name: str):
+        if name not in worlds:
+            worlds[name] = toy.make_world(name)
+        return worlds[name]
+
+    exp.world_for_setting = world_for_setting
+    exp.policy = policy
+    exp.world_info = {"name": "toy", "episode_steps": int(toy.EPISODE_STEPS), "chunk_len": int(toy.CHUNK_LEN),
+                      "fingerprint": _world_fingerprint(toy, list(toy.SETTINGS))}
+    exp.policy_info = {"name": "toy_policy", "seed": args.policy_seed, "fingerprint": pytree_fingerprint(policy)}
+    with RunStore.open(out, run_config(exp), resume=args.resume) as store:
+        stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
+        markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+    print(markdown)
+    print(f"bench toy: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
+          f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",
+          file=sys.stderr)
+    return 0
