@@ -2,7 +2,7 @@
 
 Everything a restore needs is a handful of flat numpy arrays per particle (a "boundary record"):
 
-    physics:    float32[D_phys]   ``env.get_state()``: actor poses/velocities, articulation root, qpos, qvel
+    physics:    float32[D_phys]   ``scene.get_sim_state()`` flattened: actor poses/velocities, articulation root, qpos, qvel
     controller: float32[D_ctrl]   flattened ``agent.get_controller_state()`` (non-empty for *_target_* modes;
                                   ``set_state_dict`` ignores it, so it is restored separately)
     elapsed:    int32[]           ``env._elapsed_steps`` (``set_state_dict`` does not restore it either)
@@ -128,7 +128,7 @@ class SimEnv:
 
     # ---- layout -------------------------------------------------------------------------
     def _probe_layout(self, obs) -> StateLayout:
-        sd = self.env.get_state_dict()
+        sd = self.env.scene.get_sim_state()
         slices, dofs, start = [], [], 0
         for group in ("actors", "articulations"):
             for name, t in sd[group].items():
@@ -139,14 +139,25 @@ class SimEnv:
         ctrl = self.env.agent.get_controller_state()
         fields = tuple((uid, name, int(v.shape[-1])) for uid in sorted(ctrl)
                        for name, v in sorted(ctrl[uid].items()))
-        phys_dim = int(self.env.get_state().shape[-1])
-        if phys_dim != start:
-            raise RuntimeError(f"flat state has {phys_dim} entries but the state dict {start}")
+        phys_dim = int(self._physics().shape[-1])
+        order = list(self.env._init_raw_state["actors"]) + list(self.env._init_raw_state["articulations"])
+        if phys_dim != start or order != [n for n, _, _ in slices]:
+            raise RuntimeError("ManiSkill's set_state order differs from get_sim_state's; cannot restore")
         act_dim = int(np.prod(self.env.single_action_space.shape))
         return StateLayout(phys_dim, fields, self.hook.size if self.hook else 0,
                            int(obs.shape[-1]), act_dim, tuple(slices), tuple(dofs))
 
     # ---- restore / read -----------------------------------------------------------------
+    def _physics(self):
+        """torch float[n, D_phys]: actors then articulations, the order ``env.set_state`` reads.
+
+        (``env.get_state()`` also appends the controller state in *_target_* modes, which
+        ``env.set_state`` ignores; the bridge keeps it in its own leaf instead.)
+        """
+        sim = self.env.scene.get_sim_state()
+        parts = list(sim["actors"].values()) + list(sim["articulations"].values())
+        return self._torch.cat(parts, dim=-1)
+
     def _tensor(self, x, dtype=None):
         t = self._torch.from_dlpack(np.ascontiguousarray(x))
         return t.to(device=self.device, dtype=dtype) if dtype is not None else t.to(self.device)
@@ -175,7 +186,7 @@ class SimEnv:
                       else np.zeros((self.num_envs, 0), np.float32))
         task = (np.asarray(self.hook.get(self.env), np.float32).reshape(self.num_envs, -1)
                 if self.hook else np.zeros((self.num_envs, 0), np.float32))
-        return dict(physics=_to_np(self.env.get_state()).astype(np.float32),
+        return dict(physics=_to_np(self._physics()).astype(np.float32),
                     controller=controller,
                     elapsed=_to_np(self.env._elapsed_steps).astype(np.int32).reshape(self.num_envs),
                     task=task)

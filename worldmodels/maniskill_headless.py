@@ -5,11 +5,13 @@ Why this exists: ManiSkill's scene builders call ``sapien.render.RenderMaterial(
 ``render_backend="none"``. On a machine where SAPIEN finds no rendering device that constructor
 raises ``RuntimeError: failed to find a rendering device``, so not even a state-only env can be
 built. With ``render_backend="none"`` no visual body is ever created, so the material object is
-built and then never used.
+built and then never used. (Robots loaded from URDF with coloured visuals, e.g. StackCube's
+``panda_wristcam``, hit the same constructor inside ``sapien.wrapper.urdf_loader``.)
 
 The fix is a STUB, named as such: while (and only while) an env is being built or reset inside
-:func:`physics_only_render_stub`, ``sapien.render.RenderMaterial`` and
-``sapien.pysapien.render.RenderMaterial`` are replaced by :class:`PhysicsOnlyRenderMaterialStub`,
+:func:`physics_only_render_stub`, the name ``RenderMaterial`` in each module of
+:data:`PATCHED_MODULES` (the modules that call it or bind it at import) is replaced by
+:class:`PhysicsOnlyRenderMaterialStub`,
 a plain Python object that records its keyword arguments and renders nothing. It is applied only if
 
 * rendering is off (``render_backend`` is ``"none"``/``None`` and ``render_mode`` is ``None``),
@@ -26,6 +28,12 @@ import functools
 from typing import Iterator
 
 STATE_OBS_MODES = ("state", "state_dict", "none")
+PATCHED_MODULES = (
+    "sapien.render",                            # ``sapien.render.RenderMaterial(...)`` in ManiSkill builders
+    "sapien.pysapien.render",                   # the extension module itself
+    "sapien.wrapper.urdf_loader",               # ``from ..pysapien.render import RenderMaterial``
+    "mani_skill.utils.building._mjcf_loader",   # ``from sapien.render import RenderMaterial``
+)
 NO_RENDER_BACKENDS = ("none", None)
 
 
@@ -70,13 +78,14 @@ def physics_only_render_stub(obs_mode: str, render_backend: str | None,
     if not stub_applies(obs_mode, render_backend, render_mode):
         yield False
         return
-    import sapien.pysapien.render as pysapien_render
-    import sapien.render as sapien_render
+    import importlib
 
-    saved = (sapien_render.RenderMaterial, pysapien_render.RenderMaterial)
-    sapien_render.RenderMaterial = PhysicsOnlyRenderMaterialStub
-    pysapien_render.RenderMaterial = PhysicsOnlyRenderMaterialStub
+    modules = [importlib.import_module(name) for name in PATCHED_MODULES]
+    saved = [(m, m.RenderMaterial) for m in modules]
+    for m in modules:
+        m.RenderMaterial = PhysicsOnlyRenderMaterialStub
     try:
         yield True
     finally:
-        sapien_render.RenderMaterial, pysapien_render.RenderMaterial = saved
+        for m, original in saved:
+            m.RenderMaterial = original

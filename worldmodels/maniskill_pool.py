@@ -182,6 +182,8 @@ class WorkerPool:
 
     # ---- requests ----------------------------------------------------------------------------
     def _send(self, i: int, op: str, payload) -> int:
+        if self._workers[i] is None:  # killed after an earlier failed call: start it again
+            self._workers[i] = self._await_ready(i, *self._launch(i))
         self._seq += 1
         self._workers[i].conn.send((op, self._seq, payload))
         return self._seq
@@ -217,8 +219,7 @@ class WorkerPool:
                 if failure is not None:
                     attempts[i] += 1
                     if attempts[i] > self.max_retries:
-                        self._kill(i)
-                        self._restart(i, failure + " (giving up on this call)")
+                        self._kill(i)  # restarted lazily by the next call
                         raise WorkerPoolError(
                             f"worker {i} failed {attempts[i]} times on {op!r} (slice {i} of "
                             f"{len(payloads)}); last failure: {failure}. No result was dropped: the "
