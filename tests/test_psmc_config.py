@@ -1,0 +1,81 @@
+"""Configuration validation and the pytree / hashability convention of API.md."""
+import dataclasses
+import math
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+import psmc
+
+BAD_SMC = [
+    ("num_particles", 0), ("num_particles", 2.5), ("num_particles", True),
+    ("horizon", 0), ("horizon", -1),
+    ("alpha", 0.0), ("alpha", -1.0), ("alpha", math.inf), ("alpha", math.nan), ("alpha", "big"),
+    ("ess_threshold", -0.1), ("ess_threshold", 1.5), ("ess_threshold", math.nan),
+    ("resample_every", 0), ("ramp_chunks", -1), ("ramp_chunks", 1.5),
+    ("target", "joint"), ("top_k", 0), ("resampling", "residual"),
+]
+BAD_MH = [
+    ("horizon", 0), ("block_size", 0), ("num_steps", -1), ("num_steps", 3.0),
+    ("alpha", 0.0), ("alpha", math.inf), ("temperature", 0.0), ("temperature", -0.6),
+    ("temperature", math.nan), ("target", "both"), ("top_k", -2),
+]
+
+
+@pytest.mark.parametrize("field,value", BAD_SMC)
+def test_power_smc_config_rejects_bad_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        psmc.PowerSMCConfig(**{field: value})
+
+
+@pytest.mark.parametrize("field,value", BAD_MH)
+def test_mh_config_rejects_bad_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        psmc.MHConfig(**{field: value})
+
+
+def test_defaults_are_table_a1():
+    c = psmc.PowerSMCConfig()
+    assert (c.num_particles, c.horizon, c.alpha, c.ess_threshold, c.ramp_chunks, c.resample_every) == (
+        64, 10, 2.5, 0.5, 7, 2)
+    m = psmc.MHConfig()
+    assert (m.horizon, m.block_size, m.num_steps, m.alpha, m.temperature) == (10, 10, 64, 2.5, 0.6)
+
+
+def test_config_is_a_pytree_with_traced_alpha_and_static_shapes():
+    c = psmc.PowerSMCConfig(alpha=3.0, ess_threshold=0.4)
+    leaves, treedef = jax.tree_util.tree_flatten(c)
+    assert leaves == [3.0, 0.4]
+    # Unflattening with tracers (under jit / vmap) must not trip validation.
+    out = jax.jit(lambda cfg: cfg.alpha * 2 + cfg.ess_threshold)(c)
+    assert float(out) == pytest.approx(6.4)
+    alphas = jax.vmap(lambda a: dataclasses.replace(c, alpha=a).alpha)(jnp.array([1.5, 2.5]))
+    assert alphas.shape == (2,)
+    # Replacing a static field changes the treedef (a recompile), replacing alpha does not.
+    assert jax.tree_util.tree_structure(dataclasses.replace(c, alpha=9.0)) == treedef
+    assert jax.tree_util.tree_structure(dataclasses.replace(c, horizon=3)) != treedef
+
+
+def test_config_from_python_numbers_is_hashable():
+    a, b = psmc.PowerSMCConfig(alpha=2.0), psmc.PowerSMCConfig(alpha=2.0)
+    assert hash(a) == hash(b) and a == b
+    assert hash(psmc.MHConfig()) == hash(psmc.MHConfig())
+
+
+def test_power_smc_rejects_wrong_config_type_and_bad_protocol_objects():
+    from policies.tabular import TabularPolicy
+    from worldmodels.discrete import TabularWorld
+    import numpy as np
+
+    world = TabularWorld.from_probs(np.full((2, 2, 2), 0.5))
+    policy = TabularPolicy(jnp.zeros((2, 1, 2)))
+    key = jax.random.PRNGKey(0)
+    with pytest.raises(ValueError, match="config"):
+        psmc.power_smc(key, policy, world, jnp.int32(0), psmc.MHConfig())
+    with pytest.raises(ValueError, match="policy"):
+        psmc.power_smc(key, object(), world, jnp.int32(0), psmc.PowerSMCConfig(num_particles=4, horizon=2))
+    with pytest.raises(ValueError, match="world"):
+        psmc.power_smc(key, policy, object(), jnp.int32(0), psmc.PowerSMCConfig(num_particles=4, horizon=2))
+    with pytest.raises(ValueError, match="config"):
+        psmc.mh_plan(key, policy, world, jnp.int32(0), psmc.PowerSMCConfig())

@@ -1,0 +1,100 @@
+"""Bad policies and invalid logits: clear trace-time errors, NaN-free drop-out, degenerate flag."""
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import psmc
+from worldmodels.discrete import TabularWorld
+
+
+class TablePolicy(NamedTuple):
+    table: jax.Array
+
+    def logits(self, obs):
+        return self.table[obs]
+
+    def decode(self, tokens):
+        return tokens
+
+
+class FlatLogitsPolicy(NamedTuple):
+    """Returns float[B] instead of float[J, B]."""
+
+    table: jax.Array
+
+    def logits(self, obs):
+        return self.table[obs, 0]
+
+    def decode(self, tokens):
+        return tokens
+
+
+def _world():
+    # 3 states, 1 slot x 2 bins; chunk 0 from state 0 leads to state 1, chunk 1 to state 2.
+    t = np.zeros((3, 2, 3))
+    t[0, 0, 1] = t[0, 1, 2] = 1.0
+    t[1, :, 1] = t[2, :, 2] = 1.0
+    return TabularWorld.from_probs(t, num_bins=2)
+
+
+CFG = psmc.PowerSMCConfig(num_particles=32, horizon=3, alpha=2.0, ramp_chunks=2, resample_every=1)
+
+
+def test_wrong_logits_shape_is_refused_at_trace_time():
+    policy = FlatLogitsPolicy(jnp.zeros((3, 1, 2)))
+    with pytest.raises(ValueError, match=r"float\[J, B\]"):
+        jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), policy, _world(), jnp.int32(0), CFG)
+    with pytest.raises(ValueError, match=r"float\[J, B\]"):
+        psmc.mh_plan(jax.random.PRNGKey(0), policy, _world(), jnp.int32(0), psmc.MHConfig(horizon=2, block_size=2, num_steps=2))
+    with pytest.raises(ValueError, match=r"float\[J, B\]"):
+        psmc.sample_chunk(jax.random.PRNGKey(0), policy, jnp.int32(0), 0.6)
+
+
+@pytest.mark.parametrize("bad", [jnp.nan, jnp.inf, "empty"])
+def test_invalid_logits_in_some_states_drop_those_particles(bad):
+    table = np.zeros((3, 1, 2), np.float32)
+    if bad == "empty":
+        table[1, 0, :] = -np.inf  # a slot with no admissible bin
+    else:
+        table[1, 0, 0] = bad  # state 1 (reached by chunk 0) has invalid logits
+    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(1), TablePolicy(jnp.asarray(table)), _world(), jnp.int32(0), CFG)
+    leaves = [out.log_weights, out.ess, out.log_evidence, out.incremental_log_weights]
+    assert not any(bool(jnp.any(jnp.isnan(x))) for x in leaves)
+    assert not bool(out.degenerate)
+    weights = np.exp(np.asarray(out.log_weights))
+    first_chunk = np.asarray(out.tokens[:, 0, 0])
+    # Every particle that went to state 1 has weight exactly 0; the others carry all the mass.
+    assert np.all(weights[first_chunk == 0] == 0.0)
+    np.testing.assert_allclose(weights[first_chunk == 1].sum(), 1.0, rtol=1e-5)
+    assert np.isfinite(float(out.log_evidence))
+    assert int(out.tokens.min()) >= 0 and int(out.tokens.max()) < 2
+
+
+def test_all_nan_logits_are_degenerate_with_uniform_weights_and_valid_tokens():
+    policy = TablePolicy(jnp.full((3, 1, 2), jnp.nan))
+    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(2), policy, _world(), jnp.int32(0), CFG)
+    assert bool(out.degenerate)
+    np.testing.assert_allclose(np.asarray(out.log_weights), -np.log(CFG.num_particles), rtol=1e-6)
+    assert float(out.log_evidence) == -np.inf
+    assert int(out.tokens.min()) >= 0 and int(out.tokens.max()) < 2
+    assert not bool(jnp.any(jnp.isnan(out.ess)))
+    plan = psmc.select_plan(jax.random.PRNGKey(3), out)
+    assert plan.shape == (3, 1) and int(plan.min()) >= 0 and int(plan.max()) < 2
+    mh = psmc.mh_plan(jax.random.PRNGKey(4), policy, _world(), jnp.int32(0), psmc.MHConfig(horizon=3, block_size=3, num_steps=5))
+    assert int(mh.tokens.min()) >= 0 and int(mh.tokens.max()) < 2
+    chunk = psmc.sample_chunk(jax.random.PRNGKey(5), policy, jnp.int32(0), 0.6)
+    assert int(chunk.min()) >= 0 and int(chunk.max()) < 2
+
+
+def test_masked_bins_are_never_sampled():
+    table = np.zeros((3, 1, 2), np.float32)
+    table[:, 0, 1] = -np.inf  # bin 1 may never be chosen
+    policy = TablePolicy(jnp.asarray(table))
+    out = psmc.power_smc(jax.random.PRNGKey(6), policy, _world(), jnp.int32(0), CFG)
+    assert int(out.tokens.max()) == 0 and not bool(out.degenerate)
+    keys = jax.random.split(jax.random.PRNGKey(7), 200)
+    chunks = jax.vmap(lambda k: psmc.sample_chunk(k, policy, jnp.int32(0), 0.25))(keys)
+    assert int(chunks.max()) == 0
