@@ -236,7 +236,7 @@ class WorkerPool:
                 attempts[i] += 1
                 if attempts[i] > self.max_retries:
                     raise WorkerPoolError(f"worker {i} unreachable for {op!r}: {e}") from e
-                self._restart(i, f"unreachable ({type(e).__name__})")
+                self._restart(i, f"crashed (its pipe is closed: {type(e).__name__}) before {op!r}")
 
     def _split(self, n: int) -> list[slice]:
         bounds = np.linspace(0, n, min(self.num_workers, max(n, 1)) + 1).round().astype(int)
