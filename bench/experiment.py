@@ -111,12 +111,14 @@ def _progress_bar(total: int, desc: str, enabled: bool):
 
 
 def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop_after: int | None = None,
-                   log: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> dict:
+                   log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
+                   on_episode: Callable[[dict], None] | None = None) -> dict:
     """Runs every missing (setting, method, episode) of the selection and writes each as it finishes.
 
     Episodes already in ``store`` are skipped (never repeated). ``stop_after``: stop cleanly after
     that many new episodes (time-boxed runs, and the tests' simulated kill). Returns counts and the
-    warm-up seconds per (setting, method).
+    warm-up seconds per (setting, method). ``on_episode(record)`` is called after each episode is on
+    disk (an exception raised there aborts the run like a crash would).
     """
     from bench.methods import make_planner
     from bench.runner import episode_keys, episode_shape, run_episode, warm_up
@@ -155,9 +157,12 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
                     bar.set_postfix_str(f"{s} / {m}")
                     result = run_episode(planners[m], world, exp.policy, keys, replan_every=exp.replan_every,
                                          episode_steps=steps, model_world=model_world)
-                    store.write({"setting": s, "method": m, "episode": e, "seed": exp.seed, "horizon": steps,
-                                 "session": session["session"], **result})
+                    record = {"setting": s, "method": m, "episode": e, "seed": exp.seed, "horizon": steps,
+                              "session": session["session"], **result}
+                    store.write(record)
                     written += 1
+                    if on_episode is not None:
+                        on_episode(record)
                     bar.update(1)
                     if stop_after is not None and written >= stop_after:
                         raise StopRun

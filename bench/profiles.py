@@ -4,8 +4,8 @@ printed in every table header.
 ``paper``: 128 episodes per setting and method; baseline T=0.6, lt0.4, lt0.25; psmc N=64, P=10,
 alpha=2.5, kappa=0.5, 7 ramping chunks, ESS check every 2 chunks; mh P=B=10, M=64, alpha=2.5,
 T=0.6; planners replan every P=10 chunks (one plan per 80-step episode, as in the paper).
-``quick``: what ``make bench`` runs: all settings and methods with fewer episodes and a cheaper MH,
-sized to finish in about 10 minutes on a 2-core CPU (its note says how it is scaled).
+``quick``: what ``make bench`` runs: all settings and methods at Table A1 settings with a quarter of
+the episodes (32), sized to finish in about 10 minutes on a 2-core CPU (its note says so).
 ``smoke``: a seconds-long plumbing check (2 episodes, 8 particles, 4 MH moves); not a result.
 """
 from __future__ import annotations
@@ -57,15 +57,14 @@ PAPER = Profile(
     note="paper scale: 128 episodes per setting and method, Table A1 settings",
 )
 
-QUICK_EPISODES = 16
-QUICK_MH = dict(PAPER_MH, num_steps=16)
+QUICK_EPISODES = 32
 QUICK = Profile(
     name="quick",
     episodes=QUICK_EPISODES,
-    methods=_methods(PAPER_PSMC, QUICK_MH),
+    methods=_methods(PAPER_PSMC, PAPER_MH),
     replan_every=10,
-    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128); "
-          f"psmc at Table A1 settings; mh with M={QUICK_MH['num_steps']} moves per block (paper: 64)"),
+    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), "
+          "methods at Table A1 settings"),
 )
 
 SMOKE_PSMC = dict(PAPER_PSMC, num_particles=8)

@@ -86,15 +86,17 @@ def axis_detail_table(summary: Summary, axis: str, number: str, header: str = ""
 
 
 def counts_note(summary: Summary) -> str:
-    """One line on how many episodes each cell holds (uniform or the range)."""
-    counts = [n for by_m in summary.counts.values() for n in by_m.values()]
+    """One line on how many episodes each cell holds (uniform, or the range and the short cells)."""
+    counts = {(s, m): by_m.get(m, 0) for s, by_m in summary.counts.items() for m in summary.methods}
     if not counts:
         return "No episodes."
-    if min(counts) == max(counts):
-        return f"Episodes per setting and method: {counts[0]}."
-    missing = [f"{s}/{m}: {n}" for s, by_m in summary.counts.items() for m, n in by_m.items() if n != max(counts)]
-    return (f"Episodes per setting and method vary from {min(counts)} to {max(counts)} "
-            f"(incomplete cells: {', '.join(missing[:8])}{' ...' if len(missing) > 8 else ''}).")
+    values = list(counts.values())
+    top = max(values)
+    if min(values) == top:
+        return f"Episodes per setting and method: {top}."
+    short = [f"{s}/{m}: {n}" for (s, m), n in counts.items() if n != top]
+    return (f"Episodes per setting and method vary from {min(values)} to {top} "
+            f"(incomplete cells: {', '.join(short[:8])}{' ...' if len(short) > 8 else ''}).")
 
 
 def report_markdown(summary: Summary, header: str, intervals: bool = True, title: str | None = None) -> str:

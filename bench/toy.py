@@ -38,6 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where the trained toy policy is cached (.npz + JSON); trained there if absent "
                              "(default: .cache/policies).")
     parser.add_argument("--policy-seed", type=int, default=0, help="training seed of the toy policy (default 0).")
+    parser.add_argument("--policy-init", choices=("trained", "random"), default="trained",
+                        help="trained: the BC-trained toy policy (default). random: the same chunk head with "
+                             "untrained random weights (seed --policy-seed), for plumbing checks only; its "
+                             "results mean nothing and the run's config records it.")
     parser.set_defaults(_parser=parser)
 
 
@@ -45,6 +49,25 @@ def _world_fingerprint(toy, settings) -> str:
     from bench.experiment import pytree_fingerprint
 
     return pytree_fingerprint([toy.make_world(s) for s in settings])
+
+
+def _load_policy(args: argparse.Namespace):
+    if args.policy_init == "random":
+        import jax
+        import jax.numpy as jnp
+
+        from policies import mlp
+        from policies.binned import BinnedChunkPolicy
+
+        print("bench toy: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
+        params = mlp.init(jax.random.PRNGKey(args.policy_seed), mlp.MLPConfig())
+        return BinnedChunkPolicy(params, -jnp.ones(3, jnp.float32), jnp.ones(3, jnp.float32))
+    try:
+        from policies.toy_policy import load_or_train_toy_policy
+    except ImportError as err:
+        raise SystemExit(f"bench toy: the toy policy is not available ({err}); it comes from policies/toy_policy.py") from None
+    print(f"bench toy: loading (or training) the toy policy in {args.policy_cache} ...", file=sys.stderr)
+    return load_or_train_toy_policy(cache_dir=args.policy_cache, seed=args.policy_seed, verbose=True)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -65,12 +88,7 @@ def main(args: argparse.Namespace) -> int:
 
     from worldmodels import toy
 
-    try:
-        from policies.toy_policy import load_or_train_toy_policy
-    except ImportError as err:
-        raise SystemExit(f"bench toy: the toy policy is not available ({err}); it comes from policies/toy_policy.py") from None
-    print(f"bench toy: loading (or training) the toy policy in {args.policy_cache} ...", file=sys.stderr)
-    policy = load_or_train_toy_policy(cache_dir=args.policy_cache, seed=args.policy_seed)
+    policy = _load_policy(args)
     worlds: dict = {}
 
     def world_for_setting(name: str):
@@ -82,7 +100,8 @@ def main(args: argparse.Namespace) -> int:
     exp.policy = policy
     exp.world_info = {"name": "toy", "episode_steps": int(toy.EPISODE_STEPS), "chunk_len": int(toy.CHUNK_LEN),
                       "fingerprint": _world_fingerprint(toy, list(toy.SETTINGS))}
-    exp.policy_info = {"name": "toy_policy", "seed": args.policy_seed, "fingerprint": pytree_fingerprint(policy)}
+    exp.policy_info = {"name": f"toy_policy ({args.policy_init})", "seed": args.policy_seed,
+                       "fingerprint": pytree_fingerprint(policy)}
     with RunStore.open(out, run_config(exp), resume=args.resume) as store:
         stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
         markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)

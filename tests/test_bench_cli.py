@@ -1,0 +1,65 @@
+"""The command line: `python -m bench --help` lists the runs without importing them, `bench toy
+--help` explains every option, bad arguments exit with status 2 and a message naming the option."""
+import subprocess
+import sys
+
+import pytest
+
+import bench.__main__ as cli
+
+TOY_OPTIONS = ["--profile", "--methods", "--settings", "--episodes", "--out", "--resume", "--seed",
+               "--replan-every", "--bootstrap", "--stop-after", "--report-only", "--policy-cache"]
+
+
+def test_top_level_help_lists_runs_and_imports_no_run_module():
+    code = ("import sys; import bench.__main__ as m\n"
+            "try:\n    m.main(['--help'])\nexcept SystemExit:\n    pass\n"
+            "assert not [n for n in sys.modules if n in ('jax', 'bench.toy', 'bench.maniskill', 'bench.perf')], "
+            "sorted(n for n in sys.modules if n.startswith(('jax', 'bench')))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert res.returncode == 0, res.stderr
+    for run in ("toy", "maniskill", "perf"):
+        assert run in res.stdout
+
+
+def test_toy_help_explains_each_option(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["toy", "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    for option in TOY_OPTIONS:
+        assert option in text
+    for phrase in ("quick", "paper", "receding horizon", "never rerun", "baseline", "psmc", "mid_episode_reposition"):
+        assert phrase in text
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--methods", "baseline", "fancy"], "--methods: unknown name 'fancy'"),
+    (["--settings", "vision,moon"], "--settings: unknown name 'moon'"),
+    (["--episodes", "0"], "--episodes must be >= 1"),
+    (["--episodes", "many"], "--episodes must be an integer"),
+    (["--replan-every", "11"], "--replan-every: 11 exceeds the planning horizon"),
+    (["--profile", "huge"], "--profile: invalid choice: 'huge'"),
+])
+def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["toy", *argv, "--out", str(tmp_path / "x")])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()  # refused before any work
+
+
+def test_unusable_out_folder_is_a_clear_error(capsys, tmp_path):
+    assert cli.main(["toy", "--report-only", "--out", str(tmp_path / "empty")]) == 2
+    assert "holds no run" in capsys.readouterr().err
+
+
+def test_missing_run_module_gives_a_clear_message(monkeypatch):
+    monkeypatch.setitem(cli.RUNS, "ghost", ("bench.ghost_run_not_written", "a run nobody wrote yet", "ghost helper"))
+    with pytest.raises(SystemExit, match="not available yet.*bench/ghost_run_not_written.py.*ghost helper"):
+        cli.main(["ghost"])
+
+
+def test_no_run_prints_help(capsys):
+    assert cli.main([]) == 2
+    assert "toy" in capsys.readouterr().out

@@ -1,0 +1,89 @@
+"""The resumable run folder: atomic episode files, config check on --resume, lock, leftovers."""
+import json
+import os
+
+import pytest
+
+from bench.store import ConfigMismatchError, RunFolderError, RunStore, write_json_atomic
+
+CONFIG = {"run": "t", "seed": 0, "methods": {"psmc": {"num_particles": 64}}}
+
+
+def rec(e, method="psmc", setting="training"):
+    return {"setting": setting, "method": method, "episode": e, "success": [0, 1], "wall_s": 0.1}
+
+
+def test_write_then_resume_keeps_episodes(tmp_path):
+    out = str(tmp_path / "run")
+    with RunStore.open(out, CONFIG, resume=False) as st:
+        st.write(rec(0))
+        st.write(rec(3))
+        with pytest.raises(RunFolderError, match="refusing to repeat"):
+            st.write(rec(3))
+    with RunStore.open(out, CONFIG, resume=True) as st:
+        assert st.finished("training", "psmc") == {0, 3}
+        assert [r["episode"] for r in st.load("training", "psmc")] == [0, 3]
+        assert [r["episode"] for r in st.load("training", "psmc", range(2))] == [0]
+    assert json.load(open(os.path.join(out, "config.json"))) == CONFIG
+
+
+def test_existing_run_without_resume_is_refused(tmp_path):
+    out = str(tmp_path / "run")
+    RunStore.open(out, CONFIG, resume=False).close()
+    with pytest.raises(RunFolderError, match="--resume"):
+        RunStore.open(out, CONFIG, resume=False)
+
+
+def test_resume_with_other_config_names_the_difference(tmp_path):
+    out = str(tmp_path / "run")
+    RunStore.open(out, CONFIG, resume=False).close()
+    other = {**CONFIG, "methods": {"psmc": {"num_particles": 16}}}
+    with pytest.raises(ConfigMismatchError, match=r"methods\.psmc\.num_particles: 64 in the folder != 16 now"):
+        RunStore.open(out, other, resume=True)
+
+
+def test_killed_writer_leaves_no_episode_and_temporaries_are_cleaned(tmp_path):
+    out = str(tmp_path / "run")
+    with RunStore.open(out, CONFIG, resume=False) as st:
+        st.write(rec(0))
+        folder = os.path.dirname(st.episode_path("training", "psmc", 1))
+    # what a kill during json.dump leaves behind: a partial temporary file, never the episode name
+    with open(os.path.join(folder, ".00001.json.tmp999"), "w") as f:
+        f.write('{"episode": 1, "succ')
+    with RunStore.open(out, CONFIG, resume=True) as st:
+        assert st.finished("training", "psmc") == {0}
+        assert not [n for n in os.listdir(folder) if n.startswith(".")]
+
+
+def test_lock_refuses_a_live_writer_and_takes_over_a_dead_one(tmp_path):
+    out = str(tmp_path / "run")
+    first = RunStore.open(out, CONFIG, resume=False)
+    lock = os.path.join(out, ".lock")
+    # pretend the lock belongs to another live process on this host: our parent
+    info = json.load(open(lock))
+    json.dump({**info, "pid": os.getppid()}, open(lock, "w"))
+    with pytest.raises(RunFolderError, match="another process"):
+        RunStore.open(out, CONFIG, resume=True)
+    # a killed run's lock (a pid that does not exist) is taken over
+    json.dump({**info, "pid": 2**22 + 12345}, open(lock, "w"))
+    RunStore.open(out, CONFIG, resume=True).close()
+    first.close()
+    assert not os.path.exists(lock)
+
+
+def test_unsafe_names_and_readonly_open(tmp_path):
+    out = str(tmp_path / "run")
+    with pytest.raises(RunFolderError, match="holds no run"):
+        RunStore.open_readonly(out)
+    with RunStore.open(out, CONFIG, resume=False) as st:
+        with pytest.raises(ValueError, match="setting name"):
+            st.write(rec(0, setting="../evil"))
+    assert RunStore.open_readonly(out).config == CONFIG
+
+
+def test_write_json_atomic_replaces_whole_file(tmp_path):
+    path = str(tmp_path / "x.json")
+    write_json_atomic(path, {"a": 1})
+    write_json_atomic(path, {"b": [1, 2]})
+    assert json.load(open(path)) == {"b": [1, 2]}
+    assert os.listdir(tmp_path) == ["x.json"]
