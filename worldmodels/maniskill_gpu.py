@@ -20,17 +20,24 @@ import numpy as np
 from worldmodels.maniskill_env import EnvSpec, SimEnv
 
 
+def physx_gpu_library_path():
+    """Where SAPIEN keeps its PhysX GPU library (``sapien.physx.enable_gpu`` downloads it there)."""
+    from pathlib import Path
+
+    import sapien.physx
+
+    return Path.home() / ".sapien" / "physx" / sapien.physx.version() / "libPhysXGpu_64.so"
+
+
 def gpu_physx_available() -> bool:
-    """True when torch sees a CUDA device and SAPIEN can create a GPU PhysX system here."""
+    """True when torch sees a CUDA device AND the PhysX GPU library is already on disk.
+
+    Never triggers SAPIEN's run-time download (nothing may download at run time).
+    """
     try:
         import torch
 
-        if not torch.cuda.is_available():
-            return False
-        import sapien
-
-        sapien.physx.PhysxGpuSystem()  # needs the PhysX GPU library (downloaded by SAPIEN on first use)
-        return True
+        return bool(torch.cuda.is_available()) and physx_gpu_library_path().exists()
     except Exception:
         return False
 
@@ -45,6 +52,11 @@ class GpuExecutor:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if spec.sim_backend != "physx_cuda":
             spec = dataclasses.replace(spec, sim_backend="physx_cuda")
+        if not gpu_physx_available():
+            raise RuntimeError(
+                "the GPU backend needs a CUDA device and the PhysX GPU library at "
+                f"{physx_gpu_library_path()} (SAPIEN would otherwise download it at run time); "
+                "use backend='pool' or 'local' on this machine")
         self.spec = spec
         self.num_envs = int(num_envs)
         self.sim = SimEnv(spec, num_envs=self.num_envs, seed=seed)
