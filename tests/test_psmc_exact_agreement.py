@@ -136,7 +136,7 @@ def test_within_boundary_increment_is_the_constant_log_z_m():
     # chunk drawn: it is log Z_m(alpha | x_m) = (1 - alpha) H_alpha(q(. | x_m)) (A.4, A.7).
     problem, horizon, alpha = random_problem(7, 3, 2, 3), 3, 2.5
     config = psmc.PowerSMCConfig(num_particles=128, horizon=horizon, alpha=alpha, ramp_chunks=0)
-    out = psmc.power_smc(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0, config)
+    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0, config)
     log_z = np.array([float(psmc.log_power_normalizer(problem.policy.table[s], alpha)) for s in range(3)])
     inc = np.asarray(out.incremental_log_weights)
     np.testing.assert_allclose(inc[0], log_z[0], atol=2e-5)
@@ -174,7 +174,7 @@ def test_schedule_and_resampling_diagnostics_follow_the_config():
     problem = random_problem(2, 3, 2, 2, logit_scale=3.0)
     config = psmc.PowerSMCConfig(num_particles=64, horizon=6, alpha=4.0, ess_threshold=1.0, ramp_chunks=3,
                                  resample_every=2)
-    out = psmc.power_smc(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0, config)
+    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0, config)
     np.testing.assert_allclose(np.asarray(out.exponents), [2.0, 3.0, 4.0, 4.0, 4.0, 4.0], rtol=1e-6)
     # kappa = 1 resamples at every check (ESS < N as soon as weights differ), never in between.
     assert np.asarray(out.resampled).tolist() == [False, True, False, True, False, True]
@@ -185,5 +185,5 @@ def test_schedule_and_resampling_diagnostics_follow_the_config():
     np.testing.assert_allclose(float(jax.nn.logsumexp(out.log_weights)), 0.0, atol=1e-5)
     # The genealogy is consistent: each terminal plan's last chunk is its ancestor's sampled chunk.
     no_resample = dataclasses.replace(config, ess_threshold=0.0)
-    out2 = psmc.power_smc(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0, no_resample)
+    out2 = jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0, no_resample)
     assert not bool(jnp.any(out2.resampled))
