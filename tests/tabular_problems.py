@@ -50,7 +50,7 @@ def future_matters_problem() -> Problem:
     diffuse (little powered mass); chunk 1 leads to state 2 where the policy is confident.
     Low-temperature decoding keeps preferring chunk 0; the power target prefers chunk 1.
     """
-    logits = np.array([[[0.4, 0.0]], [[0.0, 0.0]], [[4.0, 0.0]]])
+    logits = np.array([[[0.2, 0.0]], [[0.0, 0.0]], [[4.0, 0.0]]])
     transition = np.zeros((3, 2, 3))
     transition[0, 0, 1] = 1.0
     transition[0, 1, 2] = 1.0

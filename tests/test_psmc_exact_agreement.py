@@ -106,7 +106,11 @@ def test_low_temperature_decoding_is_not_the_power_target():
     log_p, _ = exact.power_target(problem.logits, problem.transition, 0, horizon, alpha)
     log_lt = exact.decoding_plan_distribution(problem.logits, problem.transition, 0, horizon, 1.0 / alpha)
     gap = exact.total_variation(log_p, log_lt, q_is_log=True)
-    assert gap > 0.2, gap  # the future correction flips the first-chunk preference
+    assert gap > 0.2, gap
+    # The future correction flips the first-chunk preference (A.1): LT keeps chunk 0, the target chunk 1.
+    first_target = np.exp(exact.next_chunk_conditional(problem.logits, problem.transition, 0, horizon, alpha))
+    first_lt = np.exp(exact.chunk_log_pmf(problem.logits, 1.0 / alpha))[0]
+    assert first_target[1] > 0.55 and first_lt[1] < 0.45, (first_target, first_lt)
     # Power-SMC finds the target, and is measurably away from low-temperature decoding.
     config = psmc.PowerSMCConfig(num_particles=PARTICLES, horizon=horizon, alpha=alpha, ramp_chunks=0)
     out = run_many(problem, config)
