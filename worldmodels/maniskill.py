@@ -69,13 +69,34 @@ def _flatten_batch(arrays, core_ranks):
     return bshape, flat
 
 
-def _host_step(handle, physics, controller, elapsed, task, actions):
-    """pure_callback target: all (vmapped) particles of one chunk in one call."""
+def _host_step(handle, physics, controller, elapsed, task, actions, *edit):
+    """pure_callback target: all (vmapped) particles of one chunk in one call.
+
+    edit (optional): (start, stop) static ints bound by partial, then at int32[], values float32[E].
+    """
     executor = _EXECUTORS[handle]
-    bshape, (p, c, e, t, a) = _flatten_batch(
-        (physics, controller, elapsed, task, actions), (1, 1, 0, 1, 2))
-    out = executor.step(dict(physics=p, controller=c, elapsed=e, task=t), np.asarray(a, np.float32))
+    if edit:
+        start, stop, at, values = edit
+        arrays, ranks = (physics, controller, elapsed, task, actions, at, values), (1, 1, 0, 1, 2, 0, 1)
+    else:
+        arrays, ranks = (physics, controller, elapsed, task, actions), (1, 1, 0, 1, 2)
+    bshape, flat = _flatten_batch(arrays, ranks)
+    p, c, e, t, a = flat[:5]
+    ed = None if not edit else {"at": flat[5], "start": start, "stop": stop, "values": flat[6]}
+    out = executor.step(dict(physics=p, controller=c, elapsed=e, task=t), np.asarray(a, np.float32),
+                        *(() if ed is None else (ed,)))
     return tuple(out[k].reshape(bshape + out[k].shape[1:]) for k in BOUNDARY_FIELDS + ("success", "reward"))
+
+
+def _host_step_edit(handle, start, stop, physics, controller, elapsed, task, actions, at, values):
+    return _host_step(handle, physics, controller, elapsed, task, actions, start, stop, at, values)
+
+
+def _host_reset(handle, seeds):
+    executor = _EXECUTORS[handle]
+    seeds = np.asarray(seeds)
+    out = executor.reset_many(seeds.reshape(-1))
+    return tuple(out[k].reshape(seeds.shape + out[k].shape[1:]) for k in BOUNDARY_FIELDS)
 
 
 def _host_refresh(handle, physics, controller, elapsed, task):
@@ -125,6 +146,15 @@ class ManiSkillWorld:
         info: "success" bool[K] (ManiSkill's per-step success), "reward" float32[K], "log_prob" float32[]
         (log density of the realised action noise, 0 without noise).
         """
+        return self.step_with_edit(state, actions, key)
+
+    def step_with_edit(self, state: ManiSkillState, actions, key, edit_actor: str | None = None,
+                       edit_at=None, edit_values=None) -> tuple[ManiSkillState, dict]:
+        """``step`` with an optional event inside the chunk: just before the low-level step whose
+        elapsed count is ``edit_at`` (int32[]), the physics entries of actor ``edit_actor`` (static
+        name, e.g. "cube") are set to ``edit_values`` float32[13] (pose p, q, linear and angular
+        velocity). An ``edit_at`` outside this chunk's steps changes nothing.
+        """
         K, A = self.chunk_len, self.layout.act_dim
         actions = jnp.asarray(actions, jnp.float32)
         if actions.shape != (K, A):
@@ -138,9 +168,18 @@ class ManiSkillWorld:
             0.0)
         shapes = self._record_shapes() + (jax.ShapeDtypeStruct((K,), jnp.bool_),
                                           jax.ShapeDtypeStruct((K,), jnp.float32))
-        out = jax.pure_callback(functools.partial(_host_step, self.handle), shapes,
-                                state.physics, state.controller, state.elapsed, state.task,
-                                actions + xi, vmap_method="expand_dims")
+        args = [state.physics, state.controller, state.elapsed, state.task, actions + xi]
+        if edit_actor is None:
+            fn = functools.partial(_host_step, self.handle)
+        else:
+            sl = self.layout.slice_of(edit_actor)
+            edit_values = jnp.asarray(edit_values, jnp.float32)
+            if edit_values.shape != (sl.stop - sl.start,):
+                raise ValueError(f"edit_values must have shape ({sl.stop - sl.start},) for actor "
+                                 f"{edit_actor!r}, got {edit_values.shape}")
+            fn = functools.partial(_host_step_edit, self.handle, sl.start, sl.stop)
+            args += [jnp.asarray(edit_at, jnp.int32), edit_values]
+        out = jax.pure_callback(fn, shapes, *args, vmap_method="expand_dims")
         nxt = ManiSkillState(*out[:5])
         return nxt, {"success": out[5], "reward": out[6], "log_prob": log_prob}
 
@@ -162,10 +201,12 @@ class ManiSkillWorld:
         return ManiSkillState(*out)
 
     def reset(self, key) -> ManiSkillState:
-        """A new episode with ManiSkill's own randomisation, seeded from ``key`` (host call, not jittable)."""
-        seed = int(jax.random.randint(key, (), 0, 2**31 - 1))
-        rec = _EXECUTORS[self.handle].reset(seed)
-        return ManiSkillState(*(jnp.asarray(rec[k][0]) for k in BOUNDARY_FIELDS))
+        """A new episode with ManiSkill's own randomisation, seeded from ``key``. Jittable/vmappable
+        (one host call for a vmapped batch of keys); the same key gives the same episode."""
+        seed = jax.random.randint(key, (), 0, 2**31 - 1, dtype=jnp.int32)
+        out = jax.pure_callback(functools.partial(_host_reset, self.handle), self._record_shapes(),
+                                seed, vmap_method="expand_dims")
+        return ManiSkillState(*out)
 
     @property
     def executor(self):

@@ -196,16 +196,31 @@ class SimEnv:
         return _to_np(self.env.get_obs()).astype(np.float32).reshape(self.num_envs, -1)
 
     # ---- chunk ---------------------------------------------------------------------------
-    def step_chunk(self, actions: np.ndarray) -> dict:
+    def edit_physics(self, start: int, stop: int, values: np.ndarray, rows: np.ndarray) -> None:
+        """Overwrite ``physics[rows, start:stop]`` of the live env with ``values`` float32[len(rows), stop-start]."""
+        phys = self._physics().clone()
+        idx = self._torch.as_tensor(np.asarray(rows), device=phys.device, dtype=self._torch.long)
+        phys[idx, start:stop] = self._tensor(values, self._torch.float32)
+        self.env.set_state(phys)
+
+    def step_chunk(self, actions: np.ndarray, edit: dict | None = None) -> dict:
         """Execute float32[n, K, A] low-level actions from the current state.
 
+        ``edit`` (optional): an event inside the chunk, ``{"at": int32[n], "start": int, "stop": int,
+        "values": float32[n, stop-start]}``: just before the low-level step whose elapsed count is
+        ``at[i]``, row i's ``physics[start:stop]`` is overwritten (e.g. the cube is moved at step 5).
         Returns the next boundary record plus success/reward bool/float32[n, K].
         """
         n, k = actions.shape[0], actions.shape[1]
         success = np.zeros((n, k), bool)
         reward = np.zeros((n, k), np.float32)
         obs = None
+        start_elapsed = _to_np(self.env._elapsed_steps).astype(np.int64).reshape(n)
         for i in range(k):
+            if edit is not None:
+                rows = np.nonzero(np.asarray(edit["at"]).reshape(n) == start_elapsed + i)[0]
+                if rows.size:
+                    self.edit_physics(edit["start"], edit["stop"], np.asarray(edit["values"])[rows], rows)
             obs, rew, _, _, info = self.env.step(self._tensor(actions[:, i], self._torch.float32))
             success[:, i] = _to_np(info["success"]).reshape(n)
             reward[:, i] = _to_np(self._torch.as_tensor(rew)).reshape(n)
@@ -217,7 +232,7 @@ class SimEnv:
     def reset(self, seed: int) -> dict:
         """ManiSkill's own episode randomisation for ``seed``; returns the boundary record."""
         with physics_only_render_stub(self.spec.obs_mode, self.spec.render_backend):
-            obs, _ = self.env.reset(seed=int(seed))
+            obs, _ = self.env.reset(seed=int(seed) if np.isscalar(seed) else [int(x) for x in seed])
         rec = self.read()
         rec["obs"] = _to_np(obs).astype(np.float32).reshape(self.num_envs, -1)
         return rec
@@ -226,17 +241,25 @@ class SimEnv:
         self.env.close()
 
 
-def step_records(sim: SimEnv, batch: dict, actions: np.ndarray) -> dict:
+def slice_edit(edit: dict | None, rows: slice) -> dict | None:
+    """The rows of an ``edit`` (see ``SimEnv.step_chunk``)."""
+    if edit is None:
+        return None
+    return dict(edit, at=np.asarray(edit["at"])[rows], values=np.asarray(edit["values"])[rows])
+
+
+def step_records(sim: SimEnv, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
     """Step each particle of a batch on a num_envs=1 env, one after another (the CPU path).
 
-    batch: boundary record with leading axis n; actions float32[n, K, A]. Returns the next records.
+    batch: boundary record with leading axis n; actions float32[n, K, A]; edit: optional in-chunk
+    event (``SimEnv.step_chunk``). Returns the next records.
     """
     n = actions.shape[0]
     outs = []
     for i in range(n):
         sim.restore(batch["physics"][i:i + 1], batch["controller"][i:i + 1],
                     batch["elapsed"][i:i + 1], batch["task"][i:i + 1])
-        outs.append(sim.step_chunk(actions[i:i + 1]))
+        outs.append(sim.step_chunk(actions[i:i + 1], slice_edit(edit, slice(i, i + 1))))
     return {key: np.concatenate([o[key] for o in outs], axis=0) for key in outs[0]} if outs else {}
 
 
@@ -254,4 +277,10 @@ def refresh_records(sim: SimEnv, batch: dict) -> dict:
         rec = sim.read()
         rec["obs"] = sim.observe()
         outs.append(rec)
+    return {key: np.concatenate([o[key] for o in outs], axis=0) for key in outs[0]}
+
+
+def reset_records(sim: SimEnv, seeds) -> dict:
+    """Boundary records of ``sim.reset(seed)`` for each seed (leading axis len(seeds))."""
+    outs = [sim.reset(seed) for seed in seeds]
     return {key: np.concatenate([o[key] for o in outs], axis=0) for key in outs[0]}

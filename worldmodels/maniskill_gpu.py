@@ -71,13 +71,14 @@ class GpuExecutor:
         for lo in range(0, n, self.num_envs):
             yield lo, min(lo + self.num_envs, n)
 
-    def step(self, batch: dict, actions: np.ndarray) -> dict:
+    def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
         n, outs = actions.shape[0], []
         for lo, hi in self._groups(n):
             b = self._pad(batch, lo, hi)
             a = self._pad({"a": actions}, lo, hi)["a"]
+            e = None if edit is None else dict(edit, **self._pad({"at": edit["at"], "values": edit["values"]}, lo, hi))
             self.sim.restore(b["physics"], b["controller"], b["elapsed"], b["task"])
-            out = self.sim.step_chunk(a)
+            out = self.sim.step_chunk(a, e)
             outs.append({k: v[:hi - lo] for k, v in out.items()})
         return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
 
@@ -94,6 +95,16 @@ class GpuExecutor:
     def reset(self, seed: int) -> dict:
         rec = self.sim.reset(seed)
         return {k: v[:1] for k, v in rec.items()}
+
+    def reset_many(self, seeds) -> dict:
+        """One batched reset per group of num_envs seeds (ManiSkill seeds each row from the list)."""
+        seeds = [int(x) for x in np.asarray(seeds).reshape(-1)]
+        outs = []
+        for lo, hi in self._groups(len(seeds)):
+            group = seeds[lo:hi] + [seeds[hi - 1]] * (self.num_envs - (hi - lo))
+            rec = self.sim.reset(group)
+            outs.append({k: v[:hi - lo] for k, v in rec.items()})
+        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
 
     def close(self) -> None:
         self.sim.close()

@@ -26,7 +26,7 @@ import warnings
 
 import numpy as np
 
-from worldmodels.maniskill_env import EnvSpec, SimEnv, refresh_records, step_records
+from worldmodels.maniskill_env import EnvSpec, SimEnv, refresh_records, reset_records, slice_edit, step_records
 
 
 class WorkerPoolError(RuntimeError):
@@ -42,14 +42,17 @@ class LocalExecutor:
         self.layout = self.sim.layout
         self.num_workers = 1
 
-    def step(self, batch: dict, actions: np.ndarray) -> dict:
-        return step_records(self.sim, batch, actions)
+    def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
+        return step_records(self.sim, batch, actions, edit)
 
     def refresh(self, batch: dict) -> dict:
         return refresh_records(self.sim, batch)
 
     def reset(self, seed: int) -> dict:
         return self.sim.reset(seed)
+
+    def reset_many(self, seeds) -> dict:
+        return reset_records(self.sim, [int(x) for x in np.asarray(seeds).reshape(-1)])
 
     def close(self) -> None:
         self.sim.close()
@@ -79,11 +82,13 @@ def _worker_main(conn, spec: EnvSpec, seed: int, hook_modules: tuple) -> None:
             return
         try:
             if op == "step":
-                out = step_records(sim, payload[0], payload[1])
+                out = step_records(sim, *payload)
             elif op == "refresh":
                 out = refresh_records(sim, payload)
             elif op == "reset":
                 out = sim.reset(payload)
+            elif op == "reset_many":
+                out = reset_records(sim, payload)
             else:
                 raise ValueError(f"unknown worker op {op!r}")
             conn.send(("ok", seq, out))
@@ -242,10 +247,11 @@ class WorkerPool:
         bounds = np.linspace(0, n, min(self.num_workers, max(n, 1)) + 1).round().astype(int)
         return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
-    def step(self, batch: dict, actions: np.ndarray) -> dict:
+    def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
         """Step N particles split over the workers; results in particle order."""
         slices = self._split(actions.shape[0])
-        outs = self._run("step", [({k: v[s] for k, v in batch.items()}, actions[s]) for s in slices])
+        outs = self._run("step", [({k: v[s] for k, v in batch.items()}, actions[s], slice_edit(edit, s))
+                                  for s in slices])
         return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
 
     def refresh(self, batch: dict) -> dict:
@@ -255,6 +261,13 @@ class WorkerPool:
 
     def reset(self, seed: int) -> dict:
         return self._run("reset", [int(seed)])[0]
+
+    def reset_many(self, seeds) -> dict:
+        """Boundary records of ManiSkill's episode randomisation for each seed, split over the workers."""
+        seeds = [int(x) for x in np.asarray(seeds).reshape(-1)]
+        slices = self._split(len(seeds))
+        outs = self._run("reset_many", [seeds[s] for s in slices])
+        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
 
     def close(self) -> None:
         for i, w in enumerate(self._workers):
