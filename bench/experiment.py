@@ -4,7 +4,8 @@ bench/maniskill.py) supplies ``world_for_setting``, the policy, the axes and the
 
 Order of work: setting by setting; within a setting every method is warmed up (compiled) first,
 then episodes are interleaved across methods (episode 0 of every method, then episode 1, ...), so
-the latency ratios see the same background load on this shared machine.
+the latency ratios see the same background load on this shared machine, and the method order is
+rotated from one episode to the next, so no method is always the one that runs after the heaviest.
 """
 from __future__ import annotations
 
@@ -110,6 +111,14 @@ def _progress_bar(total: int, desc: str, enabled: bool):
                 file=sys.stderr, smoothing=0.1, mininterval=0.5)
 
 
+def rotated(methods: Sequence[str], episode: int) -> list[str]:
+    """The methods in the order they run for ``episode``: rotated by the episode index, so each
+    method runs equally often first, after the heaviest method, etc. (position effects on the
+    wall clock, e.g. cold caches after a large planner, average out of the latency ratio)."""
+    k = episode % len(methods)
+    return list(methods[k:]) + list(methods[:k])
+
+
 def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop_after: int | None = None,
                    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
                    on_episode: Callable[[dict], None] | None = None) -> dict:
@@ -151,7 +160,7 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
             bar.unpause()  # the ETA counts episodes only, not the warm-up compilation
             for e in sorted({e for m in exp.methods for e in pending[(s, m)]}):
                 keys = episode_keys(exp.seed, s, e, chunks)
-                for m in exp.methods:
+                for m in rotated(exp.methods, e):
                     if e not in pending[(s, m)]:
                         continue
                     bar.set_postfix_str(f"{s} / {m}")

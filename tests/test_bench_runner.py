@@ -164,3 +164,13 @@ def test_resume_may_extend_the_selection_but_not_change_the_config(full_run, tmp
     assert (stats["written"], stats["skipped"]) == (4, 2)
     with pytest.raises(ConfigMismatchError, match="seed"):
         run_all(make_experiment(episodes=3, seed=1), out, resume=True)
+
+
+def test_method_order_rotates_over_episodes():
+    from bench.experiment import rotated
+
+    methods = ("baseline", "lt0.4", "mh", "psmc")
+    orders = [rotated(methods, e) for e in range(4)]
+    assert all(sorted(o) == sorted(methods) for o in orders)
+    assert [o[0] for o in orders] == list(methods)  # every method runs first once per 4 episodes
+    assert [o.index("baseline") for o in orders] == [0, 3, 2, 1]
