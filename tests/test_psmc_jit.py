@@ -61,19 +61,19 @@ def test_new_policy_weights_and_alpha_do_not_retrace():
 
 def test_vmap_over_keys_states_policies_and_alpha():
     keys = jax.random.split(jax.random.PRNGKey(3), 5)
-    over_keys = jax.vmap(lambda k: psmc.power_smc(k, PROBLEM.policy, PROBLEM.world, PROBLEM.state0, CFG))(keys)
+    over_keys = jax.jit(jax.vmap(lambda k: psmc.power_smc(k, PROBLEM.policy, PROBLEM.world, PROBLEM.state0, CFG)))(keys)
     assert over_keys.tokens.shape == (5, 16, 4, 2) and over_keys.log_evidence.shape == (5,)
     # vmapped run i equals the single run with key i.
-    single = psmc.power_smc(keys[2], PROBLEM.policy, PROBLEM.world, PROBLEM.state0, CFG)
+    single = jax.jit(psmc.power_smc)(keys[2], PROBLEM.policy, PROBLEM.world, PROBLEM.state0, CFG)
     np.testing.assert_array_equal(over_keys.tokens[2], single.tokens)
     states = jnp.array([0, 1, 2], jnp.int32)
-    over_states = jax.vmap(lambda s: psmc.power_smc(keys[0], PROBLEM.policy, PROBLEM.world, s, CFG))(states)
+    over_states = jax.jit(jax.vmap(lambda s: psmc.power_smc(keys[0], PROBLEM.policy, PROBLEM.world, s, CFG)))(states)
     assert over_states.tokens.shape == (3, 16, 4, 2)
     tables = jnp.stack([PROBLEM.policy.table, -PROBLEM.policy.table])
-    over_policies = jax.vmap(lambda t: psmc.power_smc(keys[0], PROBLEM.policy._replace(table=t), PROBLEM.world,
-                                                      PROBLEM.state0, CFG))(tables)
+    over_policies = jax.jit(jax.vmap(lambda t: psmc.power_smc(keys[0], PROBLEM.policy._replace(table=t), PROBLEM.world,
+                                                      PROBLEM.state0, CFG)))(tables)
     assert over_policies.tokens.shape == (2, 16, 4, 2)
-    over_alpha = jax.vmap(lambda a: psmc.power_smc(keys[0], PROBLEM.policy, PROBLEM.world, PROBLEM.state0,
-                                                   dataclasses.replace(CFG, alpha=a)))(jnp.array([1.0, 2.5]))
+    over_alpha = jax.jit(jax.vmap(lambda a: psmc.power_smc(keys[0], PROBLEM.policy, PROBLEM.world, PROBLEM.state0,
+                                                   dataclasses.replace(CFG, alpha=a))))(jnp.array([1.0, 2.5]))
     np.testing.assert_allclose(over_alpha.exponents[0], 1.0)  # alpha = 1: every stage exponent is 1
     assert over_alpha.exponents.shape == (2, 4)

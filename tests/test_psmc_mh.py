@@ -66,6 +66,6 @@ def test_mh_outputs_and_vmap_over_alpha():
     assert out.tokens.shape == (4, 2) and out.tokens.dtype == jnp.int32 and out.log_q.shape == (4,)
     assert np.all(np.isfinite(np.asarray(out.log_q)))
     alphas = jnp.array([1.0, 2.5, 4.0])
-    many = jax.vmap(lambda a: psmc.mh_plan(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0,
-                                           psmc.MHConfig(horizon=4, block_size=3, num_steps=8, alpha=a)))(alphas)
+    many = jax.jit(jax.vmap(lambda a: psmc.mh_plan(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0,
+                                           psmc.MHConfig(horizon=4, block_size=3, num_steps=8, alpha=a))))(alphas)
     assert many.tokens.shape == (3, 4, 2)
