@@ -53,10 +53,10 @@ class Experiment:
     def __post_init__(self):
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        unknown = [m for m in self.methods if m not in self.profile.method_names]
+        known = getattr(self.profile, "all_method_names", self.profile.method_names)
+        unknown = [m for m in self.methods if m not in known]
         if unknown:
-            raise ValueError(f"methods {unknown} not in profile {self.profile.name!r} "
-                             f"(known: {list(self.profile.method_names)})")
+            raise ValueError(f"methods {unknown} not in profile {self.profile.name!r} (known: {list(known)})")
         for m in self.methods:
             from bench.runner import check_replan_every
             check_replan_every(self.replan_every, self.profile.method(m).plan_chunks, m)
@@ -88,8 +88,9 @@ def pytree_fingerprint(tree: Any) -> str:
 def run_config(exp: Experiment) -> dict:
     """What fixes each episode's result; stored as DIR/config.json and compared on --resume.
 
-    The selection (--methods, --settings, --episodes) is not part of it: an episode's result does
-    not depend on which other episodes run, so a resumed run may add episodes, settings or methods.
+    The selection (--settings, --episodes) is not part of it, and methods are compared by name
+    (``RunStore.open``): an episode's result does not depend on which other episodes run, so a
+    resumed run may add episodes, settings or methods.
     """
     return normalise({
         "format": FORMAT_VERSION,
@@ -98,7 +99,7 @@ def run_config(exp: Experiment) -> dict:
         "profile_note": exp.profile.note,
         "seed": exp.seed,
         "replan_every": exp.replan_every,
-        "methods": {m.name: m.to_json() for m in exp.profile.methods},
+        "methods": {m: exp.profile.method(m).to_json() for m in exp.methods},
         "world": dict(exp.world_info or {}),
         "policy": dict(exp.policy_info or {}),
     })
@@ -213,6 +214,7 @@ def machine_line() -> str:
 def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, sessions: int,
                   horizon: int | None, chunk_len: int | None) -> str:
     """The paragraph printed above every table: scale, protocol, intervals, conventions, machine."""
+    methods = [m for m in methods if m in config.get("methods", {})]
     replan = config["replan_every"]
     horizon_text = f"{horizon} low-level steps" if horizon else "the world's horizon"
     chunk_text = f" ({-(-horizon // chunk_len)} chunks of {chunk_len})" if horizon and chunk_len else ""

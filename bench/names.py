@@ -39,6 +39,7 @@ METHOD_LABELS = {
     "lt0.4": "Low temp (0.4)",
     "lt0.25": "Low temp (0.25)",
     "mh": "MH-sampling",
+    "mh-alpha4": "MH-sampling (alpha 4.0)",
     "psmc": "Power-SMC",
 }
 

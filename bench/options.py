@@ -30,6 +30,7 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                     default_profile: str, axes: Mapping[str, Sequence[str]]) -> None:
     settings = [s for ss in axes.values() for s in ss]
     methods = list(profiles[default_profile].method_names)
+    optional = [m for m in profiles[default_profile].all_method_names if m not in methods]
     p_help = "; ".join(p.note for p in profiles.values())
     parser.add_argument("--profile", choices=list(profiles), default=default_profile,
                         help=f"scale of the run (default: {default_profile}). {p_help}.")
@@ -37,7 +38,9 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                         help=f"methods to run, space or comma separated, in table order (default: all): "
                              f"{', '.join(methods)}. baseline/lt0.4/lt0.25 decode one chunk per boundary at "
                              "temperature 0.6/0.4/0.25; mh = suffix-regeneration MH (Algorithm A2); "
-                             "psmc = chunk-level Power-SMC (Algorithm A1).")
+                             "psmc = chunk-level Power-SMC (Algorithm A1)."
+                             + (f" Also available when named: {', '.join(optional)} (mh-alpha4: MH with "
+                                "alpha=4.0, paper.md Appendix J)." if optional else ""))
     parser.add_argument("--settings", nargs="+", metavar="S", default=None,
                         help="settings to run: setting names, axis names (" + ", ".join(axes) +
                              ") or 'all' (default: all " + str(len(settings)) + "): " + ", ".join(settings) + ".")
@@ -92,7 +95,9 @@ def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespac
     """Validates the options; returns (profile, methods, settings, episodes, replan_every, out)."""
     profile = profiles[args.profile]
     settings_all = [s for ss in axes.values() for s in ss]
-    methods = _expand(parser, "--methods", args.methods, profile.method_names)
+    methods = _expand(parser, "--methods", args.methods, profile.all_method_names)
+    if not args.methods:
+        methods = tuple(profile.method_names)
     settings = _expand(parser, "--settings", args.settings, settings_all, axes)
     if not methods:
         parser.error("argument --methods: no method selected")

@@ -6,6 +6,8 @@ alpha=2.5, kappa=0.5, 7 ramping chunks, ESS check every 2 chunks; mh P=B=10, M=6
 T=0.6; planners replan every P=10 chunks (one plan per 80-step episode, as in the paper).
 ``quick``: what ``make bench`` runs: all settings and methods at Table A1 settings with a quarter of
 the episodes (32), sized to finish in about 10 minutes on a 2-core CPU (its note says so).
+Every profile also defines ``mh-alpha4`` (Appendix J's supplementary MH sweep: alpha = 4.0), run
+only when named in --methods.
 ``smoke``: a seconds-long plumbing check (2 episodes, 8 particles, 4 MH moves); not a result.
 """
 from __future__ import annotations
@@ -24,16 +26,23 @@ class Profile:
     methods: tuple                 # MethodSpec, in METHOD_ORDER
     replan_every: int              # chunks executed per plan (planners); decoding replans every chunk
     note: str                      # the scale, printed in every table header
+    optional: tuple = ()           # MethodSpec run only when named in --methods (e.g. Appendix J's MH)
 
     def method(self, name: str) -> MethodSpec:
-        for m in self.methods:
+        for m in self.methods + self.optional:
             if m.name == name:
                 return m
         raise KeyError(name)
 
     @property
     def method_names(self) -> tuple[str, ...]:
+        """The default selection, in table order."""
         return tuple(m.name for m in self.methods)
+
+    @property
+    def all_method_names(self) -> tuple[str, ...]:
+        """Every method the profile defines (default ones, then optional ones)."""
+        return tuple(m.name for m in self.methods + self.optional)
 
 
 def _methods(psmc_fields: dict, mh_fields: dict) -> tuple:
@@ -49,12 +58,17 @@ def _methods(psmc_fields: dict, mh_fields: dict) -> tuple:
 PAPER_PSMC = dict(num_particles=64, horizon=10, alpha=2.5, ess_threshold=0.5, ramp_chunks=7, resample_every=2)
 PAPER_MH = dict(horizon=10, block_size=10, num_steps=64, alpha=2.5, temperature=0.6)
 
+# Appendix J's supplementary MH sweep uses alpha = 4.0 (Table A1, last block): run it by naming it.
+APPENDIX_J_MH = dict(PAPER_MH, alpha=4.0)
+OPTIONAL = (MethodSpec.mh("mh-alpha4", **APPENDIX_J_MH),)
+
 PAPER = Profile(
     name="paper",
     episodes=128,
     methods=_methods(PAPER_PSMC, PAPER_MH),
     replan_every=10,
     note="paper scale: 128 episodes per setting and method, Table A1 settings",
+    optional=OPTIONAL,
 )
 
 QUICK_EPISODES = 32
@@ -65,6 +79,7 @@ QUICK = Profile(
     replan_every=10,
     note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), "
           "methods at Table A1 settings"),
+    optional=OPTIONAL,
 )
 
 SMOKE_PSMC = dict(PAPER_PSMC, num_particles=8)
@@ -76,6 +91,7 @@ SMOKE = Profile(
     replan_every=10,
     note=(f"smoke scale (a plumbing check, not a result): 2 episodes per setting and method, "
           f"psmc N={SMOKE_PSMC['num_particles']}, mh M={SMOKE_MH['num_steps']}"),
+    optional=(MethodSpec.mh("mh-alpha4", **dict(SMOKE_MH, alpha=4.0)),),
 )
 
 PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}

@@ -66,6 +66,10 @@ def config_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:
     return [] if stored == new else [f"{prefix}: {stored!r} in the folder != {new!r} now"]
 
 
+def _without_methods(config: Any) -> Any:
+    return {k: v for k, v in config.items() if k != "methods"} if isinstance(config, dict) else config
+
+
 def _check_name(kind: str, name: str) -> str:
     if not isinstance(name, str) or not _SAFE_NAME.match(name):
         raise ValueError(f"{kind} name {name!r} must match {_SAFE_NAME.pattern} (it becomes a folder name)")
@@ -96,7 +100,9 @@ class RunStore:
         """Opens ``out_dir`` for writing ``config``'s episodes.
 
         Without ``resume`` the folder must not hold a run yet (so nothing is overwritten); with it,
-        the folder's config.json must equal ``config`` (ConfigMismatchError lists the differences).
+        the folder's config.json must equal ``config`` (ConfigMismatchError lists the differences),
+        except that ``config["methods"]`` (name -> parameters) is compared by name: a method in both
+        must have the same parameters, a method new to the folder is added to its config.json.
         A folder without config.json is started fresh either way.
         """
         config = normalise(config)
@@ -111,17 +117,21 @@ class RunStore:
                     stored = json.load(f)
             except (OSError, json.JSONDecodeError) as err:
                 raise RunFolderError(f"cannot read {path}: {err}") from None
-            diffs = config_differences(stored, config)
+            diffs = config_differences(_without_methods(stored), _without_methods(config))
+            shared = set(stored.get("methods", {})) & set(config.get("methods", {}))
+            diffs += config_differences({m: stored["methods"][m] for m in shared},
+                                        {m: config["methods"][m] for m in shared}, "methods")
             if diffs:
                 raise ConfigMismatchError(
                     f"--resume: the run in {out_dir!r} was made with a different config, refusing to "
                     "mix results; use another --out or the same options. Differences:\n  "
                     + "\n  ".join(diffs))
+            # methods new to this folder are added to its config (their episodes do not exist yet)
+            config = {**stored, "methods": {**stored.get("methods", {}), **config.get("methods", {})}}
         store = cls(out_dir, config)
         store._acquire_lock()
         store._remove_temporaries()
-        if not os.path.exists(path):
-            write_json_atomic(path, config)
+        write_json_atomic(path, config)
         return store
 
     @classmethod

@@ -87,3 +87,16 @@ def test_write_json_atomic_replaces_whole_file(tmp_path):
     write_json_atomic(path, {"b": [1, 2]})
     assert json.load(open(path)) == {"b": [1, 2]}
     assert os.listdir(tmp_path) == ["x.json"]
+
+
+def test_methods_are_compared_by_name_and_new_ones_added(tmp_path):
+    out = str(tmp_path / "run")
+    RunStore.open(out, CONFIG, resume=False).close()
+    grown = {**CONFIG, "methods": {"psmc": {"num_particles": 64}, "mh": {"num_steps": 64}}}
+    RunStore.open(out, grown, resume=True).close()
+    assert json.load(open(os.path.join(out, "config.json")))["methods"] == grown["methods"]
+    # a later run with fewer methods keeps the folder's record of all of them
+    RunStore.open(out, CONFIG, resume=True).close()
+    assert set(json.load(open(os.path.join(out, "config.json")))["methods"]) == {"psmc", "mh"}
+    with pytest.raises(ConfigMismatchError, match=r"methods\.mh\.num_steps"):
+        RunStore.open(out, {**CONFIG, "methods": {"mh": {"num_steps": 8}}}, resume=True)
