@@ -1,0 +1,164 @@
+"""``python -m bench maniskill``: the closed-loop benchmark on ManiSkill3 PickCube-v1 (real simulator).
+
+World: ``worldmodels.maniskill_settings`` (training + the execution axis of paper.md E.1: unseen
+cube/goal positions outside the training square, randomised initial robot pose, cube moved at step
+5), physics-only on the CPU through the bridge's worker pool; the planners' world model is the same
+simulator. Policy: the binned MLP chunk head BC-trained on scripted-expert demonstrations of the
+training setting (``policies.maniskill_policy``, cached under --policy-cache). Methods, metrics,
+tables, intervals, plot and resume are the generic ones of ``bench.experiment``.
+
+``measure`` (bridge throughput for the perf report) is re-exported from ``worldmodels.maniskill_perf``.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+
+from bench.methods import MethodSpec
+from bench.options import add_run_options, resolve_run_options
+from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
+from worldmodels.maniskill_perf import measure  # noqa: F401  (the perf helper's entry point)
+
+AXES = {"training": ["training"],
+        "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"]}
+
+QUICK_EPISODES = 16
+QUICK_PSMC = dict(PAPER_PSMC, num_particles=16)
+
+
+def _decoders():
+    return (MethodSpec.decoding("baseline", 0.6), MethodSpec.decoding("lt0.4", 0.4),
+            MethodSpec.decoding("lt0.25", 0.25))
+
+
+QUICK = Profile(
+    name="quick", episodes=QUICK_EPISODES,
+    methods=_decoders() + (MethodSpec.power_smc("psmc", **QUICK_PSMC),),
+    replan_every=10,
+    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc with "
+          f"N={QUICK_PSMC['num_particles']} particles (paper: 64), otherwise Table A1; no mh (serial, "
+          "one simulator call per move); about 15 minutes on 2 CPU cores"),
+)
+FULL = Profile(
+    name="full", episodes=128,
+    methods=_decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
+    replan_every=10,
+    note="full scale: 128 episodes per setting and method, Table A1 settings (N=64; mh M=64): hours on a CPU",
+)
+SMOKE = Profile(
+    name="smoke", episodes=2,
+    methods=_decoders() + (MethodSpec.mh("mh", **dict(PAPER_MH, num_steps=2)),
+                           MethodSpec.power_smc("psmc", **dict(PAPER_PSMC, num_particles=4))),
+    replan_every=10,
+    note="smoke scale (a plumbing check, not a result): 2 episodes, psmc N=4, mh M=2",
+)
+PROFILES = {p.name: p for p in (QUICK, FULL, SMOKE)}
+
+DESCRIPTION = __doc__ + """
+Examples:
+  python -m bench maniskill --profile quick --out results/maniskill-quick            # ~15 min here
+  python -m bench maniskill --profile quick --out results/maniskill-quick --resume   # after a kill
+  python -m bench maniskill --profile full --methods baseline mh psmc --settings execution
+  python -m bench maniskill --out results/maniskill-quick --report-only
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_run_options(parser, run="maniskill", profiles=PROFILES, default_profile="quick", axes=AXES)
+    parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
+                        help="where the BC-trained PickCube policy is cached (.npz + JSON); collected and "
+                             "trained there (a few minutes) if absent (default: .cache/policies).")
+    parser.add_argument("--policy-seed", type=int, default=0, help="training seed of the policy (default 0).")
+    parser.add_argument("--policy-init", choices=("trained", "random"), default="trained",
+                        help="trained: the BC-trained PickCube policy (default). random: the same chunk head "
+                             "with untrained random weights (seed --policy-seed), for plumbing checks only; its "
+                             "results mean nothing and the run's config records it.")
+    parser.add_argument("--backend", choices=("pool", "local", "gpu"), default="pool",
+                        help="simulator executor: pool = physx_cpu worker processes (default), local = one "
+                             "physx_cpu env in this process, gpu = one physx_cuda env with --num-envs rows "
+                             "(needs a GPU and the PhysX GPU library).")
+    parser.add_argument("--workers", type=int, default=None, metavar="W",
+                        help="worker processes of the pool backend (default: the CPU cores available).")
+    parser.add_argument("--num-envs", type=int, default=64, metavar="N",
+                        help="rows of the GPU env (gpu backend; default 64).")
+    parser.set_defaults(_parser=parser)
+
+
+def random_policy(obs_dim: int, seed: int):
+    """The PickCube chunk head (same shapes as the trained one) with random weights: plumbing only."""
+    import jax
+    import jax.numpy as jnp
+
+    from policies import mlp
+    from policies.binned import BinnedChunkPolicy
+    from policies.maniskill_policy import ManiSkillTrainConfig
+
+    c = ManiSkillTrainConfig()
+    cfg = mlp.MLPConfig(obs_dim=obs_dim, hidden=c.hidden, slot_embed=c.slot_embed, chunk_len=c.chunk_len,
+                        action_dim=4, num_bins=c.num_bins)
+    return BinnedChunkPolicy(mlp.init(jax.random.PRNGKey(seed), cfg), -jnp.ones(4), jnp.ones(4))
+
+
+def world_info() -> dict:
+    from worldmodels import maniskill_settings as ms
+
+    constants = {k: getattr(ms, k) for k in ("TRAIN_HALF", "OOD_HALF", "ROBOT_INIT_NOISE", "REPOSITION_STEP",
+                                             "REPOSITION_MIN_DIST")}
+    return {"name": "maniskill", "env_id": "PickCube-v1", "control_mode": "pd_ee_delta_pos",
+            "episode_steps": ms.EPISODE_STEPS, "chunk_len": ms.CHUNK_LEN, "settings": constants,
+            "action_noise": 0.0, "version": "maniskill-settings-1"}
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.experiment import Experiment, build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.store import RunStore
+
+    parser = args._parser
+    if args.workers is not None and args.workers < 1:
+        parser.error(f"argument --workers: must be >= 1, got {args.workers}")
+    if args.num_envs < 1:
+        parser.error(f"argument --num-envs: must be >= 1, got {args.num_envs}")
+    profile, methods, settings, episodes, replan, out = resolve_run_options(
+        parser, args, run="maniskill", profiles=PROFILES, axes=AXES)
+    exp = Experiment(run="maniskill", profile=profile, methods=methods, settings=settings, axes=AXES,
+                     episodes=episodes, seed=args.seed, replan_every=replan)
+    if args.report_only:
+        store = RunStore.open_readonly(out)
+        exp.profile = PROFILES.get(store.config.get("profile"), profile)
+        print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+        return 0
+
+    from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train
+    from worldmodels.maniskill import make_world
+    from worldmodels.maniskill_settings import CHUNK_LEN, SettingWorld
+
+    print(f"bench maniskill: profile {profile.name}: {profile.note}", file=sys.stderr)
+    base = make_world("PickCube-v1", "pd_ee_delta_pos", backend=args.backend, num_workers=args.workers,
+                      num_envs=args.num_envs, chunk_len=CHUNK_LEN)
+    try:
+        print(f"bench maniskill: loading (or training) the PickCube policy in {args.policy_cache} ...",
+              file=sys.stderr)
+        if args.policy_init == "random":
+            policy, meta = random_policy(base.layout.obs_dim, args.policy_seed), {"train": {"data_hash": None}}
+            print("bench maniskill: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
+        else:
+            world1 = SettingWorld(dataclasses.replace(base, chunk_len=1), "training")
+            policy, meta = load_or_train(args.policy_cache, ManiSkillTrainConfig(seed=args.policy_seed),
+                                         world1=world1, verbose=True)
+        worlds = {s: SettingWorld(base, s) for s in settings}
+        exp.world_for_setting = worlds.__getitem__
+        exp.policy = policy
+        exp.world_info = world_info()
+        exp.policy_info = {"name": f"maniskill_policy ({args.policy_init})", "seed": args.policy_seed,
+                           "fingerprint": pytree_fingerprint(policy), "data_hash": meta["train"]["data_hash"]}
+        with RunStore.open(out, run_config(exp), resume=args.resume) as store:
+            stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
+            markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+    finally:
+        base.close()
+    print(markdown)
+    print(f"bench maniskill: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
+          f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",
+          file=sys.stderr)
+    return 0
