@@ -55,13 +55,17 @@ def truncate_top_k(logits: Array, top_k: int | None) -> Array:
     return jnp.where(mask, logits, -jnp.inf)
 
 
+def tempered_logits(logits: Array, inverse_temperature: Array, top_k: int | None = None) -> Array:
+    """float[J, B] truncate(z) * inverse_temperature: unnormalised logits of q_{theta, beta} (A.3, A.5)."""
+    return truncate_top_k(logits, top_k) * inverse_temperature
+
+
 def tempered_log_probs(logits: Array, inverse_temperature: Array, top_k: int | None = None) -> Array:
     """float[J, B] log softmax(truncate(z) * inverse_temperature), the log pmf of q_{theta, beta} (A.3).
 
     ``inverse_temperature`` is 1/beta; under Power-SMC's proposal it is the chunk exponent a_m (A.5).
     """
-    scaled = truncate_top_k(logits, top_k) * inverse_temperature
-    return jax.nn.log_softmax(scaled, axis=-1)
+    return jax.nn.log_softmax(tempered_logits(logits, inverse_temperature, top_k), axis=-1)
 
 
 def base_log_probs(logits: Array) -> Array:
@@ -75,8 +79,18 @@ def chunk_log_prob(log_probs: Array, tokens: Array) -> Array:
     return jnp.sum(picked)
 
 
+def chunk_log_prob_of_logits(logits: Array, tokens: Array) -> Array:
+    """float[]: sum_j [z_j(tokens_j) - logsumexp(z_j)], the chunk log pmf straight from logits.
+
+    Same value as ``chunk_log_prob(log_softmax(z), tokens)`` without materialising the normalised
+    float[J, B] array (one reduction per slot, then a gather).
+    """
+    picked = jnp.take_along_axis(logits, tokens[:, None].astype(jnp.int32), axis=-1)[:, 0]
+    return jnp.sum(picked - jax.nn.logsumexp(logits, axis=-1))
+
+
 def sample_tokens(key: Array, log_probs: Array) -> Array:
-    """int32[J]: one token per slot from the (possibly truncated) log pmf float[J, B]."""
+    """int32[J]: one token per slot from (possibly unnormalised, truncated) log pmf float[J, B]."""
     return jax.random.categorical(key, log_probs, axis=-1).astype(jnp.int32)
 
 

@@ -84,32 +84,25 @@ def take_particles(tree: Any, index: Array) -> Any:
     return jax.tree_util.tree_map(lambda x: jnp.take(x, index, axis=0), tree)
 
 
-def policy_log_probs(policy: Any, obs: Any, inverse_temperature: Array, top_k: int | None):
-    """Batched policy forward pass: (base log q, proposal log q_beta, valid) for N observations.
-
-    Returns float[N, J, B], float[N, J, B], bool[N]. Invalid logits (NaN, +inf, an empty slot)
-    are replaced by uniform ones for sampling and flagged so the particle gets weight -inf.
-    """
-    logits = jax.vmap(policy.logits)(obs)
-    cd.check_logits_shape(logits[0] if logits.ndim >= 1 else logits)
-    clean, valid = jax.vmap(cd.sanitize_logits)(logits)
-    base = cd.base_log_probs(clean)
-    proposal = jax.vmap(lambda z: cd.tempered_log_probs(z, inverse_temperature, top_k))(clean)
-    return base, proposal, valid
-
-
 def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Array, top_k: int | None):
     """Extends every particle by one chunk (Algorithm A1, lines 6-8).
+
+    One batched policy forward pass on the N boundary observations, tokens drawn from the tempered
+    (and truncated) logits ``a_m * z``, their base and proposal log-probabilities computed from the
+    logits with one logsumexp per slot each, then one batched world step. Invalid logits (NaN, +inf,
+    an empty slot) are replaced by zeros for sampling and flagged so the particle gets weight -inf.
 
     Returns tokens int32[N, J], log q float[N], log q_beta float[N], valid bool[N], next states, info.
     """
     num = jax.tree_util.tree_leaves(states)[0].shape[0]
     k_tokens, k_world = jax.random.split(key)
-    obs = jax.vmap(world.observe)(states)
-    base, proposal, valid = policy_log_probs(policy, obs, exponent, top_k)
+    logits = jax.vmap(policy.logits)(jax.vmap(world.observe)(states))
+    cd.check_logits_shape(logits[0] if logits.ndim >= 1 else logits)
+    clean, valid = jax.vmap(cd.sanitize_logits)(logits)
+    proposal = jax.vmap(lambda z: cd.tempered_logits(z, exponent, top_k))(clean)
     tokens = jax.vmap(cd.sample_tokens)(jax.random.split(k_tokens, num), proposal)
-    log_q = jax.vmap(cd.chunk_log_prob)(base, tokens)
-    log_q_beta = jax.vmap(cd.chunk_log_prob)(proposal, tokens)
+    log_q = jax.vmap(cd.chunk_log_prob_of_logits)(clean, tokens)
+    log_q_beta = jax.vmap(cd.chunk_log_prob_of_logits)(proposal, tokens)
     actions = jax.vmap(policy.decode)(tokens)
     next_states, info = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num))
     return tokens, log_q, log_q_beta, valid, next_states, info
