@@ -70,7 +70,8 @@ def axis_summary_table(summary: Summary, header: str = "", intervals: bool = Tru
     blocks = [(axis_label(a), summary.axes[a]) for a in summary.axis_settings]
     if any(a != TRAINING_AXIS for a in summary.axis_settings):
         ood = [a for a in summary.axis_settings if a != TRAINING_AXIS]
-        blocks.append((f"OOD average ({len(ood)} axes, axis-balanced)", summary.ood_average))
+        axes_text = f"{len(ood)} axes" if len(ood) != 1 else "1 axis"
+        blocks.append((f"OOD average ({axes_text}, axis-balanced)", summary.ood_average))
     return _table("Table A2. Summary over the training setting and the OOD axes", header, blocks,
                   summary.methods, intervals)
 
