@@ -66,7 +66,8 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
     parser.add_argument("--stop-after", type=_positive_int("--stop-after"), default=None, metavar="K",
                         help="stop cleanly after K new episodes (a time-boxed run; continue with --resume).")
     parser.add_argument("--report-only", action="store_true",
-                        help="run nothing: rebuild the tables and plot from the episodes already in --out.")
+                        help="run nothing: rebuild results.md, summary.json and summary.png of the selection "
+                             "(--settings/--methods/--episodes) from the episodes already in --out.")
     parser.add_argument("--no-plot", action="store_true", help="do not write summary.png.")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr.")
 
