@@ -87,17 +87,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def random_policy(obs_dim: int, seed: int):
     """The PickCube chunk head (same shapes as the trained one) with random weights: plumbing only."""
-    import jax
-    import jax.numpy as jnp
+    from policies.maniskill_policy import random_chunk_policy
 
-    from policies import mlp
-    from policies.binned import BinnedChunkPolicy
-    from policies.maniskill_policy import ManiSkillTrainConfig
-
-    c = ManiSkillTrainConfig()
-    cfg = mlp.MLPConfig(obs_dim=obs_dim, hidden=c.hidden, slot_embed=c.slot_embed, chunk_len=c.chunk_len,
-                        action_dim=4, num_bins=c.num_bins)
-    return BinnedChunkPolicy(mlp.init(jax.random.PRNGKey(seed), cfg), -jnp.ones(4), jnp.ones(4))
+    return random_chunk_policy(obs_dim, seed)
 
 
 def world_info() -> dict:

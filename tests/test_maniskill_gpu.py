@@ -42,15 +42,12 @@ def test_gpu_batched_step_is_deterministic_and_matches_shapes():
 
 def test_gpu_pick_cube_planner_runs():
     import psmc
-    from policies import mlp
-    from policies.binned import BinnedChunkPolicy
+    from policies.maniskill_policy import random_chunk_policy
     from worldmodels.maniskill import make_world
 
     world = make_world("PickCube-v1", backend="gpu", num_envs=16)
     try:
-        cfg = mlp.MLPConfig(obs_dim=world.layout.obs_dim, hidden=32, slot_embed=8, chunk_len=8,
-                            action_dim=4, num_bins=16)
-        policy = BinnedChunkPolicy(mlp.init(jax.random.key(0), cfg), -jnp.ones(4), jnp.ones(4))
+        policy = random_chunk_policy(world.layout.obs_dim, 0, hidden=32, slot_embed=8, num_bins=16)
         s0 = world.reset(jax.random.key(1))
         out = jax.jit(psmc.power_smc)(jax.random.key(2), policy, world, s0,
                                       psmc.PowerSMCConfig(num_particles=16, horizon=2, ramp_chunks=1))

@@ -10,8 +10,7 @@ import pytest
 pytest.importorskip("mani_skill")
 
 import psmc  # noqa: E402
-from policies import mlp  # noqa: E402
-from policies.binned import BinnedChunkPolicy  # noqa: E402
+from policies.maniskill_policy import random_chunk_policy  # noqa: E402
 from worldmodels.maniskill import make_world  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
@@ -26,9 +25,7 @@ def world():
 
 def _random_policy(obs_dim):
     """A real (random-weight) binned MLP chunk head: K=8, d_act=4, 16 bins."""
-    cfg = mlp.MLPConfig(obs_dim=obs_dim, hidden=32, slot_embed=8, chunk_len=8, action_dim=4, num_bins=16)
-    params = mlp.init(jax.random.key(0), cfg)
-    return BinnedChunkPolicy(params, -jnp.ones(4), jnp.ones(4))
+    return random_chunk_policy(obs_dim, 0, hidden=32, slot_embed=8, num_bins=16)
 
 
 def test_power_smc_plan_replays_to_the_imagined_final_states(world):
