@@ -1,0 +1,147 @@
+"""Behaviour cloning of the binned chunk head on toy-expert demonstrations (optax, cross-entropy).
+
+Loss (per example): sum over the J slots of the cross-entropy between the head's softmax over bins
+and the bin of the expert's action (paper.md A.3 head; OpenVLA-OFT style tokenisation), averaged
+over a minibatch. Deterministic for ``TrainConfig.seed``: demonstrations, initialisation and
+minibatch order are all drawn from it, and training runs as one jitted ``lax.scan``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from policies import mlp
+from policies.binned import actions_to_tokens, make_policy
+from policies.toy_expert import ExpertConfig, chunk_dataset, generate_demonstrations
+
+# Bump when the world, the expert or the training code changes behaviour: it is part of the cache key.
+TRAINING_VERSION = "toy-bc-2"
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a trained toy policy (JSON-serialisable; part of the cache key)."""
+
+    seed: int = 0
+    num_episodes: int = 1024
+    steps: int = 3000
+    batch_size: int = 128
+    learning_rate: float = 3e-3
+    weight_decay: float = 1e-4
+    hidden: int = 256
+    slot_embed: int = 32
+    num_bins: int = 256
+    fine_features: bool = True
+    setting: str = "training"
+    expert_noise: float = ExpertConfig().noise
+    expert_disturbance: float = ExpertConfig().disturbance
+    grip_flip: float = ExpertConfig().grip_flip
+    version: str = TRAINING_VERSION
+
+    def validate(self) -> "TrainConfig":
+        for field in ("num_episodes", "steps", "batch_size", "hidden", "slot_embed", "num_bins"):
+            v = getattr(self, field)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{field}: expected a positive int, got {v!r}")
+        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
+            raise ValueError(f"seed: expected an int, got {self.seed!r}")
+        for field in ("learning_rate", "weight_decay", "expert_noise", "expert_disturbance", "grip_flip"):
+            v = getattr(self, field)
+            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"{field}: expected a finite number >= 0, got {v!r}")
+        if self.learning_rate <= 0:
+            raise ValueError(f"learning_rate: expected > 0, got {self.learning_rate!r}")
+        if self.setting != "training":
+            raise ValueError(f"setting: the toy policy is trained on the training setting only, got {self.setting!r}")
+        return self
+
+    def to_json(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def digest(self) -> str:
+        """Short stable hash of the config (the cache key)."""
+        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def make_dataset(config: TrainConfig):
+    """(obs float[S, D], tokens int32[S, J], action_low float[3], action_high float[3]) from the expert;
+    the bounds are the per-dimension min/max of the demonstrated actions."""
+    from worldmodels.toy import make_world
+
+    world = make_world(config.setting)
+    key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
+    demos = generate_demonstrations(world, key, config.num_episodes, ExpertConfig(noise=config.expert_noise, disturbance=config.expert_disturbance, grip_flip=config.grip_flip))
+    obs, chunks = chunk_dataset(demos)
+    flat = np.asarray(chunks).reshape(-1, chunks.shape[-1])
+    # OpenVLA-OFT normalises with per-dimension statistics of the training actions; it offers q01/q99
+    # ("BOUNDS_Q99") and min/max ("BOUNDS"). q01/q99 clips the rare large corrective moves of this
+    # expert (dx spans about [-0.24, 0.53] between its 1% and 99% quantiles), so min/max is used.
+    low = flat.min(axis=0).astype(np.float32)
+    high = flat.max(axis=0).astype(np.float32)
+    tokens = actions_to_tokens(chunks, jnp.asarray(low), jnp.asarray(high), config.num_bins)
+    return obs, tokens, jnp.asarray(low), jnp.asarray(high)
+
+
+def data_hash(obs, tokens) -> str:
+    """sha256 of the training arrays' bytes (provenance recorded next to the cached weights)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(np.asarray(obs, np.float32)).tobytes())
+    h.update(np.ascontiguousarray(np.asarray(tokens, np.int32)).tobytes())
+    return h.hexdigest()
+
+
+def cross_entropy(params, obs, tokens, fine_index=None):
+    """Mean over the batch of the per-slot cross-entropies summed over slots.
+    obs float[b, D], tokens int32[b, J]."""
+    logits = jax.vmap(mlp.apply, in_axes=(None, 0, None))(params, obs, fine_index)  # [b, J, B]
+    logp = jax.nn.log_softmax(logits, axis=-1)
+    nll = -jnp.take_along_axis(logp, tokens[..., None], axis=-1)[..., 0]
+    return jnp.mean(jnp.sum(nll, axis=-1))
+
+
+def train(config: TrainConfig = TrainConfig()):
+    """Train the toy chunk policy. Returns (BinnedChunkPolicy, info dict with the loss curve and
+    the data hash)."""
+    config.validate()
+    obs, tokens, low, high = make_dataset(config)
+    num = obs.shape[0]
+    from worldmodels.toy import OBS_LAYOUT
+
+    fine = tuple(i for n, sl in OBS_LAYOUT.items() if n.endswith("_rel") for i in range(sl.start, sl.stop))
+    head = mlp.MLPConfig(obs_dim=obs.shape[1], fine_index=fine if config.fine_features else (), hidden=config.hidden, slot_embed=config.slot_embed,
+                         chunk_len=tokens.shape[1] // low.shape[0], action_dim=low.shape[0], num_bins=config.num_bins)
+    fine_index = jnp.asarray(head.fine_index, jnp.int32)
+    key = jax.random.PRNGKey(config.seed)
+    params = mlp.init(jax.random.fold_in(key, 2), head)
+    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps)
+    opt = optax.adamw(schedule, weight_decay=config.weight_decay)
+    batch = min(config.batch_size, num)
+
+    @jax.jit
+    def run(params, key):
+        def body(carry, k):
+            p, s = carry
+            idx = jax.random.randint(k, (batch,), 0, num)
+            loss, grads = jax.value_and_grad(cross_entropy)(p, obs[idx], tokens[idx], fine_index)
+            upd, s = opt.update(grads, s, p)
+            return (optax.apply_updates(p, upd), s), loss
+
+        (p, _), losses = jax.lax.scan(body, (params, opt.init(params)), jax.random.split(key, config.steps))
+        return p, losses
+
+    params, losses = run(params, jax.random.fold_in(key, 3))
+    losses = np.asarray(losses)
+    policy = make_policy(params, low, high, head.fine_index)
+    info = {
+        "data_hash": data_hash(obs, tokens),
+        "num_examples": int(num),
+        "final_loss": float(losses[-100:].mean()),
+        "initial_loss": float(losses[:10].mean()),
+    }
+    return policy, info
