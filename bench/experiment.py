@@ -250,11 +250,16 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
     cells = {}
     horizon = chunk_len = None
     sessions = set()
+    diagnostics: dict = {}
     for s in exp.settings:
         for m in exp.methods:
             records = store.load(s, m, range(exp.episodes))
             if records:
                 cells[(s, m)] = episode_arrays(records)
+                for r in records:
+                    for k, v in r.get("diagnostics", {}).items():
+                        diagnostics.setdefault(m, {}).setdefault(k, []).append(float(v))
+                    diagnostics.setdefault(m, {}).setdefault("plans per episode", []).append(float(r["num_plans"]))
                 horizon = horizon or int(records[0].get("horizon", 0)) or None
                 sessions.update(r.get("session") for r in records)
     chunk_len = exp.chunk_len or store.config.get("world", {}).get("chunk_len")
@@ -263,6 +268,7 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
                         level=level, seed=exp.seed)
     header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)
     markdown = report_markdown(summary, header, title=f"Closed-loop benchmark: {exp.run} ({exp.profile.name})")
+    markdown += "\n" + diagnostics_markdown(diagnostics)
     out = store.out_dir
     tmp = os.path.join(out, f".results.md.tmp{os.getpid()}")
     with open(tmp, "w") as f:
@@ -275,6 +281,23 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
         plot_summary(summary, os.path.join(out, "summary.png"),
                      title=f"{exp.run} / {exp.profile.name}: 95% bootstrap intervals")
     return markdown
+
+
+DIAGNOSTIC_LABELS = {
+    "ess_min_frac": "min ESS / N over the plan's chunks",
+    "resamplings": "resamplings per plan",
+    "degenerate": "degenerate plans (all weights -inf)",
+    "acceptance_rate": "MH acceptance rate",
+}
+
+
+def diagnostics_markdown(diagnostics: Mapping[str, Mapping[str, list]]) -> str:
+    """Planner diagnostics averaged over all episodes of the report, one line per method."""
+    lines = ["### Planner diagnostics (means over the report's episodes)", ""]
+    for m, by_key in diagnostics.items():
+        parts = [f"{DIAGNOSTIC_LABELS.get(k, k)} {sum(v) / len(v):.3g}" for k, v in by_key.items()]
+        lines.append(f"- {m}: " + "; ".join(parts))
+    return "\n".join(lines) + "\n"
 
 
 def summary_to_json(summary) -> dict:
