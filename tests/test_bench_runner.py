@@ -99,6 +99,8 @@ def test_report_files_and_header(full_run):
         assert os.path.getsize(os.path.join(out, name)) > 0
     assert "never succeeds counts the full horizon (10)" in md
     assert "replan every 10 chunks" in md and "tiny test scale" in md
+    assert "- psmc: " in md and "resamplings per plan" in md and "plans per episode 1" in md
+    assert "- baseline: plans per episode 10" in md
     summary = json.load(open(os.path.join(out, "summary.json")))
     assert summary["settings"]["training"]["baseline"]["latency"]["value"] == 1.0
 
