@@ -15,8 +15,8 @@ gripper. One call of :meth:`ToyWorld.step` executes a chunk of K = 8 low-level s
 4. grasping: closing an open, empty gripper attempts to grasp the object whose grasp point (object
    position + an identity-dependent offset) is nearest; success has probability
    ``p_max * exp(-d^2 / (2 grasp_sigma^2))``;
-5. pushing: a closed, empty gripper drags any object within ``push_radius`` along with it, so a
-   resting object can be knocked out of its receptacle;
+5. pushing: a closed, empty gripper drags any object within ``push_radius`` of the segment it swept
+   this step along by its displacement, so a resting object can be knocked out of its receptacle;
 6. success: the target object is not held and lies within ``receptacle_radius`` of the target
    receptacle. Success is transient: it is lost when the object is picked up or pushed out.
 
@@ -378,7 +378,10 @@ class ToyWorld(NamedTuple):
 
         # 5. a closed, empty gripper pushes nearby objects along
         pushing = close_cmd & (held < 0)
-        near = jnp.linalg.norm(obj_pos - g, axis=-1) < self.push_radius
+        seg = g - state.gripper  # swept segment of this step: the gripper cannot pass through objects
+        u = jnp.clip(((obj_pos - state.gripper) @ seg) / jnp.maximum(seg @ seg, 1e-12), 0.0, 1.0)
+        closest = state.gripper + u[:, None] * seg
+        near = jnp.linalg.norm(obj_pos - closest, axis=-1) < self.push_radius
         pushed = pushing & near & state.obj_present
         obj_pos = jnp.clip(jnp.where(pushed[:, None], obj_pos + disp, obj_pos), -1.0, 1.0)
 
