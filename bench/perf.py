@@ -1,0 +1,516 @@
+"""``python -m bench perf``: the planner at the propagation limit, against other implementations,
+its scaling and paper.md Appendix I measured, in one run on this machine.
+
+Sections (each written to ``perf.json`` as soon as it is done; ``report.md`` and PNG plots at the end):
+  limit       psmc.power_smc against the N x P propagations alone (bench.perf_limit), BC policy and a
+              random-weight MLP of the same size; an ablation ladder and the measured proposals
+  compile     cold compile time of the Table A1 configuration, split trace / lower / XLA compile, and
+              the proof that new policy weights or a new alpha do not retrace (trace counter)
+  others      eager PyTorch Algorithm A1 (bench.torch_reference) and the ``particles`` library
+              (bench.perf_particles), same weights, world, N, P, alpha, schedule
+  resampling  psmc.systematic_resample against blackjax.smc.resampling.systematic, N = 64 .. 10^6
+  scaling     planner time and XLA memory over N (P = 10) and over P (N = 64)
+  appendix_i  baseline, MH (P = B = 10, M = 64) and Power-SMC (N = 64) planner-side times over the
+              baseline, against 1 + M (G + 1) / 4 and N / s_eff(N); s_eff measured
+  maniskill   the ManiSkill bridge's numbers (worldmodels.maniskill_perf.measure) when it is there
+
+All times: warm (first call excluded), compile excluded, ``block_until_ready``, medians of
+interleaved repetitions (bench.perf_timing).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+import traceback
+from pathlib import Path
+
+DESCRIPTION = __doc__
+
+
+@dataclasses.dataclass(frozen=True)
+class PerfProfile:
+    """How much to measure. ``full`` aims at ~10 minutes on a 2-core CPU, ``quick`` at ~2."""
+
+    name: str
+    rounds: int  # interleaved rounds for the main comparisons
+    section_budget_s: float  # stop adding rounds to one comparison after this many seconds
+    scaling_n: tuple[int, ...]
+    scaling_p: tuple[int, ...]
+    resampling_n: tuple[int, ...]
+    ladder: bool  # ablation ladder + measured proposals
+    others_rounds: int
+    maniskill: bool
+    particles_n: int = 64
+    horizon: int = 10
+
+
+PROFILES = {
+    "full": PerfProfile("full", rounds=15, section_budget_s=40.0, scaling_n=(16, 64, 256, 1024, 4096),
+                        scaling_p=(2, 5, 10, 20, 40), resampling_n=(64, 1000, 10_000, 100_000, 1_000_000),
+                        ladder=True, others_rounds=7, maniskill=True),
+    "quick": PerfProfile("quick", rounds=7, section_budget_s=12.0, scaling_n=(16, 64, 256), scaling_p=(2, 10),
+                         resampling_n=(64, 10_000, 1_000_000), ladder=False, others_rounds=3, maniskill=False),
+    # for tests: tiny sizes, every section exercised
+    "tiny": PerfProfile("tiny", rounds=2, section_budget_s=2.0, scaling_n=(4, 8), scaling_p=(2, 3),
+                        resampling_n=(64, 256), ladder=True, others_rounds=1, maniskill=False,
+                        particles_n=8, horizon=3),
+}
+
+SECTIONS = ("limit", "compile", "others", "resampling", "scaling", "appendix_i", "maniskill")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--out", default="results/perf", help="output folder (report.md, perf.json, *.png)")
+    parser.add_argument("--quick", action="store_true", help="the ~2-minute profile (fewer sizes and repetitions)")
+    parser.add_argument("--profile", choices=sorted(PROFILES), default=None,
+                        help="explicit profile (full is the default, --quick means quick; tiny is for tests)")
+    parser.add_argument("--sections", default=",".join(SECTIONS),
+                        help=f"comma-separated subset of {','.join(SECTIONS)}")
+    parser.add_argument("--random-policy-only", action="store_true",
+                        help="skip loading/training the BC policy; use a random-weight MLP of the same size")
+
+
+def _parse_sections(text: str, parser_error) -> tuple[str, ...]:
+    chosen = tuple(s.strip() for s in text.split(",") if s.strip())
+    bad = [s for s in chosen if s not in SECTIONS]
+    if bad or not chosen:
+        parser_error(f"--sections: unknown {bad or text!r}; choose from {','.join(SECTIONS)}")
+    return chosen
+
+
+# ---------------------------------------------------------------- setup
+
+def _setup(profile: PerfProfile, random_only: bool) -> dict:
+    import jax
+    import numpy as np
+
+    from policies import mlp
+    from policies.binned import BinnedChunkPolicy
+    from worldmodels.toy import make_world
+
+    world = make_world("training")
+    state0 = world.reset(jax.random.key(0))
+    bc, source = None, "random-weight MLP (BC policy not loaded)"
+    if not random_only:
+        try:
+            from policies.toy_policy import load_or_train_toy_policy
+
+            bc = load_or_train_toy_policy(verbose=True)
+            source = "BC policy (policies.toy_policy.load_or_train_toy_policy)"
+        except Exception as err:  # noqa: BLE001 - the perf run still works with a random MLP
+            print(f"bench perf: BC policy unavailable ({type(err).__name__}: {err}); using a random MLP",
+                  file=sys.stderr)
+    fine = np.zeros(0, np.int32)
+    if bc is not None:
+        fine = np.asarray(getattr(bc, "fine_index", fine))
+    params_like = bc.params if bc is not None else None
+    cfg = mlp.MLPConfig(
+        obs_dim=(int(params_like["w1"].shape[0]) - len(fine)) if params_like is not None else int(world.obs_dim),
+        fine_index=tuple(int(i) for i in fine),
+        hidden=int(params_like["w2"].shape[0]) if params_like is not None else 256,
+        slot_embed=int(params_like["w_bin"].shape[1]) if params_like is not None else 32,
+        chunk_len=world.chunk_len, action_dim=world.action_dim,
+        num_bins=int(params_like["b_bin"].shape[1]) if params_like is not None else 256,
+    )
+    params = mlp.init(jax.random.key(123), cfg)
+    kwargs = dict(params=params, action_low=-np.ones(world.action_dim, np.float32),
+                  action_high=np.ones(world.action_dim, np.float32))
+    if "fine_index" in BinnedChunkPolicy._fields:
+        kwargs["fine_index"] = jax.numpy.asarray(fine, jax.numpy.int32).reshape(-1)
+    if bc is not None:
+        kwargs["action_low"], kwargs["action_high"] = bc.action_low, bc.action_high
+    random_policy = BinnedChunkPolicy(**kwargs)
+    policies = {"bc": bc, "random": random_policy} if bc is not None else {"random": random_policy}
+    return {"world": world, "state0": state0, "policies": policies, "policy_source": source,
+            "main_policy": "bc" if bc is not None else "random", "profile": profile}
+
+
+def _psmc_config(profile: PerfProfile, num_particles: int | None = None, horizon: int | None = None, alpha=2.5):
+    import psmc
+
+    return psmc.PowerSMCConfig(num_particles=num_particles or 64, horizon=horizon or profile.horizon,
+                               alpha=alpha, ess_threshold=0.5, ramp_chunks=7, resample_every=2)
+
+
+# ---------------------------------------------------------------- sections
+
+def section_limit(env: dict) -> dict:
+    """psmc.power_smc / limit at N = 64, P = 10 for each policy; ladder and proposals (full profile)."""
+    import jax
+    import jax.numpy as jnp
+
+    import psmc
+    from bench import perf_limit as pl
+    from bench import perf_timing as pt
+
+    prof, world, s0 = env["profile"], env["world"], env["state0"]
+    n, p = 64, prof.horizon
+    if prof.name == "tiny":
+        n = 8
+    cfg = _psmc_config(prof, n, p)
+    alpha, kappa = jnp.float32(cfg.alpha), jnp.float32(cfg.ess_threshold)
+    key = jax.random.key(7)
+    programs = {"limit": pl.jit_limit(n, p, cfg.ramp_chunks), "psmc": jax.jit(psmc.power_smc)}
+    if prof.ladder:
+        programs.update({
+            "limit_icdf": pl.jit_limit(n, p, cfg.ramp_chunks, sampler="icdf"),
+            "ladder_logprobs_sanitize": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
+                                                      ("log_probs", "sanitize")),
+            "ladder_plus_weights": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
+                                                 ("log_probs", "sanitize", "weights")),
+            "proposal_cheap_validity": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
+                                                     ("log_probs", "weights", "resampling", "genealogy",
+                                                      pl.CHEAP_VALIDITY)),
+            "proposal_cheap_validity_icdf": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
+                                                          ("log_probs", "weights", "resampling", "genealogy",
+                                                           pl.CHEAP_VALIDITY), sampler="icdf"),
+        })
+    out = {"num_particles": n, "horizon": p, "compile": {}, "policies": {}}
+    pol0 = env["policies"][env["main_policy"]]
+    compiled = {}
+    for name, fn in programs.items():
+        args = (key, pol0, world, s0, cfg) if name == "psmc" else (
+            (key, pol0, world, s0, alpha) if name.startswith("limit") else (key, pol0, world, s0, alpha, kappa))
+        compiled[name], info = pt.compile_and_warm(fn, *args)
+        out["compile"][name] = info
+        print(f"  compiled {name}: {info['total_compile_s']:.1f} s", file=sys.stderr, flush=True)
+    for pname, pol in env["policies"].items():
+        cands = {}
+        for name, c in compiled.items():
+            if name == "psmc":
+                cands[name] = (lambda c=c, pol=pol: c(key, pol, world, s0, cfg))
+            elif name.startswith("limit"):
+                cands[name] = (lambda c=c, pol=pol: c(key, pol, world, s0, alpha))
+            else:
+                cands[name] = (lambda c=c, pol=pol: c(key, pol, world, s0, alpha, kappa))
+        for fn in cands.values():  # warm with this policy's weights (same program, new leaves)
+            pt.block(fn())
+        times = pt.interleaved(cands, prof.rounds, budget_s=prof.section_budget_s)
+        res = {name: pt.summary(ts) for name, ts in times.items()}
+        ratios = {name: pt.median_ratio(ts, times["limit"]) for name, ts in times.items()}
+        if "limit_icdf" in times:
+            ratios["proposal_cheap_validity_icdf_over_limit_icdf"] = pt.median_ratio(
+                times["proposal_cheap_validity_icdf"], times["limit_icdf"])
+        out["policies"][pname] = {"times": res, "ratio_to_limit": ratios, "load_average": pt.load_average()}
+        print(f"  {pname}: psmc / limit = {ratios['psmc']:.3f}", file=sys.stderr, flush=True)
+    return out
+
+
+def section_compile(env: dict) -> dict:
+    """Cold compile of the Table A1 configuration (toy world, BC policy) and the no-retrace proof."""
+    import jax
+    import numpy as np
+
+    import psmc
+    from bench import perf_timing as pt
+
+    prof, world, s0 = env["profile"], env["world"], env["state0"]
+    n = 8 if prof.name == "tiny" else 64
+    pols = env["policies"]
+    pol0 = pols[env["main_policy"]]
+    other = pols["random"]
+    traces = {"count": 0}
+
+    def counted(key, policy, world_, state0, config):
+        traces["count"] += 1  # runs only when JAX traces (a cache miss), never on a cached call
+        return psmc.power_smc(key, policy, world_, state0, config)
+
+    f = jax.jit(counted)
+    key = jax.random.key(11)
+    t0 = time.perf_counter()
+    pt.block(f(key, pol0, world, s0, _psmc_config(prof, n)))
+    first = time.perf_counter() - t0
+    calls = [("new key", jax.random.key(12), pol0, _psmc_config(prof, n)),
+             ("new policy weights (random MLP)", key, other, _psmc_config(prof, n)),
+             ("new alpha = 4.0", key, pol0, _psmc_config(prof, n, alpha=4.0)),
+             ("new alpha = 1.5 and new weights", key, other, _psmc_config(prof, n, alpha=1.5))]
+    log = []
+    for what, k, pol, cfg in calls:
+        before = traces["count"]
+        t0 = time.perf_counter()
+        out = f(k, pol, world, s0, cfg)
+        pt.block(out)
+        log.append({"call": what, "new_traces": traces["count"] - before, "seconds": time.perf_counter() - t0,
+                    "finite_log_evidence": bool(np.isfinite(np.asarray(out.log_evidence)))})
+    cache_size = f._cache_size() if hasattr(f, "_cache_size") else None
+    # component compile times: what in the program takes the XLA time
+    comp = {}
+    states = psmc.smc.broadcast_state(s0, n)
+    acts = jax.numpy.zeros((n, world.chunk_len, world.action_dim))
+    obs = jax.vmap(world.observe)(states)
+    for name, fn, args in (
+        ("world.step (vmapped)", lambda w, st, a, k: jax.vmap(w.step)(st, a, jax.random.split(k, n)),
+         (world, states, acts, key)),
+        ("world.observe (vmapped)", lambda w, st: jax.vmap(w.observe)(st), (world, states)),
+        ("policy.logits (vmapped)", lambda pol, o: jax.vmap(pol.logits)(o), (pol0, obs)),
+    ):
+        _, info = pt.compile_and_warm(jax.jit(fn), *args)
+        comp[name] = info["total_compile_s"]
+    return {"first_call_compile_and_run_s": first, "traces_after_first_call": 1, "calls": log,
+            "total_traces": traces["count"], "jit_cache_size": cache_size,
+            "component_compile_s": comp, "num_particles": n, "load_average": pt.load_average()}
+
+
+def section_others(env: dict) -> dict:
+    """psmc against eager torch (bench.torch_reference) and the particles library, same everything."""
+    import jax
+    import numpy as np
+    import torch
+
+    import psmc
+    from bench import perf_particles as pp
+    from bench import perf_timing as pt
+    from bench import torch_reference as tr
+
+    prof, world, s0 = env["profile"], env["world"], env["state0"]
+    pol = env["policies"][env["main_policy"]]
+    n, p = prof.particles_n, prof.horizon
+    cfg = _psmc_config(prof, n, p)
+    key = jax.random.key(21)
+    c_psmc, _ = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
+    t_pol, t_world = tr.TorchChunkPolicy(pol), tr.TorchToyWorld(world)
+    t_s0 = tr.TorchToyWorld.state_from_jax(s0)
+    run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731
+    run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731
+    t0 = time.perf_counter()
+    run_particles()  # compiles its jitted chunk step
+    particles_first = time.perf_counter() - t0
+    run_torch()
+    cands = {"psmc": lambda: c_psmc(key, pol, world, s0, cfg), "torch_eager": run_torch,
+             "particles": run_particles}
+    times = pt.interleaved(cands, prof.others_rounds, budget_s=4 * prof.section_budget_s, min_rounds=2)
+    res = {k: pt.summary(v) for k, v in times.items()}
+    speedup = {k: pt.median_ratio(v, times["psmc"]) for k, v in times.items() if k != "psmc"}
+    sanity = {"torch_log_evidence": float(run_torch()["log_evidence"]),
+              "particles_log_evidence": float(run_particles()["log_evidence"]),
+              "psmc_log_evidence": float(np.asarray(c_psmc(key, pol, world, s0, cfg).log_evidence))}
+    return {"num_particles": n, "horizon": p, "times": res, "speedup_of_psmc": speedup,
+            "torch_threads": torch.get_num_threads(), "torch_version": torch.__version__,
+            "particles_version": pp.library_version(), "particles_first_call_s": particles_first,
+            "one_run_log_evidence": sanity, "load_average": pt.load_average()}
+
+
+def section_resampling(env: dict) -> dict:
+    """psmc.systematic_resample(key, log_w, N) against blackjax.smc.resampling.systematic(key, w, N)."""
+    import blackjax
+    import jax
+    import jax.numpy as jnp
+    from blackjax.smc import resampling as bres
+
+    import psmc
+    from bench import perf_timing as pt
+
+    prof = env["profile"]
+    rows = []
+    f_psmc = jax.jit(psmc.systematic_resample, static_argnums=2)
+    f_bj = jax.jit(bres.systematic, static_argnums=2)
+    f_bj_log = jax.jit(lambda k, lw, num: bres.systematic(k, jax.nn.softmax(lw), num), static_argnums=2)
+    for n in prof.resampling_n:
+        lw = jax.random.normal(jax.random.key(n), (n,)) * 2.0
+        w = jax.nn.softmax(lw)
+        key = jax.random.key(5)
+        for fn, args in ((f_psmc, (key, lw, n)), (f_bj, (key, w, n)), (f_bj_log, (key, lw, n))):
+            pt.block(fn(*args))
+        cands = {"psmc_from_log_weights": lambda lw=lw, n=n: f_psmc(key, lw, n),
+                 "blackjax_from_weights": lambda w=w, n=n: f_bj(key, w, n),
+                 "blackjax_from_log_weights": lambda lw=lw, n=n: f_bj_log(key, lw, n)}
+        reps = max(5, min(50, prof.rounds * 3))
+        times = pt.interleaved(cands, reps, budget_s=prof.section_budget_s / 4)
+        rows.append({"num_particles": n, "times": {k: pt.summary(v) for k, v in times.items()},
+                     "psmc_over_blackjax": pt.median_ratio(times["psmc_from_log_weights"],
+                                                           times["blackjax_from_weights"]),
+                     "psmc_over_blackjax_from_log_weights": pt.median_ratio(
+                         times["psmc_from_log_weights"], times["blackjax_from_log_weights"])})
+    return {"rows": rows, "blackjax_version": getattr(blackjax, "__version__", "unknown"),
+            "load_average": pt.load_average()}
+
+
+def section_scaling(env: dict, limit_result: dict | None) -> dict:
+    """psmc planner time and XLA memory over N (P = 10) and over P (N = 64)."""
+    import jax
+
+    import psmc
+    from bench import perf_timing as pt
+
+    prof, world, s0 = env["profile"], env["world"], env["state0"]
+    pol = env["policies"][env["main_policy"]]
+    base_n = 8 if prof.name == "tiny" else 64
+    configs = [(n, prof.horizon) for n in prof.scaling_n] + [(base_n, p) for p in prof.scaling_p]
+    seen, rows = set(), []
+    for n, p in configs:
+        if (n, p) in seen:
+            continue
+        seen.add((n, p))
+        cfg = _psmc_config(prof, n, p)
+        key = jax.random.key(31)
+        c, info = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
+        budget = prof.section_budget_s / 2
+        reps = max(2, min(prof.rounds, int(budget / max(info["first_call_s"], 1e-3))))
+        times = pt.interleaved({"psmc": lambda c=c, cfg=cfg: c(key, pol, world, s0, cfg)}, reps,
+                               budget_s=budget, min_rounds=2)["psmc"]
+        rows.append({"num_particles": n, "horizon": p, **pt.summary(times),
+                     "per_particle_chunk_us": pt.median(times) / (n * p) * 1e6,
+                     "compile_s": info["total_compile_s"], "memory": info["memory"]})
+        print(f"  scaling N={n} P={p}: {pt.median(times) * 1e3:.1f} ms", file=sys.stderr, flush=True)
+    return {"rows": rows, "peak_rss_bytes": pt.peak_rss_bytes(), "load_average": pt.load_average()}
+
+
+def baseline_planner(key, policy, world, state0, temperature, horizon: int):
+    """Single-trajectory decoding of a P-chunk plan (Appendix I's baseline): sample_chunk at T, step."""
+    import jax
+
+    import psmc
+
+    def chunk(state, k):
+        k_tok, k_world = jax.random.split(k)
+        tokens = psmc.sample_chunk(k_tok, policy, world.observe(state), temperature)
+        state, _ = world.step(state, policy.decode(tokens), k_world)
+        return state, tokens
+
+    return jax.lax.scan(chunk, state0, jax.random.split(key, horizon))
+
+
+def section_appendix_i(env: dict, limit_result: dict | None) -> dict:
+    """Appendix I measured: planner-side times over the baseline, and s_eff(N) = N tau(1) / tau(N)."""
+    import functools
+
+    import jax
+    import jax.numpy as jnp
+
+    import psmc
+    from bench import perf_limit as pl
+    from bench import perf_timing as pt
+
+    prof, world, s0 = env["profile"], env["world"], env["state0"]
+    pol = env["policies"][env["main_policy"]]
+    p = prof.horizon
+    n = 8 if prof.name == "tiny" else 64
+    moves = 4 if prof.name == "tiny" else 64
+    block = p
+    key = jax.random.key(41)
+    cfg = _psmc_config(prof, n, p)
+    mh_cfg = psmc.MHConfig(horizon=p, block_size=block, num_steps=moves, alpha=2.5, temperature=0.6)
+    temp = jnp.float32(0.6)
+    alpha = jnp.float32(2.5)
+    progs = {
+        "baseline": (jax.jit(functools.partial(baseline_planner, horizon=p)), (key, pol, world, s0, temp)),
+        "mh": (jax.jit(psmc.mh_plan), (key, pol, world, s0, mh_cfg)),
+        "psmc": (jax.jit(psmc.power_smc), (key, pol, world, s0, cfg)),
+        "limit_n1": (pl.jit_limit(1, p, cfg.ramp_chunks), (key, pol, world, s0, alpha)),
+        f"limit_n{n}": (pl.jit_limit(n, p, cfg.ramp_chunks), (key, pol, world, s0, alpha)),
+    }
+    compiled = {}
+    for name, (fn, args) in progs.items():
+        c, _ = pt.compile_and_warm(fn, *args)
+        compiled[name] = (c, args)
+    cands = {name: (lambda c=c, args=args: c(*args)) for name, (c, args) in compiled.items()}
+    times = pt.interleaved(cands, prof.rounds, budget_s=2 * prof.section_budget_s)
+    base = times["baseline"]
+    measured = {name: pt.median_ratio(ts, base) for name, ts in times.items()}
+    s_eff = n * pt.median(times["limit_n1"]) / pt.median(times[f"limit_n{n}"])
+    g = p / block
+    mh_out = compiled["mh"][0](*compiled["mh"][1])
+    # exact expectation for this implementation: r ~ Unif{0..L-1}, regenerated suffix L - r
+    expected_chunks_mh = p + moves * sum((min((b + 1) * block, p) + 1) / 2 for b in range(int(-(-p // block))))
+    return {
+        "horizon": p, "block_size": block, "mh_moves": moves, "num_particles": n,
+        "times": {k: pt.summary(v) for k, v in times.items()},
+        "measured_over_baseline": {"mh": measured["mh"], "psmc": measured["psmc"]},
+        "predicted_over_baseline": {"mh_paper": 1 + moves * (g + 1) / 4,
+                                    "mh_this_implementation": expected_chunks_mh / p,
+                                    "psmc": n / s_eff},
+        "s_eff": s_eff, "mh_acceptance_rate": float(mh_out.acceptance_rate),
+        "limit_n1_over_baseline": measured["limit_n1"], "load_average": pt.load_average(),
+    }
+
+
+def section_maniskill(env: dict) -> dict:
+    """worldmodels.maniskill_perf.measure() when the maniskill helper's module is there."""
+    try:
+        from worldmodels import maniskill_perf
+    except ImportError as err:
+        return {"available": False, "reason": f"worldmodels.maniskill_perf not importable: {err}"}
+    try:
+        return {"available": True, **maniskill_perf.measure()}
+    except Exception as err:  # noqa: BLE001 - report, never break the perf run
+        return {"available": False, "reason": f"{type(err).__name__}: {err}",
+                "traceback": traceback.format_exc(limit=3)}
+
+
+# ---------------------------------------------------------------- driver
+
+def machine_info() -> dict:
+    import jax
+
+    from bench import perf_timing as pt
+
+    return {"date": datetime.date.today().isoformat(), "platform": platform.platform(),
+            "machine": platform.machine(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
+            "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
+            "load_average_start": pt.load_average()}
+
+
+def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_only: bool = False,
+        command: str = "") -> dict:
+    """Runs the chosen sections, writing ``perf.json`` after each and the report at the end."""
+    from bench import perf_report
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    t_start = time.perf_counter()
+    env = _setup(profile, random_only)
+    results = {"meta": {**machine_info(), "profile": dataclasses.asdict(profile), "command": command,
+                        "policy_source": env["policy_source"], "sections": list(sections)}}
+    json_path = out_dir / "perf.json"
+
+    def save():
+        results["meta"]["elapsed_s"] = time.perf_counter() - t_start
+        tmp = json_path.with_suffix(".json.tmp")
+        tmp.write_text(json.dumps(results, indent=2, default=float))
+        os.replace(tmp, json_path)
+
+    for name in sections:
+        print(f"bench perf: {name} ...", file=sys.stderr, flush=True)
+        t0 = time.perf_counter()
+        try:
+            if name == "limit":
+                results[name] = section_limit(env)
+            elif name == "compile":
+                results[name] = section_compile(env)
+            elif name == "others":
+                results[name] = section_others(env)
+            elif name == "resampling":
+                results[name] = section_resampling(env)
+            elif name == "scaling":
+                results[name] = section_scaling(env, results.get("limit"))
+            elif name == "appendix_i":
+                results[name] = section_appendix_i(env, results.get("limit"))
+            elif name == "maniskill":
+                results[name] = section_maniskill(env) if profile.maniskill else {
+                    "available": False, "reason": f"skipped in the {profile.name} profile"}
+        except Exception as err:  # noqa: BLE001 - one broken section must not lose the others
+            results[name] = {"error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()}
+            print(f"bench perf: section {name} failed: {err}", file=sys.stderr)
+        results[name]["section_seconds"] = time.perf_counter() - t0
+        save()
+    results["meta"]["load_average_end"] = __import__("bench.perf_timing", fromlist=["x"]).load_average()
+    save()
+    perf_report.write_report(results, out_dir)
+    print(f"bench perf: wrote {out_dir / 'report.md'}, {json_path} and plots "
+          f"({time.perf_counter() - t_start:.0f} s)", file=sys.stderr)
+    return results
+
+
+def main(args: argparse.Namespace) -> int:
+    name = args.profile or ("quick" if args.quick else "full")
+    if args.profile and args.quick and args.profile != "quick":
+        raise SystemExit("python -m bench perf: error: --quick and --profile disagree")
+    sections = _parse_sections(args.sections, lambda msg: (_ for _ in ()).throw(SystemExit(f"error: {msg}")))
+    command = "python -m bench perf " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "python -m bench perf"
+    run(Path(args.out), PROFILES[name], sections, args.random_policy_only, command)
+    return 0

@@ -1,0 +1,118 @@
+"""Chunk-level Power-SMC written as a Feynman-Kac model of the ``particles`` library (PyPI).
+
+This is how a user of a general SMC library would write the chunk planner (paper.md 3.2, A.6):
+a ``particles.FeynmanKac`` subclass with ``M0`` / ``M`` (extend every particle by one chunk) and
+``logG`` (the incremental log weight), run by ``particles.SMC`` with systematic resampling. The
+per-chunk work (observe, policy forward, tempered sampling, world step, log-probabilities) is one
+jitted JAX call batched over the N particles (the same policy weights and world as psmc); the
+library holds the particles in numpy, indexes them at resampling, and runs the loop in Python.
+
+A particle at time t carries the world state after chunk t, its whole token path so far (the
+library copies it at resampling), its accumulated base log-probability ``log_score`` (for the
+exact ramp reweighting) and the incremental log weight of its last chunk. The resampling checks
+follow psmc's schedule: ESS checked after chunks m + 1 = D, 2D, ... (``time_to_resample``).
+"""
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import particles
+
+from psmc.schedule import chunk_exponents
+
+
+class ChunkParticles:
+    """N particles as a dict of numpy arrays with a leading particle axis; ``X[A]`` gathers."""
+
+    def __init__(self, arrays: dict[str, np.ndarray]):
+        self.arrays = arrays
+
+    def __getitem__(self, idx) -> "ChunkParticles":
+        return ChunkParticles({k: v[idx] for k, v in self.arrays.items()})
+
+    def __len__(self) -> int:
+        return len(next(iter(self.arrays.values())))
+
+
+def _chunk_step(key, policy, world, states, exponent):
+    """One chunk for N particles: tokens int32[N, J], log q float[N], log q_beta float[N], next states."""
+    num = jax.tree_util.tree_leaves(states)[0].shape[0]
+    k_tok, k_world = jax.random.split(key)
+    logits = jax.vmap(policy.logits)(jax.vmap(world.observe)(states))
+    base = jax.nn.log_softmax(logits, axis=-1)
+    proposal = jax.nn.log_softmax(logits * exponent, axis=-1)
+    tokens = jax.random.categorical(k_tok, proposal, axis=-1).astype(jnp.int32)
+    pick = lambda lp: jnp.sum(jnp.take_along_axis(lp, tokens[..., None], axis=-1)[..., 0], axis=-1)  # noqa: E731
+    next_states, _ = jax.vmap(world.step)(states, jax.vmap(policy.decode)(tokens), jax.random.split(k_world, num))
+    return tokens, pick(base), pick(proposal), next_states
+
+
+_jitted_chunk_step = jax.jit(_chunk_step)
+
+
+class PowerSMCModel(particles.FeynmanKac):
+    """Algorithm A1 (target "policy") as a Feynman-Kac model; T = horizon chunks."""
+
+    def __init__(self, key, policy: Any, world: Any, state0: Any, horizon: int = 10, alpha: float = 2.5,
+                 ess_threshold: float = 0.5, ramp_chunks: int = 7, resample_every: int = 2):
+        super().__init__(T=horizon)
+        self.key, self.policy, self.world, self.state0 = key, policy, world, state0
+        self.treedef = jax.tree_util.tree_structure(state0)
+        self.exponents = np.asarray(chunk_exponents(alpha, horizon, ramp_chunks), dtype=np.float64)
+        self.ess_threshold, self.resample_every = float(ess_threshold), int(resample_every)
+
+    def _extend(self, t: int, xp: ChunkParticles) -> ChunkParticles:
+        a = xp.arrays
+        leaves = [jnp.asarray(a[f"state{i}"]) for i in range(self.treedef.num_leaves)]
+        states = jax.tree_util.tree_unflatten(self.treedef, leaves)
+        tokens, log_q, log_q_beta, nxt = _jitted_chunk_step(jax.random.fold_in(self.key, t), self.policy,
+                                                            self.world, states, np.float32(self.exponents[t]))
+        tokens, log_q, log_q_beta = np.asarray(tokens), np.asarray(log_q, np.float64), np.asarray(log_q_beta, np.float64)
+        out = {f"state{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(nxt))}
+        path = a.get("tokens")
+        out["tokens"] = tokens[:, None] if path is None else np.concatenate([path, tokens[:, None]], axis=1)
+        out["log_score"] = a.get("log_score", 0.0) + log_q
+        out["increment"] = self.exponents[t] * log_q - log_q_beta
+        return ChunkParticles(out)
+
+    def M0(self, N):  # noqa: N802 - the library's name
+        leaves = jax.tree_util.tree_leaves(self.state0)
+        start = {f"state{i}": np.broadcast_to(np.asarray(x), (N,) + np.shape(x)).copy() for i, x in enumerate(leaves)}
+        return self._extend(0, ChunkParticles(start))
+
+    def M(self, t, xp):  # noqa: N802
+        return self._extend(t, xp)
+
+    def logG(self, t, xp, x):  # noqa: N802
+        # q^a / q_beta, then the exact ramp reweighting (a_{t+1} - a_t) * log_score of A.6
+        return x.arrays["increment"] + (self.exponents[t + 1] - self.exponents[t]) * x.arrays["log_score"]
+
+    def time_to_resample(self, smc):
+        # at iteration t the weights include chunks 0..t-1, i.e. the check after chunk m + 1 = t
+        return smc.t % self.resample_every == 0 and smc.aux.ESS < smc.N * self.ess_threshold
+
+
+def particles_power_smc(key, policy, world, state0, num_particles: int = 64, horizon: int = 10,
+                        alpha: float = 2.5, ess_threshold: float = 0.5, ramp_chunks: int = 7,
+                        resample_every: int = 2, seed: int | None = None) -> dict:
+    """Runs ``particles.SMC`` on PowerSMCModel. ``seed`` seeds numpy's global RNG (the library's
+    resampling uses it). Returns tokens int32[N, P, J], log_weights float[N] (normalised),
+    log_evidence (the library's logLt), resampled flags as the library records them."""
+    if seed is not None:
+        np.random.seed(seed)
+    model = PowerSMCModel(key, policy, world, state0, horizon, alpha, ess_threshold, ramp_chunks, resample_every)
+    smc = particles.SMC(fk=model, N=num_particles, resampling="systematic", store_history=False,
+                        collect=None, verbose=False)
+    smc.run()
+    lw = smc.wgts.lw
+    return {"tokens": smc.X.arrays["tokens"], "log_weights": lw - np.logaddexp.reduce(lw),
+            "log_evidence": float(smc.logLt), "resampled": list(smc.summaries.rs_flags)}
+
+
+@functools.lru_cache(maxsize=None)
+def library_version() -> str:
+    return getattr(particles, "__version__", "unknown")

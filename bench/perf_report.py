@@ -1,0 +1,244 @@
+"""The markdown report and PNG plots of ``python -m bench perf`` from its results dict (perf.json).
+
+``write_report(results, out_dir)`` writes ``report.md`` plus ``limit.png``, ``scaling.png``,
+``resampling.png`` and ``appendix_i.png`` (each only when its section ran). Sections that failed
+are reported with their error; sections that did not run are left out.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+GOAL_LIMIT = 1.05
+GOAL_SPEEDUP = 10.0
+GOAL_COMPILE_S = 5.0
+
+
+def _ms(summary: dict) -> str:
+    return f"{summary['median_s'] * 1e3:.1f}"
+
+
+def _ok(flag: bool) -> str:
+    return "met" if flag else "NOT met"
+
+
+def _limit_md(r: dict) -> list[str]:
+    lines = [f"## 1. The propagation limit (N={r['num_particles']}, P={r['horizon']})", "",
+             "`limit` = N x P policy forwards + tempered sampling (`jax.random.categorical`) + world steps in one "
+             "jitted scan, nothing else (bench/perf_limit.py). Ratios are medians of per-round ratios.", ""]
+    for pname, pr in r["policies"].items():
+        lines += [f"**policy: {pname}** (load average {pr['load_average']:.1f})", "",
+                  "| program | median ms | / limit |", "|---|---|---|"]
+        for name, s in pr["times"].items():
+            lines.append(f"| {name} | {_ms(s)} | {pr['ratio_to_limit'][name]:.3f} |")
+        ratio = pr["ratio_to_limit"]["psmc"]
+        lines += ["", f"psmc / limit = **{ratio:.3f}** (goal <= {GOAL_LIMIT}: {_ok(ratio <= GOAL_LIMIT)})"]
+        if "proposal_cheap_validity_icdf_over_limit_icdf" in pr["ratio_to_limit"]:
+            lines.append(f"; proposed sampler (cheap validity + inverse-CDF) / limit with the same sampler = "
+                         f"{pr['ratio_to_limit']['proposal_cheap_validity_icdf_over_limit_icdf']:.3f}")
+        lines.append("")
+    comp = r.get("compile", {})
+    if comp:
+        lines += ["| program | trace s | lower s | XLA compile s | XLA temp MiB |", "|---|---|---|---|---|"]
+        for name, c in comp.items():
+            mem = c.get("memory", {}).get("temp_size_in_bytes", 0) / 2**20
+            lines.append(f"| {name} | {c['trace_s']:.2f} | {c['lower_s']:.2f} | {c['compile_s']:.2f} | {mem:.1f} |")
+        lines.append("")
+    return lines
+
+
+def _compile_md(r: dict) -> list[str]:
+    lines = ["## 3b. Compile time and no-retrace proof", "",
+             f"First call of `jax.jit(psmc.power_smc)` (Table A1 configuration, N={r['num_particles']}; trace + "
+             f"compile + one run): **{r['first_call_compile_and_run_s']:.1f} s** (goal < {GOAL_COMPILE_S} s: "
+             f"{_ok(r['first_call_compile_and_run_s'] < GOAL_COMPILE_S)}; load average {r['load_average']:.1f}).", "",
+             "| later call | new traces | seconds |", "|---|---|---|"]
+    for c in r["calls"]:
+        lines.append(f"| {c['call']} | {c['new_traces']} | {c['seconds']:.3f} |")
+    lines += ["", f"Total traces over {1 + len(r['calls'])} calls: **{r['total_traces']}**; jit cache entries: "
+              f"{r['jit_cache_size']}.", "", "Compile time of the components alone (s):", ""]
+    for k, v in r["component_compile_s"].items():
+        lines.append(f"- {k}: {v:.2f}")
+    return lines + [""]
+
+
+def _others_md(r: dict) -> list[str]:
+    lines = [f"## 2. Against other implementations (N={r['num_particles']}, P={r['horizon']}, alpha=2.5, "
+             "Table A1 schedule, same weights and world)", "",
+             "| implementation | median ms | psmc speed-up |", "|---|---|---|",
+             f"| psmc (jax.jit) | {_ms(r['times']['psmc'])} | 1 |"]
+    names = {"torch_eager": f"eager PyTorch {r['torch_version']} ({r['torch_threads']} threads), bench/torch_reference.py",
+             "particles": f"particles {r['particles_version']} FeynmanKac + jitted JAX chunk step, bench/perf_particles.py"}
+    for k, label in names.items():
+        sp = r["speedup_of_psmc"][k]
+        lines.append(f"| {label} | {_ms(r['times'][k])} | **{sp:.1f}x** ({_ok(sp >= GOAL_SPEEDUP)}) |")
+    return lines + ["", f"(load average {r['load_average']:.1f})", ""]
+
+
+def _resampling_md(r: dict) -> list[str]:
+    lines = [f"## 2c. Systematic resampling: psmc vs BlackJAX {r['blackjax_version']}", "",
+             "| N | psmc (log weights) ms | blackjax (weights) ms | blackjax (log weights, + softmax) ms | "
+             "psmc / blackjax | psmc / blackjax (+softmax) |", "|---|---|---|---|---|---|"]
+    for row in r["rows"]:
+        t = row["times"]
+        lines.append(f"| {row['num_particles']} | {t['psmc_from_log_weights']['median_s'] * 1e3:.3f} | "
+                     f"{t['blackjax_from_weights']['median_s'] * 1e3:.3f} | "
+                     f"{t['blackjax_from_log_weights']['median_s'] * 1e3:.3f} | {row['psmc_over_blackjax']:.2f} | "
+                     f"{row['psmc_over_blackjax_from_log_weights']:.2f} |")
+    return lines + ["", "psmc takes unnormalised log weights (and handles NaN / -inf / float32 cumsum ends); "
+                    "BlackJAX takes normalised weights. Ratio < 1: psmc faster.", ""]
+
+
+def _scaling_md(r: dict) -> list[str]:
+    lines = ["## 3. Scaling of psmc.power_smc", "",
+             "| N | P | median ms | us per particle-chunk | compile s | XLA temp MiB | XLA args+out+temp MiB |",
+             "|---|---|---|---|---|---|---|"]
+    for row in r["rows"]:
+        m = row.get("memory", {})
+        lines.append(f"| {row['num_particles']} | {row['horizon']} | {row['median_s'] * 1e3:.1f} | "
+                     f"{row['per_particle_chunk_us']:.1f} | {row['compile_s']:.1f} | "
+                     f"{m.get('temp_size_in_bytes', 0) / 2**20:.1f} | {m.get('peak_estimate_bytes', 0) / 2**20:.1f} |")
+    return lines + ["", f"Peak RSS of the whole perf process: {r['peak_rss_bytes'] / 2**20:.0f} MiB.", ""]
+
+
+def _appendix_md(r: dict) -> list[str]:
+    m, p = r["measured_over_baseline"], r["predicted_over_baseline"]
+    return [f"## 4. Appendix I measured (P={r['horizon']}, B={r['block_size']}, M={r['mh_moves']}, "
+            f"N={r['num_particles']})", "",
+            "| planner | median ms | measured / baseline | predicted / baseline |", "|---|---|---|---|",
+            f"| baseline (T=0.6) | {_ms(r['times']['baseline'])} | 1 | 1 |",
+            f"| MH | {_ms(r['times']['mh'])} | {m['mh']:.1f} | {p['mh_paper']:.1f} = 1 + M(G+1)/4 "
+            f"(this implementation's expectation: {p['mh_this_implementation']:.1f}) |",
+            f"| Power-SMC | {_ms(r['times']['psmc'])} | {m['psmc']:.2f} | {p['psmc']:.2f} = N / s_eff(N) |", "",
+            f"s_eff({r['num_particles']}) measured on this CPU = N tau(1) / tau(N) = **{r['s_eff']:.1f}** "
+            f"(tau(b): the propagation limit at batch b). MH acceptance rate {r['mh_acceptance_rate']:.2f}. "
+            f"The Power-SMC/MH wall-clock ratio is {m['psmc'] / m['mh']:.3f}.", ""]
+
+
+def _maniskill_md(r: dict) -> list[str]:
+    lines = ["## 5. ManiSkill bridge", ""]
+    if not r.get("available"):
+        return lines + [f"Not measured: {r.get('reason', 'unavailable')}.", ""]
+    keys = [k for k in r if k not in ("available", "section_seconds") and not isinstance(r[k], (dict, list))]
+    lines += ["| quantity | value |", "|---|---|"]
+    for k in keys:
+        v = r[k]
+        lines.append(f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |")
+    return lines + [""]
+
+
+def _plot_all(results: dict, out_dir: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written = []
+    lim = results.get("limit")
+    if lim and "policies" in lim:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        pnames = list(lim["policies"])
+        progs = list(lim["policies"][pnames[0]]["times"])
+        width = 0.8 / len(pnames)
+        for i, pname in enumerate(pnames):
+            vals = [lim["policies"][pname]["times"][k]["median_s"] * 1e3 for k in progs]
+            ax.bar([j + i * width for j in range(len(progs))], vals, width, label=pname)
+        ax.set_xticks([j + 0.4 - width / 2 for j in range(len(progs))], progs, rotation=30, ha="right", fontsize=7)
+        ax.set_ylabel("ms per plan (median)")
+        ax.set_title(f"Power-SMC vs propagation limit, N={lim['num_particles']}, P={lim['horizon']}")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out_dir / "limit.png", dpi=110)
+        plt.close(fig)
+        written.append("limit.png")
+    sc = results.get("scaling")
+    if sc and "rows" in sc:
+        fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
+        rows = sc["rows"]
+        by_n = sorted({r["horizon"] for r in rows}, key=lambda p: -sum(r["horizon"] == p for r in rows))[0]
+        rn = sorted([r for r in rows if r["horizon"] == by_n], key=lambda r: r["num_particles"])
+        by_p = sorted({r["num_particles"] for r in rows}, key=lambda n: -sum(r["num_particles"] == n for r in rows))[0]
+        rp = sorted([r for r in rows if r["num_particles"] == by_p], key=lambda r: r["horizon"])
+        axes[0].loglog([r["num_particles"] for r in rn], [r["median_s"] * 1e3 for r in rn], "o-")
+        axes[0].set_xlabel(f"N (P={by_n})")
+        axes[0].set_ylabel("ms per plan")
+        axes[1].plot([r["horizon"] for r in rp], [r["median_s"] * 1e3 for r in rp], "o-")
+        axes[1].set_xlabel(f"P (N={by_p})")
+        axes[2].loglog([r["num_particles"] for r in rn], [r["memory"].get("temp_size_in_bytes", 1) / 2**20 for r in rn],
+                       "o-")
+        axes[2].set_xlabel(f"N (P={by_n})")
+        axes[2].set_ylabel("XLA temp MiB")
+        fig.suptitle("psmc.power_smc scaling")
+        fig.tight_layout()
+        fig.savefig(out_dir / "scaling.png", dpi=110)
+        plt.close(fig)
+        written.append("scaling.png")
+    rs = results.get("resampling")
+    if rs and "rows" in rs:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ns = [r["num_particles"] for r in rs["rows"]]
+        for key, label in (("psmc_from_log_weights", "psmc (log weights)"),
+                           ("blackjax_from_weights", "blackjax (weights)"),
+                           ("blackjax_from_log_weights", "blackjax (+ softmax)")):
+            ax.loglog(ns, [r["times"][key]["median_s"] * 1e3 for r in rs["rows"]], "o-", label=label)
+        ax.set_xlabel("N")
+        ax.set_ylabel("ms")
+        ax.set_title("systematic resampling")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out_dir / "resampling.png", dpi=110)
+        plt.close(fig)
+        written.append("resampling.png")
+    ap = results.get("appendix_i")
+    if ap and "measured_over_baseline" in ap:
+        fig, ax = plt.subplots(figsize=(5, 4))
+        m, p = ap["measured_over_baseline"], ap["predicted_over_baseline"]
+        ax.bar([0, 1], [m["mh"], m["psmc"]], 0.35, label="measured")
+        ax.bar([0.35, 1.35], [p["mh_paper"], p["psmc"]], 0.35, label="predicted (Appendix I)")
+        ax.set_xticks([0.175, 1.175], ["MH", "Power-SMC"])
+        ax.set_ylabel("planner time / baseline")
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(out_dir / "appendix_i.png", dpi=110)
+        plt.close(fig)
+        written.append("appendix_i.png")
+    return written
+
+
+def write_report(results: dict, out_dir: Path) -> Path:
+    """Writes report.md and the plots into out_dir; returns the report's path."""
+    out_dir = Path(out_dir)
+    meta = results["meta"]
+    shared = max(meta.get("load_average_start", 0.0), meta.get("load_average_end", 0.0)) > 1.5
+    lines = ["# psmc performance report (`python -m bench perf`)", "",
+             f"- date: {meta['date']}; machine: {meta['cpu_count']}-core {meta['machine']} CPU, no GPU"
+             f"{', shared with other processes' if shared else ''} (1-min load average {meta.get('load_average_start', 0):.1f} "
+             f"at start, {meta.get('load_average_end', 0):.1f} at end); jax {meta['jax']}, devices {meta['devices']}",
+             f"- command: `{meta['command']}`; profile `{meta['profile']['name']}`; policy: {meta['policy_source']}",
+             f"- total run time {meta.get('elapsed_s', 0):.0f} s. All times warm, compile excluded, block_until_ready, "
+             "medians of interleaved repetitions.", ""]
+    writers = {"limit": _limit_md, "others": _others_md, "resampling": _resampling_md, "scaling": _scaling_md,
+               "compile": _compile_md, "appendix_i": _appendix_md, "maniskill": _maniskill_md}
+    for name in ("limit", "others", "resampling", "scaling", "compile", "appendix_i", "maniskill"):
+        r = results.get(name)
+        if r is None:
+            continue
+        if "error" in r:
+            lines += [f"## {name}: FAILED", "", "```", r["error"], "```", ""]
+            continue
+        try:
+            lines += writers[name](r)
+        except (KeyError, TypeError, ZeroDivisionError) as err:
+            lines += [f"## {name}: could not be rendered ({type(err).__name__}: {err})", ""]
+    try:
+        plots = _plot_all(results, out_dir)
+    except Exception as err:  # noqa: BLE001 - a plotting problem must not lose the report
+        plots = []
+        lines += [f"(plots failed: {type(err).__name__}: {err})", ""]
+    if plots:
+        lines += ["## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
+    notes = results.get("notes")
+    if notes:
+        lines += ["## Profiling notes", ""] + list(notes) + [""]
+    path = out_dir / "report.md"
+    path.write_text("\n".join(lines))
+    return path
