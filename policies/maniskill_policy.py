@@ -40,11 +40,11 @@ class ManiSkillTrainConfig:
     """Everything that determines the trained PickCube policy (JSON; its digest is the cache key)."""
 
     seed: int = 0
-    num_episodes: int = 96
+    num_episodes: int = 192
     episode_steps: int = 80
     expert_noise: float = 0.1
     chunk_len: int = 8
-    steps: int = 2500
+    steps: int = 4000
     batch_size: int = 256
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
