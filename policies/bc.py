@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -21,7 +22,7 @@ from policies.binned import actions_to_tokens, make_policy
 from policies.toy_expert import ExpertConfig, chunk_dataset, generate_demonstrations
 
 # Bump when the world, the expert or the training code changes behaviour: it is part of the cache key.
-TRAINING_VERSION = "toy-bc-2"
+TRAINING_VERSION = "toy-bc-3"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,37 +106,42 @@ def cross_entropy(params, obs, tokens, fine_index=None):
     return jnp.mean(jnp.sum(nll, axis=-1))
 
 
-def train(config: TrainConfig = TrainConfig()):
-    """Train the toy chunk policy. Returns (BinnedChunkPolicy, info dict with the loss curve and
-    the data hash)."""
-    config.validate()
-    obs, tokens, low, high = make_dataset(config)
+@partial(jax.jit, static_argnames=("steps", "batch", "learning_rate", "weight_decay"))
+def _fit(params, obs, tokens, fine_index, key, steps, batch, learning_rate, weight_decay):
+    """AdamW (cosine-decayed learning rate) on minibatches drawn with replacement, as one scan.
+    Returns (params, losses float[steps])."""
+    opt = optax.adamw(optax.cosine_decay_schedule(learning_rate, steps), weight_decay=weight_decay)
     num = obs.shape[0]
+
+    def body(carry, k):
+        p, s = carry
+        idx = jax.random.randint(k, (batch,), 0, num)
+        loss, grads = jax.value_and_grad(cross_entropy)(p, obs[idx], tokens[idx], fine_index)
+        upd, s = opt.update(grads, s, p)
+        return (optax.apply_updates(p, upd), s), loss
+
+    (params, _), losses = jax.lax.scan(body, (params, opt.init(params)), jax.random.split(key, steps))
+    return params, losses
+
+
+def train(config: TrainConfig = TrainConfig()):
+    """Train the toy chunk policy. Returns (BinnedChunkPolicy, info dict: data hash, number of
+    examples, initial and final loss)."""
+    config.validate()
     from worldmodels.toy import OBS_LAYOUT
 
+    obs, tokens, low, high = make_dataset(config)
+    num = obs.shape[0]
+    # fine-scale copies of the relative-position features (gripper -> objects / receptacles)
     fine = tuple(i for n, sl in OBS_LAYOUT.items() if n.endswith("_rel") for i in range(sl.start, sl.stop))
-    head = mlp.MLPConfig(obs_dim=obs.shape[1], fine_index=fine if config.fine_features else (), hidden=config.hidden, slot_embed=config.slot_embed,
-                         chunk_len=tokens.shape[1] // low.shape[0], action_dim=low.shape[0], num_bins=config.num_bins)
+    head = mlp.MLPConfig(obs_dim=obs.shape[1], fine_index=fine if config.fine_features else (),
+                         hidden=config.hidden, slot_embed=config.slot_embed, chunk_len=tokens.shape[1] // low.shape[0],
+                         action_dim=low.shape[0], num_bins=config.num_bins)
     fine_index = jnp.asarray(head.fine_index, jnp.int32)
     key = jax.random.PRNGKey(config.seed)
     params = mlp.init(jax.random.fold_in(key, 2), head)
-    schedule = optax.cosine_decay_schedule(config.learning_rate, config.steps)
-    opt = optax.adamw(schedule, weight_decay=config.weight_decay)
-    batch = min(config.batch_size, num)
-
-    @jax.jit
-    def run(params, key):
-        def body(carry, k):
-            p, s = carry
-            idx = jax.random.randint(k, (batch,), 0, num)
-            loss, grads = jax.value_and_grad(cross_entropy)(p, obs[idx], tokens[idx], fine_index)
-            upd, s = opt.update(grads, s, p)
-            return (optax.apply_updates(p, upd), s), loss
-
-        (p, _), losses = jax.lax.scan(body, (params, opt.init(params)), jax.random.split(key, config.steps))
-        return p, losses
-
-    params, losses = run(params, jax.random.fold_in(key, 3))
+    params, losses = _fit(params, obs, tokens, fine_index, jax.random.fold_in(key, 3), config.steps,
+                          min(config.batch_size, num), config.learning_rate, config.weight_decay)
     losses = np.asarray(losses)
     policy = make_policy(params, low, high, head.fine_index)
     info = {

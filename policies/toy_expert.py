@@ -20,6 +20,7 @@ including failed grasps, drops and closed-empty grippers, labelled with how the 
 """
 from __future__ import annotations
 
+from functools import partial
 from typing import NamedTuple
 
 import jax
@@ -133,8 +134,13 @@ def generate_demonstrations(world: ToyWorld, key: jax.Array, num_episodes: int, 
     """``num_episodes`` expert episodes, vmapped (deterministic for ``key``)."""
     if not isinstance(num_episodes, int) or isinstance(num_episodes, bool) or num_episodes < 1:
         raise ValueError(f"num_episodes: expected a positive int, got {num_episodes!r}")
-    keys = jax.random.split(key, num_episodes)
-    return jax.jit(jax.vmap(lambda k: rollout_expert(world, k, config)))(keys)
+    return _generate(world, jax.random.split(key, num_episodes), config)
+
+
+@partial(jax.jit, static_argnames="config")
+def _generate(world: ToyWorld, keys: jax.Array, config: ExpertConfig) -> Demonstrations:
+    # module-level and jitted with the world traced: one compilation per (num_episodes, config)
+    return jax.vmap(lambda k: rollout_expert(world, k, config))(keys)
 
 
 def chunk_dataset(demos: Demonstrations) -> tuple[jax.Array, jax.Array]:

@@ -14,16 +14,27 @@ def _resets(world, keys):
 
 
 # Module-level jitted entry points taking the world as a traced argument: every setting shares one
-# compilation per function (the world's leaves have the same shapes in all settings).
-_reset1 = jax.jit(lambda world, key: world.reset(key))
+# compilation per function (the world's leaves have the same shapes in all settings). Single
+# resets/steps run as row 0 of the batched calls (row 0 uses exactly the given key), so the test
+# module compiles each function for one batch size only.
+N_RESETS, N_KEYS = 400, 4000
+
+
+def _padded(key, n):
+    return jnp.concatenate([key[None], jax.random.split(key, n - 1)])
+
+
+def _reset1(world, key):
+    return jax.tree.map(lambda x: x[0], _resets(world, _padded(key, N_RESETS)))
+
+
 _observe = jax.jit(lambda world, state: world.observe(state))
 _clean = jax.jit(lambda world, state: world.clean_observation(state))
 _chunks = jax.jit(lambda world, states, actions, keys: jax.vmap(world.step)(states, actions, keys))
 
 
-@jax.jit
 def _step1(world, state, action, key):
-    return world.step_once(state, action, key)
+    return jax.tree.map(lambda x: x[0], _step_once_many(world, state, action, _padded(key, N_KEYS)))
 
 
 @jax.jit
@@ -58,7 +69,7 @@ def test_settings_names_and_axes():
 
 def test_step_jit_vmap_shapes_and_chunk_equals_steps():
     world = make_world("training")
-    states = _resets(world, _keys(6))
+    states = jax.tree.map(lambda x: x[:6], _resets(world, _keys(N_RESETS)))
     actions = jax.random.uniform(jax.random.PRNGKey(1), (6, 8, 3), minval=-1, maxval=1)
     keys = _keys(6, 2)
     new, info = _chunks(world, states, actions, keys)
@@ -96,7 +107,7 @@ def test_motion_log_prob_is_gaussian_density_of_realised_noise():
 def test_grasp_is_stochastic_near_the_grasp_point_and_impossible_far_away():
     world = make_world("training", sigma_motion=1e-4)
     s = _reset1(world, jax.random.PRNGKey(4))
-    n = 4000
+    n = N_KEYS
     at = s._replace(gripper=_grasp_point(world, s))
     new, _, lp = _step_once_many(world, at, jnp.array([0.0, 0.0, 1.0]), _keys(n, 5))
     rate = float(np.mean(np.asarray(new.held) == 0))
@@ -107,11 +118,11 @@ def test_grasp_is_stochastic_near_the_grasp_point_and_impossible_far_away():
     assert float(jnp.std(motion)) < 3.0  # what remains is the chi-square spread of 2 Gaussian terms
     # far away: never
     far = s._replace(gripper=_grasp_point(world, s) + jnp.array([0.0, 0.3]))
-    new, _, _ = _step_once_many(world, far, jnp.array([0.0, 0.0, 1.0]), _keys(500, 6))
+    new, _, _ = _step_once_many(world, far, jnp.array([0.0, 0.0, 1.0]), _keys(N_KEYS, 6))
     assert np.all(np.asarray(new.held) == -1) and np.all(np.asarray(new.closed))
     # an already-closed gripper does not attempt a grasp (only closing does)
     closed = at._replace(closed=jnp.array(True))
-    new, _, _ = _step_once_many(world, closed, jnp.array([0.0, 0.0, 1.0]), _keys(500, 7))
+    new, _, _ = _step_once_many(world, closed, jnp.array([0.0, 0.0, 1.0]), _keys(N_KEYS, 7))
     assert np.all(np.asarray(new.held) == -1)
 
 
@@ -119,7 +130,7 @@ def test_carried_object_follows_gripper_and_slips_more_when_fast():
     world = make_world("training", slip_base=0.0, slip_speed=0.2)
     s = _reset1(world, jax.random.PRNGKey(8))
     s = s._replace(gripper=jnp.array([-0.3, 0.0]), held=jnp.int32(0), closed=jnp.array(True))
-    n = 4000
+    n = N_KEYS
     new, _, _ = _step_once_many(world, s, jnp.array([1.0, 0.0, 1.0]), _keys(n, 9))
     slipped = np.asarray(new.held) == -1
     # p_slip = 0.2 * |(1, 0)|^2 = 0.2; SE = sqrt(.2 * .8 / 4000) = 0.0063; 4 SE
@@ -128,7 +139,7 @@ def test_carried_object_follows_gripper_and_slips_more_when_fast():
     off = world.grasp_offset[s.obj_id[0]]
     np.testing.assert_allclose(np.asarray(new.obj_pos[kept, 0]), np.asarray(new.gripper[kept] - off), atol=1e-6)
     # standing still with slip_base = 0: never slips
-    new, _, _ = _step_once_many(world, s, jnp.array([0.0, 0.0, 1.0]), _keys(500, 10))
+    new, _, _ = _step_once_many(world, s, jnp.array([0.0, 0.0, 1.0]), _keys(N_KEYS, 10))
     assert np.all(np.asarray(new.held) == 0)
 
 
@@ -186,7 +197,7 @@ def test_reposition_happens_at_step_5_only_in_its_setting():
             assert abs(p[0] - toy.OBJ_CENTRE[0]) <= toy.OBJ_HALF[0] and abs(p[1]) <= toy.OBJ_HALF[1]
 
 
-def _many(name, n=400):
+def _many(name, n=N_RESETS):
     world = make_world(name)
     return world, jax.tree.map(np.asarray, _resets(world, _keys(n, 50)))
 

@@ -1,0 +1,121 @@
+"""Binned chunk policy, BC training, the .npz+JSON cache, and the policy in closed loop / psmc."""
+import dataclasses
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import psmc
+from policies import bc, binned, cache, toy_policy
+from policies.bc import TrainConfig
+from worldmodels.toy import OBS_DIM, make_world
+
+# A tiny configuration: trains in ~30 s here (mostly compilation); far better than uniform.
+TINY = TrainConfig(seed=0, num_episodes=256, steps=800, batch_size=128, hidden=128)
+
+
+@pytest.fixture(scope="module")
+def tiny_cache(tmp_path_factory):
+    d = tmp_path_factory.mktemp("policies")
+    policy = toy_policy.load_or_train_toy_policy(d, config=TINY)
+    return d, policy
+
+
+def test_tokens_actions_round_trip():
+    low, high = jnp.array([-1.0, -0.5, -1.0]), jnp.array([1.0, 0.5, 1.0])
+    tokens = jax.random.randint(jax.random.PRNGKey(0), (5, 24), 0, 256)
+    actions = binned.tokens_to_actions(tokens, low, high, 256)
+    assert actions.shape == (5, 8, 3)
+    np.testing.assert_array_equal(binned.actions_to_tokens(actions, low, high, 256), tokens)
+    a = jax.random.uniform(jax.random.PRNGKey(1), (5, 8, 3), minval=low, maxval=high)
+    back = binned.tokens_to_actions(binned.actions_to_tokens(a, low, high, 256), low, high, 256)
+    half_bin = (high - low) / 256 / 2
+    assert np.all(np.abs(back - a) <= half_bin + 1e-6)
+    # out-of-range actions clip to the end bins
+    np.testing.assert_array_equal(binned.actions_to_tokens(jnp.full((1, 8, 3), 9.0), low, high, 256), 255)
+
+
+def test_bad_config_errors_name_the_field():
+    with pytest.raises(ValueError, match="steps"):
+        TrainConfig(steps=0).validate()
+    with pytest.raises(ValueError, match="learning_rate"):
+        TrainConfig(learning_rate=float("nan")).validate()
+    with pytest.raises(ValueError, match="setting"):
+        TrainConfig(setting="unseen_table").validate()
+    with pytest.raises(ValueError, match="seed"):
+        toy_policy.load_or_train_toy_policy(seed="zero")
+
+
+def test_policy_shapes_protocol_and_bad_inputs(tiny_cache):
+    _, policy = tiny_cache
+    assert isinstance(policy, psmc.ChunkPolicy)
+    world = make_world("training")
+    obs = jax.jit(lambda w, k: w.observe(w.reset(k)))(world, jax.random.PRNGKey(0))
+    assert jax.jit(policy.logits)(obs).shape == (24, 256)
+    assert policy.decode(jnp.zeros(24, jnp.int32)).shape == (8, 3)
+    with pytest.raises(ValueError, match="obs"):
+        policy.logits(jnp.zeros(OBS_DIM + 1))
+    with pytest.raises(ValueError, match="tokens"):
+        policy.decode(jnp.zeros(23, jnp.int32))
+
+
+def test_training_is_deterministic_for_a_seed(tiny_cache):
+    _, policy = tiny_cache  # trained by the fixture from TINY
+    again, info = bc.train(TINY)  # same shapes: no recompilation, only the run
+    for a, b in zip(jax.tree.leaves(policy), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(a, b)
+    assert info["final_loss"] < info["initial_loss"]
+    obs, tokens, _, _ = bc.make_dataset(TINY)
+    assert bc.data_hash(obs, tokens) == info["data_hash"]
+    obs, tokens, _, _ = bc.make_dataset(dataclasses.replace(TINY, seed=1))
+    assert bc.data_hash(obs, tokens) != info["data_hash"]
+
+
+def test_cache_round_trip_npz_json_no_pickle(tiny_cache, monkeypatch):
+    d, policy = tiny_cache
+    stem = toy_policy.cache_stem(d, TINY)
+    meta = json.loads(stem.with_suffix(".json").read_text())
+    assert meta["config"] == TINY.to_json() and len(meta["data_hash"]) == 64
+    with np.load(stem.with_suffix(".npz"), allow_pickle=False) as z:  # loads without pickle
+        assert "params/w1" in z.files and "action_low" in z.files
+    # a second call loads instead of training
+    monkeypatch.setattr(toy_policy, "train", lambda *a, **k: pytest.fail("retrained despite a cache entry"))
+    again = toy_policy.load_or_train_toy_policy(d, config=TINY)
+    for a, b in zip(jax.tree.leaves(policy), jax.tree.leaves(again)):
+        np.testing.assert_array_equal(a, b)
+    loaded, meta2 = cache.load_policy(stem)
+    assert meta2 == meta
+    with pytest.raises(FileNotFoundError, match="stem"):
+        cache.load_policy(d / "missing")
+
+
+def test_trained_policy_beats_uniform_in_distribution(tiny_cache):
+    _, policy = tiny_cache
+    world = make_world("training")
+    key = jax.random.PRNGKey(7)
+    trained = toy_policy.summarise(toy_policy.closed_loop_success(key, policy, world, jnp.float32(0.6), jnp.zeros(64)))
+    uniform = toy_policy.summarise(
+        toy_policy.closed_loop_success(key, binned.uniform_policy(policy), world, jnp.float32(0.6), jnp.zeros(64))
+    )
+    # Uniform random chunks never place the object (measured 0/64). The tiny policy (800 steps on
+    # 256 episodes) measured 0.42 here (the full policy ~0.96); with 64 episodes its binomial SE is
+    # ~0.06, so the 0.25 margin sits ~3 SE below the measured rate while a policy that learned
+    # nothing (success ~0) fails it.
+    assert uniform["success_once"] <= 0.1
+    assert trained["success_once"] >= uniform["success_once"] + 0.25
+    assert trained["actions"] < uniform["actions"]
+
+
+def test_power_smc_runs_on_toy_world_and_policy(tiny_cache):
+    _, policy = tiny_cache
+    world = make_world("mid_episode_reposition")
+    state = world.reset(jax.random.PRNGKey(0))
+    # target="full" uses info["log_prob"] of the toy world (the bench tests cover target="policy")
+    cfg = psmc.PowerSMCConfig(num_particles=4, horizon=2, alpha=2.5, ramp_chunks=2, resample_every=1, target="full")
+    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(1), policy, world, state, cfg)
+    assert out.tokens.shape == (4, 2, 24)
+    assert np.isfinite(out.log_evidence) and not bool(out.degenerate)
+    plan = psmc.select_plan(jax.random.PRNGKey(2), out)
+    assert policy.decode(plan[0]).shape == (8, 3)
