@@ -53,13 +53,13 @@ class BinnedChunkPolicy(NamedTuple):
     """A ChunkPolicy (API.md) pytree: MLP weights and the action bounds are array leaves.
 
     params: the ``policies.mlp`` parameter dict; action_low, action_high: float[d_act] (the
-    normalisation bounds of the training actions); fine_index: int32[F] (may be empty). Shapes (K, d_act, bins) are implied by the parameter shapes.
+    normalisation bounds of the training actions); fine_index: int32[F] or None (no fine features). Shapes (K, d_act, bins) are implied by the parameter shapes.
     """
 
     params: dict
     action_low: jax.Array
     action_high: jax.Array
-    fine_index: jax.Array  # int32[F]: observation entries also fed as tanh(x / 0.05) (policies.mlp)
+    fine_index: jax.Array | None = None  # int32[F]: obs entries also fed as tanh(x / 0.05) (policies.mlp)
 
     @property
     def num_bins(self) -> int:
@@ -80,7 +80,7 @@ class BinnedChunkPolicy(NamedTuple):
     def logits(self, obs: jax.Array) -> jax.Array:
         """float[J, B] logits for obs float[obs_dim] (J = 24, B = 256 for the toy head)."""
         obs = jnp.asarray(obs)
-        want = self.params["w1"].shape[0] - self.fine_index.shape[0]
+        want = self.params["w1"].shape[0] - (0 if self.fine_index is None else self.fine_index.shape[0])
         if obs.shape != (want,):
             raise ValueError(f"obs: expected shape ({want},), got {obs.shape}")
         return mlp.apply(self.params, obs, self.fine_index)

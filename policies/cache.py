@@ -21,7 +21,8 @@ def save_policy(stem: str | os.PathLike, policy: BinnedChunkPolicy, meta: dict) 
     arrays = {f"params/{k}": np.asarray(v) for k, v in policy.params.items()}
     arrays["action_low"] = np.asarray(policy.action_low)
     arrays["action_high"] = np.asarray(policy.action_high)
-    arrays["fine_index"] = np.asarray(policy.fine_index)
+    fine = policy.fine_index
+    arrays["fine_index"] = np.zeros(0, np.int32) if fine is None else np.asarray(fine, np.int32)
     npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
     tmp = stem.with_name(stem.name + f".tmp{os.getpid()}")
     with open(tmp, "wb") as f:
