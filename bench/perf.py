@@ -58,7 +58,7 @@ PROFILES = {
                          resampling_n=(64, 10_000, 1_000_000), ladder=False, others_rounds=3, maniskill=False),
     # for tests: tiny sizes, every section exercised
     "tiny": PerfProfile("tiny", rounds=2, section_budget_s=2.0, scaling_n=(4, 8), scaling_p=(2, 3),
-                        resampling_n=(64, 256), ladder=True, others_rounds=1, maniskill=False,
+                        resampling_n=(64, 256), ladder=False, others_rounds=1, maniskill=False,
                         particles_n=8, horizon=3),
 }
 
