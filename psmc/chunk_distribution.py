@@ -75,8 +75,12 @@ def base_log_probs(logits: Array) -> Array:
 
 def chunk_log_prob(log_probs: Array, tokens: Array) -> Array:
     """float[]: sum_j log_probs[j, tokens[j]], the log pmf of a whole chunk (3.2 factorisation)."""
-    picked = jnp.take_along_axis(log_probs, tokens[:, None].astype(jnp.int32), axis=-1)
-    return jnp.sum(picked)
+    return jnp.sum(pick(log_probs, tokens))
+
+
+def pick(values: Array, tokens: Array) -> Array:
+    """float[..., J]: values[..., j, tokens[..., j]] for values float[..., J, B], tokens int[..., J]."""
+    return jnp.take_along_axis(values, tokens[..., None].astype(jnp.int32), axis=-1)[..., 0]
 
 
 def chunk_log_prob_of_logits(logits: Array, tokens: Array) -> Array:
@@ -85,8 +89,7 @@ def chunk_log_prob_of_logits(logits: Array, tokens: Array) -> Array:
     Same value as ``chunk_log_prob(log_softmax(z), tokens)`` without materialising the normalised
     float[J, B] array (one reduction per slot, then a gather).
     """
-    picked = jnp.take_along_axis(logits, tokens[:, None].astype(jnp.int32), axis=-1)[:, 0]
-    return jnp.sum(picked - jax.nn.logsumexp(logits, axis=-1))
+    return jnp.sum(pick(logits, tokens) - jax.nn.logsumexp(logits, axis=-1))
 
 
 def sample_tokens(key: Array, log_probs: Array) -> Array:
