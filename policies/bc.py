@@ -22,7 +22,7 @@ from policies.binned import actions_to_tokens, make_policy
 from policies.toy_expert import ExpertConfig, chunk_dataset, generate_demonstrations
 
 # Bump when the world, the expert or the training code changes behaviour: it is part of the cache key.
-TRAINING_VERSION = "toy-bc-3"
+TRAINING_VERSION = "toy-bc-4"
 
 
 @dataclasses.dataclass(frozen=True)

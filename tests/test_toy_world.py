@@ -105,16 +105,16 @@ def test_motion_log_prob_is_gaussian_density_of_realised_noise():
 
 
 def test_grasp_is_stochastic_near_the_grasp_point_and_impossible_far_away():
-    world = make_world("training", sigma_motion=1e-4)
+    world = make_world("training", sigma_motion=1e-4, grasp_p_max=0.8)
     s = _reset1(world, jax.random.PRNGKey(4))
     n = N_KEYS
     at = s._replace(gripper=_grasp_point(world, s))
     new, _, lp = _step_once_many(world, at, jnp.array([0.0, 0.0, 1.0]), _keys(n, 5))
     rate = float(np.mean(np.asarray(new.held) == 0))
-    # Bernoulli(0.85): SE = sqrt(.85 * .15 / 4000) = 0.0056; 4 SE tolerance
-    assert abs(rate - 0.85) < 4 * 0.0056
-    # log_prob = motion density + log p (grasped) or log(1 - p) (missed); p ~= 0.85 at d ~ 1e-4
-    motion = lp - jnp.where(new.held == 0, jnp.log(0.85), jnp.log(0.15))
+    # Bernoulli(0.8): SE = sqrt(.8 * .2 / 4000) = 0.0063; 4 SE tolerance
+    assert abs(rate - 0.8) < 4 * 0.0063
+    # log_prob = motion density + log p (grasped) or log(1 - p) (missed); p ~= 0.8 at d ~ 1e-4
+    motion = lp - jnp.where(new.held == 0, jnp.log(0.8), jnp.log(0.2))
     assert float(jnp.std(motion)) < 3.0  # what remains is the chi-square spread of 2 Gaussian terms
     # far away: never
     far = s._replace(gripper=_grasp_point(world, s) + jnp.array([0.0, 0.3]))

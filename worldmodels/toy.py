@@ -409,13 +409,16 @@ class ToyWorld(NamedTuple):
         return state, {"success": ok, "log_prob": jnp.sum(lp)}
 
 
+# Calibrated on the training setting only: noise small enough that a 10-chunk plan imagined from
+# the true state stays a useful open-loop plan (the paper executes P = 10 chunks between replans),
+# while grasp success still depends on alignment and slipping on carrying speed.
 PHYSICS = dict(
     v_max=0.1,
-    sigma_motion=0.004,
-    grasp_p_max=0.85,
+    sigma_motion=0.002,
+    grasp_p_max=0.97,
     grasp_sigma=0.03,
-    slip_base=0.001,
-    slip_speed=0.02,
+    slip_base=0.0005,
+    slip_speed=0.01,
     receptacle_radius=0.08,
     push_radius=0.04,
 )
