@@ -14,7 +14,9 @@ interleaved repetitions, compile excluded:
   against ``raw_restore`` (the part due to the JAX bridge alone).
 * ``pool_steps_per_s`` and ``pool_speedup`` = pool / bridge (one process) with W workers (goal >= 1.7
   on 2 cores). ``load_before``/``load_after`` are the 1-minute load averages: other processes on
-  the cores make the speed-up smaller, so quote them with it.
+  the cores make the speed-up smaller, so quote them with it. ``parallel_ceiling`` is the speed-up
+  W processes of a pure-Python busy loop get at that moment (2.0 on 2 idle cores; ~1.0 when other
+  sessions keep one core busy) and ``pool_efficiency`` = pool_speedup / parallel_ceiling.
 """
 from __future__ import annotations
 
@@ -25,6 +27,29 @@ import statistics
 import time
 
 import numpy as np
+
+
+def _busy(n: int) -> float:
+    t0 = time.perf_counter()
+    s = 0
+    for i in range(n):
+        s += i
+    return time.perf_counter() - t0
+
+
+def parallel_ceiling(num_workers: int = 2, loops: int = 4_000_000) -> float:
+    """Speed-up of ``num_workers`` spawned processes doing a pure-Python busy loop over one process
+    doing it alone, right now: what the cores left by other processes allow (2.0 on 2 idle cores)."""
+    import multiprocessing as mp
+
+    with mp.get_context("spawn").Pool(num_workers) as pool:
+        pool.map(_busy, [1000] * num_workers)  # start-up
+        one = _busy(loops)
+        t0 = time.perf_counter()
+        pool.map(_busy, [loops] * num_workers)
+        many = time.perf_counter() - t0
+        one = (one + _busy(loops)) / 2
+    return num_workers * one / many
 
 
 def _timed(fn, repeats: int) -> list[float]:
@@ -59,7 +84,7 @@ def measure(num_particles: int = 16, chunks: int = 4, chunk_len: int = 8, repeat
         acts_np = np.asarray(acts)
         sim = local.executor.sim
         torch = sim._torch
-        flat_actions = torch.from_numpy(acts_np.reshape(-1, a_dim))
+        flat_actions = torch.from_numpy(np.ascontiguousarray(acts_np.reshape(-1, a_dim)))
         rec0 = {f: np.asarray(getattr(states, f)) for f in ("physics", "controller", "elapsed", "task")}
 
         def raw():
@@ -89,6 +114,7 @@ def measure(num_particles: int = 16, chunks: int = 4, chunk_len: int = 8, repeat
         for _ in range(repeats):  # interleaved
             for name, fn in (("raw", raw), ("raw_restore", raw_restore), ("bridge", bridge), ("pool", pooled)):
                 times[name] += _timed(fn, 1)
+        ceiling = parallel_ceiling(num_workers)
         med = {name: statistics.median(ts) for name, ts in times.items()}
         rate = {name: steps / t for name, t in med.items()}
         return {
@@ -99,6 +125,8 @@ def measure(num_particles: int = 16, chunks: int = 4, chunk_len: int = 8, repeat
             "bridge_overhead": med["bridge"] / med["raw"] - 1.0,
             "bridge_overhead_vs_restore": med["bridge"] / med["raw_restore"] - 1.0,
             "pool_speedup": med["bridge"] / med["pool"],
+            "parallel_ceiling": ceiling,
+            "pool_efficiency": (med["bridge"] / med["pool"]) / ceiling,
             "times_s": times, "load_before": load_before, "load_after": os.getloadavg()[0],
             "cpu_count": os.cpu_count(), "machine": platform.processor() or platform.machine(),
         }
