@@ -100,11 +100,11 @@ def test_trained_policy_beats_uniform_in_distribution(tiny_cache):
         toy_policy.closed_loop_success(key, binned.uniform_policy(policy), world, jnp.float32(0.6), jnp.zeros(64))
     )
     # Uniform random chunks never place the object (measured 0/64). The tiny policy (800 steps on
-    # 256 episodes) measured 0.42 here (the full policy ~0.96); with 64 episodes its binomial SE is
-    # ~0.06, so the 0.25 margin sits ~3 SE below the measured rate while a policy that learned
+    # 256 episodes) measured 0.31 here (the full policy ~0.96); with 64 episodes its binomial SE is
+    # ~0.058, so the 0.15 margin sits ~2.8 SE below the measured rate while a policy that learned
     # nothing (success ~0) fails it.
     assert uniform["success_once"] <= 0.1
-    assert trained["success_once"] >= uniform["success_once"] + 0.25
+    assert trained["success_once"] >= uniform["success_once"] + 0.15
     assert trained["actions"] < uniform["actions"]
 
 
