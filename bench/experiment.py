@@ -4,8 +4,8 @@ bench/maniskill.py) supplies ``world_for_setting``, the policy, the axes and the
 
 Order of work: setting by setting; within a setting every method is warmed up (compiled) first,
 then episodes are interleaved across methods (episode 0 of every method, then episode 1, ...), so
-the latency ratios see the same background load on this shared machine, and the method order is
-rotated from one episode to the next, so no method is always the one that runs after the heaviest.
+the latency ratios see the same background load on this shared machine; the method order within an
+episode is a random permutation (``episode_order``), so no method always runs after the heaviest.
 """
 from __future__ import annotations
 
@@ -18,6 +18,7 @@ import platform
 import socket
 import sys
 import uuid
+import zlib
 from typing import Any, Callable, Mapping, Sequence
 
 from bench.metrics import CONVENTIONS, episode_arrays
@@ -112,12 +113,16 @@ def _progress_bar(total: int, desc: str, enabled: bool):
                 file=sys.stderr, smoothing=0.1, mininterval=0.5)
 
 
-def rotated(methods: Sequence[str], episode: int) -> list[str]:
-    """The methods in the order they run for ``episode``: rotated by the episode index, so each
-    method runs equally often first, after the heaviest method, etc. (position effects on the
-    wall clock, e.g. cold caches after a large planner, average out of the latency ratio)."""
-    k = episode % len(methods)
-    return list(methods[k:]) + list(methods[:k])
+def episode_order(methods: Sequence[str], seed: int, setting: str, episode: int) -> list[str]:
+    """The order in which the methods run ``episode``: a random permutation drawn from (seed,
+    setting, episode), so resumed runs repeat it. A fixed or cyclically rotated order would always
+    run the same method right after the heaviest planner (cold caches make that episode ~20-30%
+    slower on this CPU); random permutations spread such position effects evenly over the methods,
+    so they average out of the latency ratio."""
+    import numpy as np
+
+    rng = np.random.default_rng([int(seed) % 2**32, zlib.crc32(setting.encode()), int(episode)])
+    return [methods[i] for i in rng.permutation(len(methods))]
 
 
 def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop_after: int | None = None,
@@ -161,7 +166,7 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
             bar.unpause()  # the ETA counts episodes only, not the warm-up compilation
             for e in sorted({e for m in exp.methods for e in pending[(s, m)]}):
                 keys = episode_keys(exp.seed, s, e, chunks)
-                for m in rotated(exp.methods, e):
+                for m in episode_order(exp.methods, exp.seed, s, e):
                     if e not in pending[(s, m)]:
                         continue
                     bar.set_postfix_str(f"{s} / {m}")

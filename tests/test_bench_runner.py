@@ -168,11 +168,17 @@ def test_resume_may_extend_the_selection_but_not_change_the_config(full_run, tmp
         run_all(make_experiment(episodes=3, seed=1), out, resume=True)
 
 
-def test_method_order_rotates_over_episodes():
-    from bench.experiment import rotated
+def test_method_order_is_a_reproducible_permutation_with_varied_predecessors():
+    from bench.experiment import episode_order
 
-    methods = ("baseline", "lt0.4", "mh", "psmc")
-    orders = [rotated(methods, e) for e in range(4)]
+    methods = ("baseline", "lt0.4", "lt0.25", "mh", "psmc")
+    orders = [episode_order(methods, 0, "training", e) for e in range(200)]
     assert all(sorted(o) == sorted(methods) for o in orders)
-    assert [o[0] for o in orders] == list(methods)  # every method runs first once per 4 episodes
-    assert [o.index("baseline") for o in orders] == [0, 3, 2, 1]
+    assert orders[7] == episode_order(methods, 0, "training", 7)  # a resumed run repeats it
+    # the method run right before baseline (within an episode or from the previous one) varies:
+    # under a fixed or rotated order it would always be the same planner
+    sequence = [m for o in orders for m in o]
+    before = [sequence[i - 1] for i in range(1, len(sequence)) if sequence[i] == "baseline"]
+    counts = {m: before.count(m) for m in methods if m != "baseline"}
+    # ~50 each of 199 (baseline after itself only across episodes); each at least 25 (> 4 sd below 50)
+    assert min(counts.values()) >= 25, counts
