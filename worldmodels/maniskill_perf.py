@@ -84,7 +84,7 @@ def measure(num_particles: int = 16, chunks: int = 4, chunk_len: int = 8, repeat
         acts_np = np.asarray(acts)
         sim = local.executor.sim
         torch = sim._torch
-        flat_actions = torch.from_numpy(np.ascontiguousarray(acts_np.reshape(-1, a_dim)))
+        flat_actions = torch.from_numpy(np.array(acts_np.reshape(-1, a_dim)))
         rec0 = {f: np.asarray(getattr(states, f)) for f in ("physics", "controller", "elapsed", "task")}
 
         def raw():

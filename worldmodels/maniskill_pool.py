@@ -2,8 +2,9 @@
 
 * :class:`LocalExecutor`: one env in this process; particles stepped one after another.
 * :class:`WorkerPool`: W worker processes (multiprocessing, ``spawn``), each with its own env. A batch
-  of N particles is split into W contiguous slices, stepped in parallel, and concatenated back in
-  order, so results are identical to :class:`LocalExecutor` (restores are bit-exact on CPU).
+  of N particles is cut into contiguous slices (up to 4 per worker) that idle workers take in turn,
+  and the answers are concatenated back in order, so results are identical to :class:`LocalExecutor`
+  (restores are bit-exact on CPU, whichever env steps a particle).
 
 Fault handling in the pool: a worker that dies (EOF on its pipe, process gone) or does not answer
 within ``step_timeout`` seconds (hung) is killed, restarted with a fresh env, and its slice is sent
@@ -19,6 +20,7 @@ All executors share one interface: ``layout``, ``step(batch, actions)``, ``refre
 from __future__ import annotations
 
 import multiprocessing as mp
+import multiprocessing.connection as mp_connection
 import os
 import time
 import traceback
@@ -111,10 +113,13 @@ class WorkerPool:
       start_timeout: seconds a worker may take to import ManiSkill and build its env.
       max_retries: restarts per slice before :class:`WorkerPoolError`.
       hook_modules: modules each worker imports first (e.g. ones that register TaskHooks).
+      slices_per_worker: a batch is cut into up to W * slices_per_worker contiguous slices that idle
+        workers take in turn (dynamic load balancing on shared cores); 1 = one static slice each.
     """
 
     def __init__(self, spec: EnvSpec, num_workers: int | None = None, step_timeout: float = 120.0,
-                 start_timeout: float = 300.0, max_retries: int = 2, hook_modules: tuple = ()):
+                 start_timeout: float = 300.0, max_retries: int = 2, hook_modules: tuple = (),
+                 slices_per_worker: int = 4):
         if num_workers is None:
             num_workers = max(1, len(os.sched_getaffinity(0)))
         if int(num_workers) < 1:
@@ -129,6 +134,9 @@ class WorkerPool:
         self.start_timeout = float(start_timeout)
         self.max_retries = int(max_retries)
         self.hook_modules = tuple(hook_modules)
+        if int(slices_per_worker) < 1:
+            raise ValueError(f"slices_per_worker must be >= 1, got {slices_per_worker}")
+        self.slices_per_worker = int(slices_per_worker)
         self.restarts = 0
         self._seq = 0
         self._ctx = mp.get_context("spawn")
@@ -194,26 +202,43 @@ class WorkerPool:
         return self._seq
 
     def _run(self, op: str, payloads: list) -> list:
-        """Send payloads[i] to worker i, collect all answers, restarting and retrying failures."""
+        """Run every payload (a slice of the batch) on some worker; answers in payload order.
+
+        Dynamic scheduling: an idle worker takes the next queued slice, so a worker that gets less
+        CPU (other processes on its core) simply does fewer slices. A failed slice (crash, hang) goes
+        back to the front of the queue after its worker is restarted; after ``max_retries`` failures
+        of one slice the call raises.
+        """
         attempts = [0] * len(payloads)
         results: list = [None] * len(payloads)
-        pending: dict[int, tuple[int, float]] = {}
-        for i, p in enumerate(payloads):
-            pending[i] = (self._send_or_fail(i, op, p, attempts), time.monotonic())
-        while pending:
-            for i in list(pending):
-                seq, t0 = pending[i]
+        queue = list(range(len(payloads)))
+        busy: dict[int, tuple[int, int, float]] = {}  # worker -> (task, seq, sent at)
+        done = 0
+        while done < len(payloads):
+            for i in range(self.num_workers):  # hand out work to idle workers
+                if queue and i not in busy:
+                    task = queue.pop(0)
+                    try:
+                        busy[i] = (task, self._send(i, op, payloads[task]), time.monotonic())
+                    except (BrokenPipeError, OSError) as e:
+                        self._fail(i, task, attempts, queue, op, len(payloads),
+                                   f"crashed (its pipe is closed: {type(e).__name__}) before {op!r}")
+            ready = mp_connection.wait([self._workers[i].conn for i in busy], timeout=0.05)
+            for i in list(busy):
+                task, seq, t0 = busy[i]
                 w = self._workers[i]
                 failure = None
                 try:
-                    if w.conn.poll(0.002):
+                    if w.conn in ready or w.conn.poll(0):
                         status, rseq, out = w.conn.recv()
                         if rseq != seq:
                             continue  # a stale answer; keep waiting for ours
                         if status == "error":
-                            raise WorkerPoolError(f"worker {i} raised during {op!r} on its slice:\n{out}")
-                        results[i] = out
-                        del pending[i]
+                            del busy[i]
+                            raise WorkerPoolError(f"worker {i} raised during {op!r} on slice {task}:\n{out}")
+                        results[task] = out
+                        done += 1
+                        del busy[i]
                         continue
                     if not w.proc.is_alive():
                         failure = f"crashed (exit code {w.proc.exitcode}) during {op!r}"
@@ -222,29 +247,25 @@ class WorkerPool:
                 except (EOFError, OSError, BrokenPipeError) as e:
                     failure = f"crashed during {op!r} ({type(e).__name__})"
                 if failure is not None:
-                    attempts[i] += 1
-                    if attempts[i] > self.max_retries:
-                        self._kill(i)  # restarted lazily by the next call
-                        raise WorkerPoolError(
-                            f"worker {i} failed {attempts[i]} times on {op!r} (slice {i} of "
-                            f"{len(payloads)}); last failure: {failure}. No result was dropped: the "
-                            f"whole call failed.")
-                    self._restart(i, failure)
-                    pending[i] = (self._send_or_fail(i, op, payloads[i], attempts), time.monotonic())
+                    del busy[i]
+                    self._fail(i, task, attempts, queue, op, len(payloads), failure)
         return results
 
-    def _send_or_fail(self, i, op, payload, attempts) -> int:
-        while True:
-            try:
-                return self._send(i, op, payload)
-            except (BrokenPipeError, OSError) as e:
-                attempts[i] += 1
-                if attempts[i] > self.max_retries:
-                    raise WorkerPoolError(f"worker {i} unreachable for {op!r}: {e}") from e
-                self._restart(i, f"crashed (its pipe is closed: {type(e).__name__}) before {op!r}")
+    def _fail(self, i: int, task: int, attempts: list, queue: list, op: str, num: int, failure: str) -> None:
+        """Count a failure of ``task`` on worker ``i``: restart the worker and requeue, or give up."""
+        attempts[task] += 1
+        if attempts[task] > self.max_retries:
+            self._kill(i)  # restarted lazily by the next call
+            raise WorkerPoolError(
+                f"worker {i} failed {attempts[task]} times on {op!r} (slice {task} of {num}); last "
+                f"failure: {failure}. No result was dropped: the whole call failed.")
+        self._restart(i, failure)
+        queue.insert(0, task)
 
     def _split(self, n: int) -> list[slice]:
-        bounds = np.linspace(0, n, min(self.num_workers, max(n, 1)) + 1).round().astype(int)
+        """Contiguous slices: ``slices_per_worker`` per worker (fewer when n is small)."""
+        pieces = min(max(n, 1), self.num_workers * self.slices_per_worker)
+        bounds = np.linspace(0, n, pieces + 1).round().astype(int)
         return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
 
     def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
