@@ -2,8 +2,8 @@
 demonstrations (training setting only), cached on disk (.npz + JSON).
 
 Reuses ``policies.mlp`` (the head), ``policies.binned`` (the policy class and OpenVLA-OFT style
-tokenisation: 256 bins, q01/q99 action bounds) and ``policies.bc.data_hash`` (provenance). Thin
-adapters here (``make_chunk_policy``, ``bc_loss``, ``save/load_chunk_policy``) keep this file working
+tokenisation: 256 bins, q01/q99 action bounds). Thin adapters here (``make_chunk_policy``,
+``bc_loss``, ``data_hash``, ``save/load_chunk_policy``) keep this file working
 while the toy helper's constructor and cache format evolve. What is ManiSkill-specific lives here: the dataset (closed-loop
 demonstrations of :mod:`policies.maniskill_expert` through the bridge) and the observation
 standardisation, folded into the first layer after training so the result is a plain
@@ -27,7 +27,6 @@ import numpy as np
 import optax
 
 from policies import mlp
-from policies.bc import data_hash
 from policies.binned import BinnedChunkPolicy, actions_to_tokens
 from policies.maniskill_expert import ExpertConfig, chunk_examples, collect_demonstrations
 
@@ -76,6 +75,14 @@ class ManiSkillTrainConfig:
 
 
 # ---- thin adapters over the toy helper's policy code (its constructor and cache format evolve) ----
+
+def data_hash(obs, tokens) -> str:
+    """sha256 of the training arrays' bytes (provenance recorded next to the cached weights)."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(np.asarray(obs, np.float32)).tobytes())
+    h.update(np.ascontiguousarray(np.asarray(tokens, np.int32)).tobytes())
+    return h.hexdigest()
+
 
 def make_chunk_policy(params: dict, action_low, action_high) -> BinnedChunkPolicy:
     """A ``BinnedChunkPolicy`` over raw observations from MLP params and action bounds."""
