@@ -72,6 +72,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="explicit profile (full is the default, --quick means quick; tiny is for tests)")
     parser.add_argument("--sections", default=",".join(SECTIONS),
                         help=f"comma-separated subset of {','.join(SECTIONS)}")
+    parser.add_argument("--resume", action="store_true",
+                        help="keep the sections already in DIR/perf.json (finished without error) and run the rest")
     parser.add_argument("--random-policy-only", action="store_true",
                         help="skip loading/training the BC policy; use a random-weight MLP of the same size")
 
@@ -278,12 +280,16 @@ def section_others(env: dict) -> dict:
     t_s0 = tr.TorchToyWorld.state_from_jax(s0)
     run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731
     run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731
+    torch_step = pp.TorchChunkStep(pol, world)
+    run_particles_torch = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, cfg.alpha, 0.5, 7, 2,  # noqa: E731
+                                                         torch_step=torch_step)
     t0 = time.perf_counter()
     run_particles()  # compiles its jitted chunk step
     particles_first = time.perf_counter() - t0
     run_torch()
+    run_particles_torch()
     cands = {"psmc": lambda: c_psmc(key, pol, world, s0, cfg), "torch_eager": run_torch,
-             "particles": run_particles}
+             "particles": run_particles, "particles_torch_step": run_particles_torch}
     times = pt.interleaved(cands, prof.others_rounds, budget_s=4 * prof.section_budget_s, min_rounds=2)
     res = {k: pt.summary(v) for k, v in times.items()}
     speedup = {k: pt.median_ratio(v, times["psmc"]) for k, v in times.items() if k != "psmc"}
@@ -351,10 +357,14 @@ def section_scaling(env: dict, limit_result: dict | None) -> dict:
         key = jax.random.key(31)
         c, info = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
         budget = prof.section_budget_s / 2
-        reps = max(2, min(prof.rounds, int(budget / max(info["first_call_s"], 1e-3))))
-        times = pt.interleaved({"psmc": lambda c=c, cfg=cfg: c(key, pol, world, s0, cfg)}, reps,
-                               budget_s=budget, min_rounds=2)["psmc"]
-        rows.append({"num_particles": n, "horizon": p, **pt.summary(times),
+        single = info["first_call_s"] > budget  # a big config: its first post-compile call is the measurement
+        if single:
+            times = [info["first_call_s"]]
+        else:
+            reps = max(2, min(prof.rounds, int(budget / max(info["first_call_s"], 1e-3))))
+            times = pt.interleaved({"psmc": lambda c=c, cfg=cfg: c(key, pol, world, s0, cfg)}, reps,
+                                   budget_s=budget, min_rounds=2)["psmc"]
+        rows.append({"num_particles": n, "horizon": p, **pt.summary(times), "single_call": single,
                      "per_particle_chunk_us": pt.median(times) / (n * p) * 1e6,
                      "compile_s": info["total_compile_s"], "memory": info["memory"]})
         print(f"  scaling N={n} P={p}: {pt.median(times) * 1e3:.1f} ms", file=sys.stderr, flush=True)
@@ -457,7 +467,7 @@ def machine_info() -> dict:
 
 
 def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_only: bool = False,
-        command: str = "") -> dict:
+        command: str = "", resume: bool = False) -> dict:
     """Runs the chosen sections, writing ``perf.json`` after each and the report at the end."""
     from bench import perf_report
 
@@ -467,6 +477,15 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
     results = {"meta": {**machine_info(), "profile": dataclasses.asdict(profile), "command": command,
                         "policy_source": env["policy_source"], "sections": list(sections)}}
     json_path = out_dir / "perf.json"
+    if resume and json_path.exists():
+        old = json.loads(json_path.read_text())
+        if old.get("meta", {}).get("profile", {}).get("name") != profile.name:
+            raise SystemExit(f"python -m bench perf: error: --resume: {json_path} holds profile "
+                             f"{old.get('meta', {}).get('profile', {}).get('name')!r}, not {profile.name!r}")
+        kept = [k for k in SECTIONS if k in old and "error" not in old[k]]
+        results.update({k: old[k] for k in kept})
+        results["meta"]["resumed_sections"] = kept
+        results["meta"]["first_started"] = old["meta"].get("first_started", old["meta"].get("date"))
 
     def save():
         results["meta"]["elapsed_s"] = time.perf_counter() - t_start
@@ -475,6 +494,9 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
         os.replace(tmp, json_path)
 
     for name in sections:
+        if name in results:
+            print(f"bench perf: {name}: kept from {json_path} (--resume)", file=sys.stderr, flush=True)
+            continue
         print(f"bench perf: {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         try:
@@ -512,5 +534,5 @@ def main(args: argparse.Namespace) -> int:
         raise SystemExit("python -m bench perf: error: --quick and --profile disagree")
     sections = _parse_sections(args.sections, lambda msg: (_ for _ in ()).throw(SystemExit(f"error: {msg}")))
     command = "python -m bench perf " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "python -m bench perf"
-    run(Path(args.out), PROFILES[name], sections, args.random_policy_only, command)
+    run(Path(args.out), PROFILES[name], sections, args.random_policy_only, command, args.resume)
     return 0

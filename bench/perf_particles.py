@@ -54,12 +54,42 @@ def _chunk_step(key, policy, world, states, exponent):
 _jitted_chunk_step = jax.jit(_chunk_step)
 
 
+class TorchChunkStep:
+    """The per-chunk work in eager torch (bench.torch_reference's policy and world ports), for a
+    particles model whose world/policy step is not JAX. States are kept as numpy arrays named by
+    ``TorchToyWorld.FIELDS``; call as step(t, exponent, arrays) -> (tokens, log q, log q_beta, arrays)."""
+
+    def __init__(self, jax_policy, jax_world):
+        from bench import torch_reference as tr
+
+        self.tr = tr
+        self.policy, self.world = tr.TorchChunkPolicy(jax_policy), tr.TorchToyWorld(jax_world)
+
+    def initial(self, jax_state, num: int) -> dict:
+        s0 = self.tr.TorchToyWorld.state_from_jax(jax_state)
+        return {k: v.numpy() for k, v in self.tr.broadcast_states(s0, num).items()}
+
+    def __call__(self, exponent: float, arrays: dict):
+        import torch
+
+        with torch.no_grad():
+            states = {k: torch.from_numpy(np.ascontiguousarray(arrays[k])) for k in self.tr.TorchToyWorld.FIELDS}
+            logits = self.policy(self.world.observe(states))
+            tokens = torch.distributions.Categorical(logits=logits * exponent).sample()
+            inc, log_q, log_q_beta = self.tr.incremental_log_weight(logits, tokens, exponent)
+            nxt, _ = self.world.step(states, self.policy.decode(tokens))
+        return (tokens.numpy(), log_q.double().numpy(), log_q_beta.double().numpy(),
+                {k: v.numpy() for k, v in nxt.items()})
+
+
 class PowerSMCModel(particles.FeynmanKac):
     """Algorithm A1 (target "policy") as a Feynman-Kac model; T = horizon chunks."""
 
     def __init__(self, key, policy: Any, world: Any, state0: Any, horizon: int = 10, alpha: float = 2.5,
-                 ess_threshold: float = 0.5, ramp_chunks: int = 7, resample_every: int = 2):
+                 ess_threshold: float = 0.5, ramp_chunks: int = 7, resample_every: int = 2,
+                 torch_step: TorchChunkStep | None = None):
         super().__init__(T=horizon)
+        self.torch_step = torch_step
         self.key, self.policy, self.world, self.state0 = key, policy, world, state0
         self.treedef = jax.tree_util.tree_structure(state0)
         self.exponents = np.asarray(chunk_exponents(alpha, horizon, ramp_chunks), dtype=np.float64)
@@ -67,12 +97,18 @@ class PowerSMCModel(particles.FeynmanKac):
 
     def _extend(self, t: int, xp: ChunkParticles) -> ChunkParticles:
         a = xp.arrays
+        if self.torch_step is not None:
+            tokens, log_q, log_q_beta, out = self.torch_step(float(self.exponents[t]), a)
+            return self._append(a, out, tokens, log_q, log_q_beta, t)
         leaves = [jnp.asarray(a[f"state{i}"]) for i in range(self.treedef.num_leaves)]
         states = jax.tree_util.tree_unflatten(self.treedef, leaves)
         tokens, log_q, log_q_beta, nxt = _jitted_chunk_step(jax.random.fold_in(self.key, t), self.policy,
                                                             self.world, states, np.float32(self.exponents[t]))
         tokens, log_q, log_q_beta = np.asarray(tokens), np.asarray(log_q, np.float64), np.asarray(log_q_beta, np.float64)
         out = {f"state{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(nxt))}
+        return self._append(a, out, tokens, log_q, log_q_beta, t)
+
+    def _append(self, a: dict, out: dict, tokens, log_q, log_q_beta, t: int) -> ChunkParticles:
         path = a.get("tokens")
         out["tokens"] = tokens[:, None] if path is None else np.concatenate([path, tokens[:, None]], axis=1)
         out["log_score"] = a.get("log_score", 0.0) + log_q
@@ -80,6 +116,8 @@ class PowerSMCModel(particles.FeynmanKac):
         return ChunkParticles(out)
 
     def M0(self, N):  # noqa: N802 - the library's name
+        if self.torch_step is not None:
+            return self._extend(0, ChunkParticles(self.torch_step.initial(self.state0, N)))
         leaves = jax.tree_util.tree_leaves(self.state0)
         start = {f"state{i}": np.broadcast_to(np.asarray(x), (N,) + np.shape(x)).copy() for i, x in enumerate(leaves)}
         return self._extend(0, ChunkParticles(start))
@@ -98,13 +136,16 @@ class PowerSMCModel(particles.FeynmanKac):
 
 def particles_power_smc(key, policy, world, state0, num_particles: int = 64, horizon: int = 10,
                         alpha: float = 2.5, ess_threshold: float = 0.5, ramp_chunks: int = 7,
-                        resample_every: int = 2, seed: int | None = None) -> dict:
+                        resample_every: int = 2, seed: int | None = None,
+                        torch_step: TorchChunkStep | None = None) -> dict:
     """Runs ``particles.SMC`` on PowerSMCModel. ``seed`` seeds numpy's global RNG (the library's
-    resampling uses it). Returns tokens int32[N, P, J], log_weights float[N] (normalised),
+    resampling uses it). ``torch_step`` swaps the jitted JAX chunk step for an eager torch one
+    (toy world only). Returns tokens int32[N, P, J], log_weights float[N] (normalised),
     log_evidence (the library's logLt), resampled flags as the library records them."""
     if seed is not None:
         np.random.seed(seed)
-    model = PowerSMCModel(key, policy, world, state0, horizon, alpha, ess_threshold, ramp_chunks, resample_every)
+    model = PowerSMCModel(key, policy, world, state0, horizon, alpha, ess_threshold, ramp_chunks, resample_every,
+                          torch_step)
     smc = particles.SMC(fk=model, N=num_particles, resampling="systematic", store_history=False,
                         collect=None, verbose=False)
     smc.run()

@@ -67,8 +67,11 @@ def _others_md(r: dict) -> list[str]:
              "| implementation | median ms | psmc speed-up |", "|---|---|---|",
              f"| psmc (jax.jit) | {_ms(r['times']['psmc'])} | 1 |"]
     names = {"torch_eager": f"eager PyTorch {r['torch_version']} ({r['torch_threads']} threads), bench/torch_reference.py",
-             "particles": f"particles {r['particles_version']} FeynmanKac + jitted JAX chunk step, bench/perf_particles.py"}
+             "particles": f"particles {r['particles_version']} FeynmanKac + jitted JAX chunk step, bench/perf_particles.py",
+             "particles_torch_step": f"particles {r['particles_version']} FeynmanKac + eager torch chunk step"}
     for k, label in names.items():
+        if k not in r["speedup_of_psmc"]:
+            continue
         sp = r["speedup_of_psmc"][k]
         lines.append(f"| {label} | {_ms(r['times'][k])} | **{sp:.1f}x** ({_ok(sp >= GOAL_SPEEDUP)}) |")
     return lines + ["", f"(load average {r['load_average']:.1f})", ""]
@@ -94,10 +97,14 @@ def _scaling_md(r: dict) -> list[str]:
              "|---|---|---|---|---|---|---|"]
     for row in r["rows"]:
         m = row.get("memory", {})
-        lines.append(f"| {row['num_particles']} | {row['horizon']} | {row['median_s'] * 1e3:.1f} | "
+        star = "*" if row.get("single_call") else ""
+        lines.append(f"| {row['num_particles']} | {row['horizon']} | {row['median_s'] * 1e3:.1f}{star} | "
                      f"{row['per_particle_chunk_us']:.1f} | {row['compile_s']:.1f} | "
                      f"{m.get('temp_size_in_bytes', 0) / 2**20:.1f} | {m.get('peak_estimate_bytes', 0) / 2**20:.1f} |")
-    return lines + ["", f"Peak RSS of the whole perf process: {r['peak_rss_bytes'] / 2**20:.0f} MiB.", ""]
+    return lines + ["", "\\* a single call (the first after compilation): the configuration is too slow to repeat "
+                    "within the profile's budget. Compile 0.0: served from the in-process cache (same shapes "
+                    "compiled by an earlier section).", "",
+                    f"Peak RSS of the whole perf process: {r['peak_rss_bytes'] / 2**20:.0f} MiB.", ""]
 
 
 def _appendix_md(r: dict) -> list[str]:
@@ -214,7 +221,9 @@ def write_report(results: dict, out_dir: Path) -> Path:
              f"{', shared with other processes' if shared else ''} (1-min load average {meta.get('load_average_start', 0):.1f} "
              f"at start, {meta.get('load_average_end', 0):.1f} at end); jax {meta['jax']}, devices {meta['devices']}",
              f"- command: `{meta['command']}`; profile `{meta['profile']['name']}`; policy: {meta['policy_source']}",
-             f"- total run time {meta.get('elapsed_s', 0):.0f} s. All times warm, compile excluded, block_until_ready, "
+             (f"- resumed (`--resume`): sections {', '.join(meta['resumed_sections'])} were kept from the run "
+              "that wrote perf.json first" if meta.get("resumed_sections") else "- one uninterrupted run"),
+             f"- total run time {meta.get('elapsed_s', 0):.0f} s (this invocation). All times warm, compile excluded, block_until_ready, "
              "medians of interleaved repetitions.", ""]
     writers = {"limit": _limit_md, "others": _others_md, "resampling": _resampling_md, "scaling": _scaling_md,
                "compile": _compile_md, "appendix_i": _appendix_md, "maniskill": _maniskill_md}
