@@ -169,9 +169,9 @@ def section_limit(env: dict) -> dict:
             "proposal_cheap_validity": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
                                                      ("log_probs", "weights", "resampling", "genealogy",
                                                       pl.CHEAP_VALIDITY)),
-            "proposal_cheap_validity_icdf": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                          ("log_probs", "weights", "resampling", "genealogy",
-                                                           pl.CHEAP_VALIDITY), sampler="icdf"),
+            "proposal_icdf_fused": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
+                                                 ("log_probs", "weights", "resampling", "genealogy",
+                                                  pl.CHEAP_VALIDITY, pl.FUSED_NORMALISER), sampler="icdf"),
         })
     out = {"num_particles": n, "horizon": p, "compile": {}, "policies": {}}
     pol0 = env["policies"][env["main_policy"]]
@@ -197,8 +197,8 @@ def section_limit(env: dict) -> dict:
         res = {name: pt.summary(ts) for name, ts in times.items()}
         ratios = {name: pt.median_ratio(ts, times["limit"]) for name, ts in times.items()}
         if "limit_icdf" in times:
-            ratios["proposal_cheap_validity_icdf_over_limit_icdf"] = pt.median_ratio(
-                times["proposal_cheap_validity_icdf"], times["limit_icdf"])
+            ratios["proposal_icdf_fused_over_limit_icdf"] = pt.median_ratio(
+                times["proposal_icdf_fused"], times["limit_icdf"])
         out["policies"][pname] = {"times": res, "ratio_to_limit": ratios, "load_average": pt.load_average()}
         print(f"  {pname}: psmc / limit = {ratios['psmc']:.3f}", file=sys.stderr, flush=True)
     return out
@@ -246,7 +246,7 @@ def section_compile(env: dict) -> dict:
     states = psmc.smc.broadcast_state(s0, n)
     acts = jax.numpy.zeros((n, world.chunk_len, world.action_dim))
     obs = jax.vmap(world.observe)(states)
-    for name, fn, args in (
+    for name, fn, args in () if not prof.ladder else (  # full profile only: 3 more compiles
         ("world.step (vmapped)", lambda w, st, a, k: jax.vmap(w.step)(st, a, jax.random.split(k, n)),
          (world, states, acts, key)),
         ("world.observe (vmapped)", lambda w, st: jax.vmap(w.observe)(st), (world, states)),

@@ -33,6 +33,20 @@ Array = jax.Array
 FEATURES = ("log_probs", "sanitize", "weights", "resampling", "genealogy")
 SAMPLERS = ("gumbel", "icdf")
 CHEAP_VALIDITY = "cheap_validity"  # proposed replacement of "sanitize" (see cheap_valid)
+FUSED_NORMALISER = "fused_normaliser"  # with sampler "icdf": log q_beta's normaliser from the sampling CDF
+
+
+def icdf_sample_and_normaliser(key: Array, logits: Array) -> tuple[Array, Array]:
+    """(int32[..., J] tokens, float[..., J] logsumexp of logits) from one pass: the CDF total that
+    inverse-CDF sampling needs is the proposal's normaliser, so log q_beta needs no second pass."""
+    peak = jnp.max(logits, axis=-1, keepdims=True)
+    shift = jnp.where(jnp.isfinite(peak), peak, 0.0)
+    cdf = jnp.cumsum(jnp.exp(logits - shift), axis=-1)
+    total = cdf[..., -1:]
+    u = jax.random.uniform(key, logits.shape[:-1] + (1,), dtype=cdf.dtype) * total
+    u = jnp.minimum(u, jnp.nextafter(total, jnp.zeros_like(total)))
+    tokens = jnp.minimum(jnp.sum(cdf <= u, axis=-1), logits.shape[-1] - 1).astype(jnp.int32)
+    return tokens, (jnp.log(total) + shift)[..., 0]
 
 
 def icdf_sample(key: Array, log_probs: Array) -> Array:
@@ -99,7 +113,7 @@ def ladder_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Arra
     """The limit plus the sampler parts named in ``features`` (subset of FEATURES, or
     CHEAP_VALIDITY in place of "sanitize"). With all of FEATURES and sampler "gumbel" this is
     psmc.power_smc's computation for target "policy" (Algorithm A1, paper.md 3.2 / A.6)."""
-    unknown = set(features) - set(FEATURES) - {CHEAP_VALIDITY}
+    unknown = set(features) - set(FEATURES) - {CHEAP_VALIDITY, FUSED_NORMALISER}
     if unknown:
         raise ValueError(f"features: unknown {sorted(unknown)}; expected some of {FEATURES + (CHEAP_VALIDITY,)}")
     f = features
@@ -121,10 +135,18 @@ def ladder_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Arra
         proposal = logits * a_now  # psmc samples from the tempered logits directly
         # CHEAP_VALIDITY leaves invalid logits in place: both samplers still return in-range
         # tokens for them (argmax / clipped count), and the particle's weight is set to -inf below.
-        tokens = sample_slots(k_tok, proposal, sampler)
+        fused = FUSED_NORMALISER in f and sampler == "icdf"
+        if fused:
+            tokens, proposal_norm = icdf_sample_and_normaliser(k_tok, proposal)
+        else:
+            tokens = sample_slots(k_tok, proposal, sampler)
         actions = jax.vmap(policy.decode)(tokens)
         next_states, _ = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num))
-        if "log_probs" in f:  # one logsumexp per slot, as psmc.smc.propose_chunk
+        if "log_probs" in f and fused:
+            log_q = jax.vmap(cd.chunk_log_prob_of_logits)(logits, tokens)
+            picked = jnp.take_along_axis(proposal, tokens[..., None], axis=-1)[..., 0]
+            log_q_beta = jnp.sum(picked - proposal_norm, axis=-1)
+        elif "log_probs" in f:  # one logsumexp per slot, as psmc.smc.propose_chunk
             log_q = jax.vmap(cd.chunk_log_prob_of_logits)(logits, tokens)
             log_q_beta = jax.vmap(cd.chunk_log_prob_of_logits)(proposal, tokens)
         else:

@@ -24,17 +24,24 @@ def _ok(flag: bool) -> str:
 def _limit_md(r: dict) -> list[str]:
     lines = [f"## 1. The propagation limit (N={r['num_particles']}, P={r['horizon']})", "",
              "`limit` = N x P policy forwards + tempered sampling (`jax.random.categorical`) + world steps in one "
-             "jitted scan, nothing else (bench/perf_limit.py). Ratios are medians of per-round ratios.", ""]
+             "jitted scan, nothing else (bench/perf_limit.py). Ratios are medians of per-round ratios. Ladder: "
+             "`ladder_logprobs_sanitize` = limit + psmc's log q / log q_beta + `sanitize_logits`; `ladder_plus_weights` "
+             "+ weights, ESS, evidence; `psmc` adds resampling and the genealogy. Proposals (not in psmc): "
+             "`proposal_cheap_validity` = psmc with validity from one max + sum per slot instead of `sanitize_logits`; "
+             "`*_icdf*` = inverse-CDF token sampling (one uniform per slot instead of B Gumbels); "
+             "`proposal_icdf_fused` also takes log q_beta's normaliser from the sampling CDF.", ""]
     for pname, pr in r["policies"].items():
         lines += [f"**policy: {pname}** (load average {pr['load_average']:.1f})", "",
-                  "| program | median ms | / limit |", "|---|---|---|"]
+                  "| program | median ms | / limit | extra ms per chunk over limit |", "|---|---|---|---|"]
+        t_lim = pr["times"]["limit"]["median_s"]
         for name, s in pr["times"].items():
-            lines.append(f"| {name} | {_ms(s)} | {pr['ratio_to_limit'][name]:.3f} |")
+            extra = (s["median_s"] - t_lim) / r["horizon"] * 1e3
+            lines.append(f"| {name} | {_ms(s)} | {pr['ratio_to_limit'][name]:.3f} | {extra:+.2f} |")
         ratio = pr["ratio_to_limit"]["psmc"]
         lines += ["", f"psmc / limit = **{ratio:.3f}** (goal <= {GOAL_LIMIT}: {_ok(ratio <= GOAL_LIMIT)})"]
-        if "proposal_cheap_validity_icdf_over_limit_icdf" in pr["ratio_to_limit"]:
-            lines.append(f"; proposed sampler (cheap validity + inverse-CDF) / limit with the same sampler = "
-                         f"{pr['ratio_to_limit']['proposal_cheap_validity_icdf_over_limit_icdf']:.3f}")
+        if "proposal_icdf_fused_over_limit_icdf" in pr["ratio_to_limit"]:
+            lines.append(f"; proposed psmc (inverse-CDF sampling, proposal normaliser from its CDF, cheap validity) / "
+                         f"limit with the same sampler = {pr['ratio_to_limit']['proposal_icdf_fused_over_limit_icdf']:.3f}")
         lines.append("")
     comp = r.get("compile", {})
     if comp:
@@ -55,7 +62,9 @@ def _compile_md(r: dict) -> list[str]:
     for c in r["calls"]:
         lines.append(f"| {c['call']} | {c['new_traces']} | {c['seconds']:.3f} |")
     lines += ["", f"Total traces over {1 + len(r['calls'])} calls: **{r['total_traces']}**; jit cache entries: "
-              f"{r['jit_cache_size']}.", "", "Compile time of the components alone (s):", ""]
+              f"{r['jit_cache_size']}.", ""]
+    if r["component_compile_s"]:
+        lines += ["Compile time of the components alone (s):", ""]
     for k, v in r["component_compile_s"].items():
         lines.append(f"- {k}: {v:.2f}")
     return lines + [""]

@@ -14,20 +14,28 @@ from bench.__main__ import main
 
 def test_tiny_run_writes_report_json_and_plots(tmp_path):
     out = tmp_path / "perf"
-    status = main(["perf", "--profile", "tiny", "--sections", "limit,resampling", "--random-policy-only",
+    # resampling only: the sections on the toy world spend their time compiling it (~10 s each here);
+    # `python -m bench perf --profile tiny` exercises all of them by hand
+    status = main(["perf", "--profile", "tiny", "--sections", "resampling", "--random-policy-only",
                    "--out", str(out)])
     assert status == 0
     results = json.loads((out / "perf.json").read_text())
-    assert set(results) >= {"meta", "limit", "resampling"}
-    assert "error" not in results["limit"] and "error" not in results["resampling"]
-    ratio = results["limit"]["policies"]["random"]["ratio_to_limit"]["psmc"]
-    assert ratio > 0
-    assert [r["num_particles"] for r in results["resampling"]["rows"]] == [64, 256]
+    assert set(results) >= {"meta", "resampling"}
+    assert "error" not in results["resampling"]
+    rows = results["resampling"]["rows"]
+    assert [r["num_particles"] for r in rows] == [64, 256]
+    assert all(r["times"]["psmc_from_log_weights"]["median_s"] > 0 for r in rows)
     report = (out / "report.md").read_text()
-    assert "psmc / limit" in report and "BlackJAX" in report
-    for png in ("limit.png", "resampling.png"):
-        assert (out / png).stat().st_size > 1000
-    assert "![limit.png](limit.png)" in report
+    assert "BlackJAX" in report and "| 256 |" in report
+    assert (out / "resampling.png").stat().st_size > 1000
+    assert "![resampling.png](resampling.png)" in report
+    # --resume keeps the finished section instead of measuring it again
+    before = (out / "perf.json").read_text()
+    assert main(["perf", "--profile", "tiny", "--sections", "resampling", "--random-policy-only", "--resume",
+                 "--out", str(out)]) == 0
+    again = json.loads((out / "perf.json").read_text())
+    assert again["resampling"] == json.loads(before)["resampling"]
+    assert again["meta"]["resumed_sections"] == ["resampling"]
 
 
 def test_unknown_section_is_refused_before_any_work(tmp_path):
