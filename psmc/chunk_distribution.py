@@ -60,22 +60,9 @@ def tempered_logits(logits: Array, inverse_temperature: Array, top_k: int | None
     return truncate_top_k(logits, top_k) * inverse_temperature
 
 
-def tempered_log_probs(logits: Array, inverse_temperature: Array, top_k: int | None = None) -> Array:
-    """float[J, B] log softmax(truncate(z) * inverse_temperature), the log pmf of q_{theta, beta} (A.3).
-
-    ``inverse_temperature`` is 1/beta; under Power-SMC's proposal it is the chunk exponent a_m (A.5).
-    """
-    return jax.nn.log_softmax(tempered_logits(logits, inverse_temperature, top_k), axis=-1)
-
-
 def base_log_probs(logits: Array) -> Array:
     """float[J, B] log softmax(z), the untruncated base policy log pmf log q_theta (A.3)."""
     return jax.nn.log_softmax(logits, axis=-1)
-
-
-def chunk_log_prob(log_probs: Array, tokens: Array) -> Array:
-    """float[]: sum_j log_probs[j, tokens[j]], the log pmf of a whole chunk (3.2 factorisation)."""
-    return jnp.sum(pick(log_probs, tokens))
 
 
 def pick(values: Array, tokens: Array) -> Array:
@@ -86,15 +73,37 @@ def pick(values: Array, tokens: Array) -> Array:
 def chunk_log_prob_of_logits(logits: Array, tokens: Array) -> Array:
     """float[]: sum_j [z_j(tokens_j) - logsumexp(z_j)], the chunk log pmf straight from logits.
 
-    Same value as ``chunk_log_prob(log_softmax(z), tokens)`` without materialising the normalised
-    float[J, B] array (one reduction per slot, then a gather).
+    Computed without materialising the normalised float[J, B] array (one reduction per slot, then
+    a gather).
     """
     return jnp.sum(pick(logits, tokens) - jax.nn.logsumexp(logits, axis=-1))
 
 
-def sample_tokens(key: Array, log_probs: Array) -> Array:
-    """int32[J]: one token per slot from (possibly unnormalised, truncated) log pmf float[J, B]."""
-    return jax.random.categorical(key, log_probs, axis=-1).astype(jnp.int32)
+def sample_tokens_and_log_prob(key: Array, logits: Array) -> tuple[Array, Array]:
+    """(int32[J], float[]): one token per slot from softmax(logits) by inverse CDF, and the chunk's log pmf.
+
+    ``logits`` float[J, B] may be unnormalised and contain -inf (truncated bins). One uniform u_j per
+    slot is mapped through the slot's cumulative weights: token_j is the first bin whose cumulative
+    weight exceeds u_j * total_j (positions clamped strictly below the total with ``nextafter``), so
+    a zero-weight bin is never chosen. The log pmf reuses the same normaliser,
+    log q(a) = sum_j [z_j(a_j) - max_j - log total_j]. Tokens are in range even for invalid logits.
+    One uniform per slot (instead of B Gumbel draws) makes this the cheap part of a chunk proposal.
+    """
+    peak = jnp.max(logits, axis=-1, keepdims=True)
+    peak = jnp.where(jnp.isfinite(peak), peak, 0.0)
+    cumulative = jnp.cumsum(jnp.exp(logits - peak), axis=-1)
+    total = cumulative[..., -1]
+    u = jax.random.uniform(key, total.shape)
+    position = jnp.minimum(u * total, jnp.nextafter(total, jnp.zeros_like(total)))
+    tokens = jnp.sum(cumulative <= position[..., None], axis=-1)
+    tokens = jnp.clip(tokens, 0, logits.shape[-1] - 1).astype(jnp.int32)
+    log_prob = jnp.sum(pick(logits, tokens) - peak[..., 0] - jnp.log(total))
+    return tokens, log_prob
+
+
+def sample_tokens(key: Array, logits: Array) -> Array:
+    """int32[J]: one token per slot from (possibly unnormalised, truncated) logits float[J, B]."""
+    return sample_tokens_and_log_prob(key, logits)[0]
 
 
 def log_power_normalizer(logits: Array, alpha: Array, top_k: int | None = None) -> Array:

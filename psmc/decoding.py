@@ -29,6 +29,6 @@ def sample_chunk(key: Array, policy: Any, obs: Any, temperature: Array, top_k: i
     temperature = jnp.asarray(temperature, dtype=clean.dtype)
     greedy = temperature <= 0
     inverse_temperature = jnp.where(greedy, 1.0, 1.0 / jnp.where(greedy, 1.0, temperature))
-    sampled = cd.sample_tokens(key, cd.tempered_log_probs(clean, inverse_temperature, top_k))
+    sampled = cd.sample_tokens(key, cd.tempered_logits(clean, inverse_temperature, top_k))
     argmax = jnp.argmax(cd.truncate_top_k(clean, top_k), axis=-1).astype(jnp.int32)
     return jnp.where(greedy, argmax, sampled)

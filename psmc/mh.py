@@ -59,10 +59,8 @@ def _one_chunk(key, policy, world, state, inverse_temperature, top_k, target):
     logits = policy.logits(world.observe(state))
     cd.check_logits_shape(logits)
     clean, valid = cd.sanitize_logits(logits)
-    proposal = cd.tempered_log_probs(clean, inverse_temperature, top_k)
-    tokens = cd.sample_tokens(k_tok, proposal)
-    log_q = jnp.where(valid, cd.chunk_log_prob(cd.base_log_probs(clean), tokens), -jnp.inf)
-    log_q_beta = cd.chunk_log_prob(proposal, tokens)
+    tokens, log_q_beta = cd.sample_tokens_and_log_prob(k_tok, cd.tempered_logits(clean, inverse_temperature, top_k))
+    log_q = jnp.where(valid, cd.chunk_log_prob_of_logits(clean, tokens), -jnp.inf)
     next_state, info = world.step(state, policy.decode(tokens), k_world)
     if target == "full":
         if "log_prob" not in info:

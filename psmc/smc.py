@@ -89,10 +89,10 @@ def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Ar
 
     One batched policy forward pass on the N boundary observations, tokens drawn from the tempered
     (and truncated) logits ``a_m * z``, their base and proposal log-probabilities computed from the
-    logits with one logsumexp per slot each, then one batched world step. The base logsumexp also
-    flags invalid logits for free: it is NaN / +inf / -inf exactly when a slot holds a NaN, a +inf
-    or no admissible bin; such a particle gets weight -inf (its tokens are still in-range bins,
-    since the arg-max of the Gumbel-perturbed logits always is).
+    logits (inverse-CDF sampling yields log q_beta with its own normaliser; log q takes one
+    logsumexp per slot), then one batched world step. The base logsumexp also flags invalid logits
+    for free: it is NaN / +inf / -inf exactly when a slot holds a NaN, a +inf or no admissible bin;
+    such a particle gets weight -inf (its tokens are still in-range bins).
 
     Returns tokens int32[N, J], log q float[N], log q_beta float[N], valid bool[N], next states, info.
     """
@@ -100,12 +100,11 @@ def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Ar
     k_tokens, k_world = jax.random.split(key)
     logits = jax.vmap(policy.logits)(jax.vmap(world.observe)(states))
     cd.check_logits_shape(logits[0] if logits.ndim >= 1 else logits)
-    proposal = jax.vmap(lambda z: cd.tempered_logits(z, exponent, top_k))(logits)
-    tokens = jax.vmap(cd.sample_tokens)(jax.random.split(k_tokens, num), proposal)
+    proposal = jax.vmap(lambda z: cd.tempered_logits(z, exponent, top_k))(logits)  # a_m * z
+    tokens, log_q_beta = jax.vmap(cd.sample_tokens_and_log_prob)(jax.random.split(k_tokens, num), proposal)
     base_lse = jax.nn.logsumexp(logits, axis=-1)  # float[N, J]
     valid = jnp.all(jnp.isfinite(base_lse), axis=-1)
     log_q = jnp.sum(cd.pick(logits, tokens) - base_lse, axis=-1)
-    log_q_beta = jax.vmap(cd.chunk_log_prob_of_logits)(proposal, tokens)
     actions = jax.vmap(policy.decode)(tokens)
     next_states, info = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num))
     return tokens, log_q, log_q_beta, valid, next_states, info
