@@ -161,17 +161,15 @@ def section_limit(env: dict) -> dict:
     programs = {"limit": pl.jit_limit(n, p, cfg.ramp_chunks), "psmc": jax.jit(psmc.power_smc)}
     if prof.ladder:
         programs.update({
-            "limit_icdf": pl.jit_limit(n, p, cfg.ramp_chunks, sampler="icdf"),
-            "ladder_logprobs_sanitize": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                      ("log_probs", "sanitize")),
+            "limit_gumbel": pl.jit_limit(n, p, cfg.ramp_chunks, sampler="gumbel"),
+            "ladder_logprobs": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every, ("log_probs",)),
             "ladder_plus_weights": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                 ("log_probs", "sanitize", "weights")),
-            "proposal_cheap_validity": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                     ("log_probs", "weights", "resampling", "genealogy",
-                                                      pl.CHEAP_VALIDITY)),
-            "proposal_icdf_fused": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                 ("log_probs", "weights", "resampling", "genealogy",
-                                                  pl.CHEAP_VALIDITY, pl.FUSED_NORMALISER), sampler="icdf"),
+                                                 ("log_probs", "weights")),
+            "ladder_plus_resampling": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
+                                                    ("log_probs", "weights", "resampling")),
+            "ladder_gumbel_sanitize": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
+                                                    ("log_probs", "sanitize", "weights", "resampling", "genealogy"),
+                                                    sampler="gumbel"),
         })
     out = {"num_particles": n, "horizon": p, "compile": {}, "policies": {}}
     pol0 = env["policies"][env["main_policy"]]
@@ -196,9 +194,6 @@ def section_limit(env: dict) -> dict:
         times = pt.interleaved(cands, prof.rounds, budget_s=prof.section_budget_s)
         res = {name: pt.summary(ts) for name, ts in times.items()}
         ratios = {name: pt.median_ratio(ts, times["limit"]) for name, ts in times.items()}
-        if "limit_icdf" in times:
-            ratios["proposal_icdf_fused_over_limit_icdf"] = pt.median_ratio(
-                times["proposal_icdf_fused"], times["limit_icdf"])
         out["policies"][pname] = {"times": res, "ratio_to_limit": ratios, "load_average": pt.load_average()}
         print(f"  {pname}: psmc / limit = {ratios['psmc']:.3f}", file=sys.stderr, flush=True)
     return out

@@ -9,9 +9,11 @@ feature on it recomputes what ``psmc.power_smc`` computes (policy-only target, s
 resampling), from psmc's own building blocks.
 
 Two token samplers (``sampler``):
-- ``"gumbel"``: ``jax.random.categorical`` (Gumbel-max: B uniforms per slot), what psmc uses;
-- ``"icdf"``: inverse-CDF sampling with one uniform per slot (exact; see ``icdf_sample``), a
-  proposed replacement measured side by side (psmc itself is not changed here).
+- ``"icdf"``: psmc's own sampler, ``psmc.chunk_distribution.sample_tokens_and_log_prob`` (inverse
+  CDF, one uniform per slot, the sampling normaliser reused for log q_beta); the limit's default,
+  so psmc is measured against the bare propagations with the same sampler;
+- ``"gumbel"``: ``jax.random.categorical`` (Gumbel-max: B uniforms per slot), what psmc used before,
+  kept as a reference point.
 """
 from __future__ import annotations
 
@@ -31,47 +33,21 @@ Array = jax.Array
 
 # In ladder order: each rung adds one feature to the previous one.
 FEATURES = ("log_probs", "sanitize", "weights", "resampling", "genealogy")
-SAMPLERS = ("gumbel", "icdf")
+SAMPLERS = ("icdf", "gumbel")
 CHEAP_VALIDITY = "cheap_validity"  # proposed replacement of "sanitize" (see cheap_valid)
-FUSED_NORMALISER = "fused_normaliser"  # with sampler "icdf": log q_beta's normaliser from the sampling CDF
 
 
-def icdf_sample_and_normaliser(key: Array, logits: Array) -> tuple[Array, Array]:
-    """(int32[..., J] tokens, float[..., J] logsumexp of logits) from one pass: the CDF total that
-    inverse-CDF sampling needs is the proposal's normaliser, so log q_beta needs no second pass."""
-    peak = jnp.max(logits, axis=-1, keepdims=True)
-    shift = jnp.where(jnp.isfinite(peak), peak, 0.0)
-    cdf = jnp.cumsum(jnp.exp(logits - shift), axis=-1)
-    total = cdf[..., -1:]
-    u = jax.random.uniform(key, logits.shape[:-1] + (1,), dtype=cdf.dtype) * total
-    u = jnp.minimum(u, jnp.nextafter(total, jnp.zeros_like(total)))
-    tokens = jnp.minimum(jnp.sum(cdf <= u, axis=-1), logits.shape[-1] - 1).astype(jnp.int32)
-    return tokens, (jnp.log(total) + shift)[..., 0]
+def sample_slots(key: Array, logits: Array, sampler: str) -> tuple[Array, Array]:
+    """(int32[N, J] tokens, float[N] chunk log pmf or zeros) for unnormalised logits float[N, J, B].
 
-
-def icdf_sample(key: Array, log_probs: Array) -> Array:
-    """int32[..., J] tokens from (unnormalised) log pmfs float[..., J, B] by inverse CDF, one
-    uniform per slot (the max per slot is subtracted first, so exp never overflows).
-
-    Token b is chosen when cdf[b-1] <= u * total < cdf[b] (u ~ U[0, 1), total = cdf[B-1]), so a
-    zero-probability bin is never chosen; u * total is clamped strictly below the total (float32
-    cumsum rounding), the same guard as psmc's resampling. Exact for the pmf exp(log_probs).
+    One key per particle, as ``psmc.smc.propose_chunk`` draws them.
     """
-    peak = jnp.max(log_probs, axis=-1, keepdims=True)
-    cdf = jnp.cumsum(jnp.exp(log_probs - jnp.where(jnp.isfinite(peak), peak, 0.0)), axis=-1)
-    total = cdf[..., -1:]
-    u = jax.random.uniform(key, log_probs.shape[:-1] + (1,), dtype=cdf.dtype) * total
-    u = jnp.minimum(u, jnp.nextafter(total, jnp.zeros_like(total)))
-    tokens = jnp.sum(cdf <= u, axis=-1)
-    return jnp.minimum(tokens, log_probs.shape[-1] - 1).astype(jnp.int32)
-
-
-def sample_slots(key: Array, logits: Array, sampler: str) -> Array:
-    """int32[N, J] tokens for unnormalised log pmfs (logits) float[N, J, B]."""
-    if sampler == "gumbel":
-        return jax.random.categorical(key, logits, axis=-1).astype(jnp.int32)
+    keys = jax.random.split(key, logits.shape[0])
     if sampler == "icdf":
-        return icdf_sample(key, logits)
+        return jax.vmap(cd.sample_tokens_and_log_prob)(keys, logits)
+    if sampler == "gumbel":
+        tokens = jax.vmap(lambda k, z: jax.random.categorical(k, z, axis=-1))(keys, logits)
+        return tokens.astype(jnp.int32), jnp.zeros(logits.shape[0])
     raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
 
 
@@ -87,7 +63,7 @@ def cheap_valid(logits: Array) -> Array:
 
 
 def limit_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Array, *,
-                  num_particles: int, horizon: int, ramp_chunks: int, sampler: str = "gumbel"):
+                  num_particles: int, horizon: int, ramp_chunks: int, sampler: str = "icdf"):
     """The N x P propagations alone: per chunk, N observations, N policy forwards, tempered
     sampling at the chunk's exponent a_m (Table A1 ramp) and N world steps. Returns tokens
     int32[P, N, J] and the final states (both needed, so nothing is dead code)."""
@@ -97,7 +73,7 @@ def limit_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Array
         key_m, a_m = xs
         k_tok, k_world = jax.random.split(key_m)
         logits = jax.vmap(policy.logits)(jax.vmap(world.observe)(states))
-        tokens = sample_slots(k_tok, logits * a_m, sampler)
+        tokens, _ = sample_slots(k_tok, logits * a_m, sampler)
         actions = jax.vmap(policy.decode)(tokens)
         states, _ = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num_particles))
         return states, tokens
@@ -109,11 +85,12 @@ def limit_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Array
 
 def ladder_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Array, ess_threshold: Array, *,
                    num_particles: int, horizon: int, ramp_chunks: int, resample_every: int,
-                   features: frozenset, sampler: str = "gumbel"):
+                   features: frozenset, sampler: str = "icdf"):
     """The limit plus the sampler parts named in ``features`` (subset of FEATURES, or
-    CHEAP_VALIDITY in place of "sanitize"). With all of FEATURES and sampler "gumbel" this is
-    psmc.power_smc's computation for target "policy" (Algorithm A1, paper.md 3.2 / A.6)."""
-    unknown = set(features) - set(FEATURES) - {CHEAP_VALIDITY, FUSED_NORMALISER}
+    CHEAP_VALIDITY in place of "sanitize"). With all of FEATURES but "sanitize" and sampler "icdf"
+    this is psmc.power_smc's computation for target "policy" (Algorithm A1, paper.md 3.2 / A.6);
+    psmc reads validity off the base logsumexp, which "log_probs" computes anyway."""
+    unknown = set(features) - set(FEATURES) - {CHEAP_VALIDITY}
     if unknown:
         raise ValueError(f"features: unknown {sorted(unknown)}; expected some of {FEATURES + (CHEAP_VALIDITY,)}")
     f = features
@@ -134,21 +111,16 @@ def ladder_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Arra
             valid = cheap_valid(logits)
         proposal = logits * a_now  # psmc samples from the tempered logits directly
         # CHEAP_VALIDITY leaves invalid logits in place: both samplers still return in-range
-        # tokens for them (argmax / clipped count), and the particle's weight is set to -inf below.
-        fused = FUSED_NORMALISER in f and sampler == "icdf"
-        if fused:
-            tokens, proposal_norm = icdf_sample_and_normaliser(k_tok, proposal)
-        else:
-            tokens = sample_slots(k_tok, proposal, sampler)
+        # tokens for them, and the particle's weight is set to -inf below.
+        tokens, log_q_beta = sample_slots(k_tok, proposal, sampler)
         actions = jax.vmap(policy.decode)(tokens)
         next_states, _ = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num))
-        if "log_probs" in f and fused:
-            log_q = jax.vmap(cd.chunk_log_prob_of_logits)(logits, tokens)
-            picked = jnp.take_along_axis(proposal, tokens[..., None], axis=-1)[..., 0]
-            log_q_beta = jnp.sum(picked - proposal_norm, axis=-1)
-        elif "log_probs" in f:  # one logsumexp per slot, as psmc.smc.propose_chunk
-            log_q = jax.vmap(cd.chunk_log_prob_of_logits)(logits, tokens)
-            log_q_beta = jax.vmap(cd.chunk_log_prob_of_logits)(proposal, tokens)
+        if "log_probs" in f:  # as psmc.smc.propose_chunk: one logsumexp per slot for log q
+            base_lse = jax.nn.logsumexp(logits, axis=-1)
+            valid = valid & jnp.all(jnp.isfinite(base_lse), axis=-1)
+            log_q = jnp.sum(cd.pick(logits, tokens) - base_lse, axis=-1)
+            if sampler == "gumbel":
+                log_q_beta = jax.vmap(cd.chunk_log_prob_of_logits)(proposal, tokens)
         else:
             log_q = log_q_beta = jnp.zeros((num,))
         if "weights" in f:
@@ -181,14 +153,14 @@ def ladder_planner(key: Array, policy: Any, world: Any, state0: Any, alpha: Arra
     return plans, normalize(log_w), log_z, ess_all, resampled, states
 
 
-def jit_limit(num_particles: int, horizon: int, ramp_chunks: int, sampler: str = "gumbel"):
+def jit_limit(num_particles: int, horizon: int, ramp_chunks: int, sampler: str = "icdf"):
     """jax.jit of ``limit_planner`` with the static sizes bound; call as f(key, policy, world, s0, alpha)."""
     return jax.jit(functools.partial(limit_planner, num_particles=num_particles, horizon=horizon,
                                      ramp_chunks=ramp_chunks, sampler=sampler))
 
 
 def jit_ladder(num_particles: int, horizon: int, ramp_chunks: int, resample_every: int,
-               features, sampler: str = "gumbel"):
+               features, sampler: str = "icdf"):
     """jax.jit of ``ladder_planner``; call as f(key, policy, world, s0, alpha, ess_threshold)."""
     return jax.jit(functools.partial(ladder_planner, num_particles=num_particles, horizon=horizon,
                                      ramp_chunks=ramp_chunks, resample_every=resample_every,

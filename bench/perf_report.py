@@ -23,13 +23,14 @@ def _ok(flag: bool) -> str:
 
 def _limit_md(r: dict) -> list[str]:
     lines = [f"## 1. The propagation limit (N={r['num_particles']}, P={r['horizon']})", "",
-             "`limit` = N x P policy forwards + tempered sampling (`jax.random.categorical`) + world steps in one "
-             "jitted scan, nothing else (bench/perf_limit.py). Ratios are medians of per-round ratios. Ladder: "
-             "`ladder_logprobs_sanitize` = limit + psmc's log q / log q_beta + `sanitize_logits`; `ladder_plus_weights` "
-             "+ weights, ESS, evidence; `psmc` adds resampling and the genealogy. Proposals (not in psmc): "
-             "`proposal_cheap_validity` = psmc with validity from one max + sum per slot instead of `sanitize_logits`; "
-             "`*_icdf*` = inverse-CDF token sampling (one uniform per slot instead of B Gumbels); "
-             "`proposal_icdf_fused` also takes log q_beta's normaliser from the sampling CDF.", ""]
+             "`limit` = N x P policy forwards + tempered sampling with psmc's own sampler "
+             "(`psmc.chunk_distribution.sample_tokens_and_log_prob`: inverse CDF, one uniform per slot) + world steps "
+             "in one jitted scan, nothing else (bench/perf_limit.py). Ratios are medians of per-round ratios. "
+             "Ladder: `ladder_logprobs` = limit + psmc's log q (one logsumexp per slot, which also gives validity); "
+             "`ladder_plus_weights` + weights, ESS, evidence; `ladder_plus_resampling` + systematic resampling; "
+             "`psmc` adds the genealogy. References: `limit_gumbel` = the limit with `jax.random.categorical` "
+             "(B Gumbel draws per slot); `ladder_gumbel_sanitize` = the whole sampler as psmc computed it before "
+             "(Gumbel sampling, a second logsumexp for log q_beta, three passes of `sanitize_logits`).", ""]
     for pname, pr in r["policies"].items():
         lines += [f"**policy: {pname}** (load average {pr['load_average']:.1f})", "",
                   "| program | median ms | / limit | extra ms per chunk over limit |", "|---|---|---|---|"]
@@ -39,9 +40,6 @@ def _limit_md(r: dict) -> list[str]:
             lines.append(f"| {name} | {_ms(s)} | {pr['ratio_to_limit'][name]:.3f} | {extra:+.2f} |")
         ratio = pr["ratio_to_limit"]["psmc"]
         lines += ["", f"psmc / limit = **{ratio:.3f}** (goal <= {GOAL_LIMIT}: {_ok(ratio <= GOAL_LIMIT)})"]
-        if "proposal_icdf_fused_over_limit_icdf" in pr["ratio_to_limit"]:
-            lines.append(f"; proposed psmc (inverse-CDF sampling, proposal normaliser from its CDF, cheap validity) / "
-                         f"limit with the same sampler = {pr['ratio_to_limit']['proposal_icdf_fused_over_limit_icdf']:.3f}")
         lines.append("")
     comp = r.get("compile", {})
     if comp:

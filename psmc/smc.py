@@ -23,7 +23,7 @@ from psmc import chunk_distribution as cd
 from psmc.config import PowerSMCConfig
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import chunk_exponents, resample_checks, stage_reweighting
-from psmc.weights import all_invalid, ess, log_evidence_increment, normalize
+from psmc.weights import all_invalid, ess, logsumexp, normalize
 
 Array = jax.Array
 
@@ -33,6 +33,7 @@ class SMCState(NamedTuple):
 
     world_states: Any  # pytree, leading axis N: boundary states s_m of the particles
     log_weights: Array  # float[N], unnormalised, relative to the last resampling
+    log_weights_sum: Array  # float[], logsumexp(log_weights) (log N right after a resampling)
     log_score: Array  # float[N], sum_j log q(A_j | x_j) (+ log T_j for "full") along the ancestral path
     log_evidence: Array  # float[], log Z estimate accumulated so far
     degenerate: Array  # bool[], every weight was -inf/NaN at some chunk
@@ -153,6 +154,7 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
     exponents = chunk_exponents(config.alpha, horizon, config.ramp_chunks)
     checks = resample_checks(horizon, config.resample_every)
     threshold = config.ess_threshold * num
+    log_n = jnp.log(jnp.float32(num))
 
     def chunk_step(carry: SMCState, xs):
         key_m, a_now, a_next, check = xs
@@ -164,25 +166,28 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
         increment = a_now * log_q - log_q_beta + jnp.where(a_now == 1.0, 0.0, (a_now - 1.0) * log_t)
         increment = jnp.where(valid, _finite_or_neg_inf(increment), -jnp.inf)
         log_score = carry.log_score + jnp.where(valid, _finite_or_neg_inf(log_q + log_t), -jnp.inf)
-        log_w = carry.log_weights + increment + stage_reweighting(a_now, a_next, log_score)
-        log_w = _finite_or_neg_inf(log_w)
+        log_w = _finite_or_neg_inf(carry.log_weights + increment + stage_reweighting(a_now, a_next, log_score))
 
-        evidence_inc = log_evidence_increment(log_w, carry.log_weights)
-        ess_m = ess(log_w)
-        degenerate_now = all_invalid(log_w)
+        # Two reductions over the N weights per chunk: lse(w) (evidence, ESS, degeneracy) and lse(2w).
+        log_sum = logsumexp(log_w)
+        evidence_inc = jnp.where(jnp.isfinite(carry.log_weights_sum), log_sum - carry.log_weights_sum, -jnp.inf)
+        ess_m = ess(log_w, log_sum)
+        degenerate_now = log_sum == -jnp.inf
         do_resample = check & (ess_m < threshold)
 
         def with_resampling(_):
             idx = resample(k_res, log_w, num)
-            return idx, take_particles(next_states, idx), log_score[idx], jnp.zeros_like(log_w)
+            return idx, take_particles(next_states, idx), log_score[idx], jnp.zeros_like(log_w), log_n
 
         def without_resampling(_):
-            return jnp.arange(num, dtype=jnp.int32), next_states, log_score, log_w
+            return jnp.arange(num, dtype=jnp.int32), next_states, log_score, log_w, log_sum
 
-        idx, states, log_score, log_w = jax.lax.cond(do_resample, with_resampling, without_resampling, None)
+        idx, states, log_score, log_w, log_sum = jax.lax.cond(
+            do_resample, with_resampling, without_resampling, None)
         new_carry = SMCState(
             world_states=states,
             log_weights=log_w,
+            log_weights_sum=log_sum,
             log_score=log_score,
             log_evidence=carry.log_evidence + evidence_inc,
             degenerate=carry.degenerate | degenerate_now,
@@ -193,6 +198,7 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
     init = SMCState(
         world_states=broadcast_state(state0, num),
         log_weights=jnp.zeros((num,)),
+        log_weights_sum=log_n,
         log_score=jnp.zeros((num,)),
         log_evidence=jnp.zeros(()),
         degenerate=jnp.zeros((), dtype=bool),

@@ -43,13 +43,14 @@ def normalize(log_weights: Array) -> Array:
     return jnp.where(jnp.isfinite(lse), lw - lse, uniform)
 
 
-def ess(log_weights: Array) -> Array:
+def ess(log_weights: Array, log_sum: Array | None = None) -> Array:
     """float[]: effective sample size ESS = (sum_i W_i^2)^-1 of paper.md 3.2, from unnormalised logs.
 
-    Computed as exp(2 lse(w) - lse(2w)); 0 when every weight is -inf/NaN.
+    Computed as exp(2 lse(w) - lse(2w)); 0 when every weight is -inf/NaN. ``log_sum`` may pass
+    lse(w) when the caller already has it (saves one reduction).
     """
     lw = sanitize_log_weights(log_weights)
-    lse1 = logsumexp(lw)
+    lse1 = logsumexp(lw) if log_sum is None else log_sum
     lse2 = logsumexp(2.0 * lw)
     return jnp.where(jnp.isfinite(lse1), jnp.exp(2.0 * lse1 - lse2), 0.0)
 
