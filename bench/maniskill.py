@@ -16,7 +16,7 @@ import dataclasses
 import sys
 
 from bench.methods import MethodSpec
-from bench.options import add_run_options, resolve_run_options
+from bench.options import add_run_options, experiment_from_args
 from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
 from worldmodels.maniskill_perf import measure  # noqa: F401  (the perf helper's entry point)
 
@@ -103,7 +103,7 @@ def world_info() -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import Experiment, build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
     from bench.store import RunStore
 
     parser = args._parser
@@ -111,15 +111,11 @@ def main(args: argparse.Namespace) -> int:
         parser.error(f"argument --workers: must be >= 1, got {args.workers}")
     if args.num_envs < 1:
         parser.error(f"argument --num-envs: must be >= 1, got {args.num_envs}")
-    profile, methods, settings, episodes, replan, out = resolve_run_options(
-        parser, args, run="maniskill", profiles=PROFILES, axes=AXES)
-    exp = Experiment(run="maniskill", profile=profile, methods=methods, settings=settings, axes=AXES,
-                     episodes=episodes, seed=args.seed, replan_every=replan)
-    if args.report_only:
-        store = RunStore.open_readonly(out)
-        exp.profile = PROFILES.get(store.config.get("profile"), profile)
-        print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+    prepared = experiment_from_args(parser, args, run="maniskill", profiles=PROFILES, axes=AXES)
+    if prepared is None:
         return 0
+    exp, out = prepared
+    profile, settings = exp.profile, exp.settings
 
     from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train
     from worldmodels.maniskill import make_world

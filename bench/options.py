@@ -112,3 +112,25 @@ def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespac
             parser.error(f"argument --replan-every: {replan} exceeds the planning horizon of {m} ({chunks} chunks)")
     out = args.out or f"results/{run}-{profile.name}"
     return profile, methods, settings, episodes, replan, out
+
+
+def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace, *, run: str,
+                         profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]]):
+    """The validated ``Experiment`` and output folder of a run; ``None`` after ``--report-only``.
+
+    With ``--report-only`` the report of the episodes already in ``--out`` is printed (under the
+    profile recorded there) and nothing runs.
+    """
+    from bench.experiment import Experiment, build_report
+    from bench.store import RunStore
+
+    profile, methods, settings, episodes, replan, out = resolve_run_options(
+        parser, args, run=run, profiles=profiles, axes=axes)
+    exp = Experiment(run=run, profile=profile, methods=methods, settings=settings, axes=axes,
+                     episodes=episodes, seed=args.seed, replan_every=replan)
+    if args.report_only:
+        store = RunStore.open_readonly(out)
+        exp.profile = profiles.get(store.config.get("profile"), profile)
+        print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+        return None
+    return exp, out

@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from bench.names import PAPER_AXES
-from bench.options import add_run_options, resolve_run_options
+from bench.options import add_run_options, experiment_from_args
 from bench.profiles import PROFILES
 
 DESCRIPTION = __doc__ + """
@@ -71,20 +71,15 @@ def _load_policy(args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import Experiment, build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
     from bench.store import RunStore
 
     parser = args._parser
     axes = _axes()
-    profile, methods, settings, episodes, replan, out = resolve_run_options(
-        parser, args, run="toy", profiles=PROFILES, axes=axes)
-    exp = Experiment(run="toy", profile=profile, methods=methods, settings=settings, axes=axes,
-                     episodes=episodes, seed=args.seed, replan_every=replan)
-    if args.report_only:
-        store = RunStore.open_readonly(out)
-        exp.profile = PROFILES.get(store.config.get("profile"), profile)
-        print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+    prepared = experiment_from_args(parser, args, run="toy", profiles=PROFILES, axes=axes)
+    if prepared is None:
         return 0
+    exp, out = prepared
 
     from worldmodels import toy
 
