@@ -44,5 +44,6 @@ def load_policy(stem: str | os.PathLike) -> tuple[BinnedChunkPolicy, dict]:
         meta = json.load(f)
     with np.load(npz, allow_pickle=False) as data:
         params = {k.split("/", 1)[1]: jnp.asarray(data[k]) for k in data.files if k.startswith("params/")}
-        policy = make_policy(params, data["action_low"], data["action_high"], data["fine_index"])
+        fine = data["fine_index"] if "fine_index" in data.files else ()  # absent for heads without fine features
+        policy = make_policy(params, data["action_low"], data["action_high"], fine)
     return policy, meta

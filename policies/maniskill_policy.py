@@ -2,9 +2,8 @@
 demonstrations (training setting only), cached on disk (.npz + JSON).
 
 Reuses ``policies.mlp`` (the head), ``policies.binned`` (the policy class and OpenVLA-OFT style
-tokenisation: 256 bins, q01/q99 action bounds). Thin adapters here (``make_chunk_policy``,
-``bc_loss``, ``data_hash``, ``save/load_chunk_policy``) keep this file working
-while the toy helper's constructor and cache format evolve. What is ManiSkill-specific lives here: the dataset (closed-loop
+tokenisation: 256 bins, q01/q99 action bounds) and ``policies.cache`` (the .npz + JSON cache).
+What is ManiSkill-specific lives here: the dataset (closed-loop
 demonstrations of :mod:`policies.maniskill_expert` through the bridge) and the observation
 standardisation, folded into the first layer after training so the result is a plain
 ``BinnedChunkPolicy`` (``w1' = w1 / std``, ``b1' = b1 - (mean / std) @ w1``).
@@ -27,7 +26,9 @@ import numpy as np
 import optax
 
 from policies import mlp
-from policies.binned import BinnedChunkPolicy, actions_to_tokens
+from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
+from policies.bc import cross_entropy, data_hash
+from policies.cache import load_policy, save_policy
 from policies.maniskill_expert import ExpertConfig, chunk_examples, collect_demonstrations
 
 TRAINING_VERSION = "maniskill-pickcube-bc-1"
@@ -76,66 +77,12 @@ class ManiSkillTrainConfig:
 
 # ---- thin adapters over the toy helper's policy code (its constructor and cache format evolve) ----
 
-def data_hash(obs, tokens) -> str:
-    """sha256 of the training arrays' bytes (provenance recorded next to the cached weights)."""
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(np.asarray(obs, np.float32)).tobytes())
-    h.update(np.ascontiguousarray(np.asarray(tokens, np.int32)).tobytes())
-    return h.hexdigest()
-
-
-def make_chunk_policy(params: dict, action_low, action_high) -> BinnedChunkPolicy:
-    """A ``BinnedChunkPolicy`` over raw observations from MLP params and action bounds."""
-    try:
-        from policies.binned import make_policy
-    except ImportError:  # an older policies.binned without the helper
-        return BinnedChunkPolicy(params, jnp.asarray(action_low, jnp.float32), jnp.asarray(action_high, jnp.float32))
-    return make_policy(params, action_low, action_high)
-
-
 def random_chunk_policy(obs_dim: int, seed: int, hidden: int = 256, slot_embed: int = 32, chunk_len: int = 8,
                         action_dim: int = 4, num_bins: int = 256) -> BinnedChunkPolicy:
     """The same head with random weights (tests and plumbing checks), actions in [-1, 1]."""
     cfg = mlp.MLPConfig(obs_dim=obs_dim, hidden=hidden, slot_embed=slot_embed, chunk_len=chunk_len,
                         action_dim=action_dim, num_bins=num_bins)
-    return make_chunk_policy(mlp.init(jax.random.PRNGKey(seed), cfg), -jnp.ones(action_dim), jnp.ones(action_dim))
-
-
-def bc_loss(params, obs, tokens):
-    """Mean over the batch of the per-slot cross-entropies summed over the J slots (paper.md A.3 head).
-    obs float[b, D] (standardised), tokens int32[b, J]."""
-    logits = jax.vmap(lambda o: mlp.apply(params, o))(obs)  # [b, J, B]
-    logp = jax.nn.log_softmax(logits, axis=-1)
-    return -jnp.mean(jnp.sum(jnp.take_along_axis(logp, tokens[..., None], axis=-1)[..., 0], axis=-1))
-
-
-def save_chunk_policy(stem, policy: BinnedChunkPolicy, meta: dict) -> None:
-    """``stem.npz`` (params/*, action_low, action_high; no pickle) then ``stem.json`` (atomic writes)."""
-    stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {f"params/{k}": np.asarray(v) for k, v in policy.params.items()}
-    arrays["action_low"], arrays["action_high"] = np.asarray(policy.action_low), np.asarray(policy.action_high)
-    tmp = stem.with_name(stem.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, stem.with_suffix(".npz"))
-    with open(tmp, "w") as f:
-        json.dump(meta, f, indent=2, sort_keys=True)
-    os.replace(tmp, stem.with_suffix(".json"))  # the JSON lands last: it marks a complete entry
-
-
-def load_chunk_policy(stem) -> tuple[BinnedChunkPolicy, dict]:
-    """Read what :func:`save_chunk_policy` wrote; FileNotFoundError if either file is missing."""
-    stem = Path(stem)
-    npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
-    if not (npz.exists() and js.exists()):
-        raise FileNotFoundError(f"no cached policy at {stem} (.npz and .json)")
-    with open(js) as f:
-        meta = json.load(f)
-    with np.load(npz, allow_pickle=False) as data:
-        params = {k.split("/", 1)[1]: jnp.asarray(data[k]) for k in data.files if k.startswith("params/")}
-        policy = make_chunk_policy(params, data["action_low"], data["action_high"])
-    return policy, meta
+    return make_policy(mlp.init(jax.random.PRNGKey(seed), cfg), -jnp.ones(action_dim), jnp.ones(action_dim))
 
 
 def make_dataset(config: ManiSkillTrainConfig, world1):
@@ -186,7 +133,7 @@ def train(config: ManiSkillTrainConfig, obs: np.ndarray, chunks: np.ndarray):
         def body(carry, k):
             p, s = carry
             idx = jax.random.randint(k, (batch,), 0, num)
-            loss, grads = jax.value_and_grad(bc_loss)(p, x[idx], t[idx])
+            loss, grads = jax.value_and_grad(cross_entropy)(p, x[idx], t[idx])
             upd, s = opt.update(grads, s, p)
             return (optax.apply_updates(p, upd), s), loss
 
@@ -196,7 +143,7 @@ def train(config: ManiSkillTrainConfig, obs: np.ndarray, chunks: np.ndarray):
     params, losses = run(params, jax.random.fold_in(key, 3))
     losses = np.asarray(losses)
     params = fold_standardisation(params, jnp.asarray(mean), jnp.asarray(std))
-    policy = make_chunk_policy(params, low, high)
+    policy = make_policy(params, low, high)
     info = {"data_hash": data_hash(obs, tokens), "num_examples": int(num),
             "initial_loss": float(losses[:10].mean()), "final_loss": float(losses[-100:].mean())}
     return policy, info
@@ -216,7 +163,7 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
     config.validate()
     stem = cache_stem(cache_dir, config)
     try:
-        policy, meta = load_chunk_policy(stem)
+        policy, meta = load_policy(stem)
         if meta.get("config") == dataclasses.asdict(config):
             return policy, meta
     except FileNotFoundError:
@@ -242,7 +189,7 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
             world1.base.close()
     meta = {"config": dataclasses.asdict(config), "expert": stats, "train": info,
             "demo_seconds": round(t1 - t0, 1), "train_seconds": round(t2 - t1, 1)}
-    save_chunk_policy(stem, policy, meta)
+    save_policy(stem, policy, meta)
     log(f"maniskill policy: trained in {t2 - t1:.0f}s (loss {info['initial_loss']:.1f} -> "
         f"{info['final_loss']:.1f}); cached at {stem}.npz/.json")
     return policy, meta
