@@ -16,7 +16,7 @@ import dataclasses
 import sys
 
 from bench.methods import MethodSpec
-from bench.options import add_run_options, experiment_from_args
+from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
 from worldmodels.maniskill_perf import measure  # noqa: F401  (the perf helper's entry point)
 
@@ -66,14 +66,7 @@ Examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="maniskill", profiles=PROFILES, default_profile="quick", axes=AXES)
-    parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
-                        help="where the BC-trained PickCube policy is cached (.npz + JSON); collected and "
-                             "trained there (a few minutes) if absent (default: .cache/policies).")
-    parser.add_argument("--policy-seed", type=int, default=0, help="training seed of the policy (default 0).")
-    parser.add_argument("--policy-init", choices=("trained", "random"), default="trained",
-                        help="trained: the BC-trained PickCube policy (default). random: the same chunk head "
-                             "with untrained random weights (seed --policy-seed), for plumbing checks only; its "
-                             "results mean nothing and the run's config records it.")
+    add_policy_options(parser, what="PickCube policy", trained_where="collected and trained there (a few minutes)")
     parser.add_argument("--backend", choices=("pool", "local", "gpu"), default="pool",
                         help="simulator executor: pool = physx_cpu worker processes (default), local = one "
                              "physx_cpu env in this process, gpu = one physx_cuda env with --num-envs rows "

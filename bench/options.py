@@ -134,3 +134,19 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
         print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
         return None
     return exp, out
+
+
+def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_where: str) -> None:
+    """``--policy-cache``, ``--policy-seed``, ``--policy-init``: which base policy a run uses.
+
+    ``what`` names the policy in the help ("toy policy"); ``trained_where`` says what happens when
+    the cache is empty ("trained there").
+    """
+    parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
+                        help=f"where the BC-trained {what} is cached (.npz + JSON); {trained_where} if absent "
+                             "(default: .cache/policies).")
+    parser.add_argument("--policy-seed", type=int, default=0, help=f"training seed of the {what} (default 0).")
+    parser.add_argument("--policy-init", choices=("trained", "random"), default="trained",
+                        help=f"trained: the BC-trained {what} (default). random: the same chunk head with "
+                             "untrained random weights (seed --policy-seed), for plumbing checks only; its "
+                             "results mean nothing and the run's config records it.")

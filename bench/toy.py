@@ -11,7 +11,7 @@ import argparse
 import sys
 
 from bench.names import PAPER_AXES
-from bench.options import add_run_options, experiment_from_args
+from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PROFILES
 
 DESCRIPTION = __doc__ + """
@@ -34,14 +34,7 @@ def _axes():
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=_axes())
-    parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
-                        help="where the trained toy policy is cached (.npz + JSON); trained there if absent "
-                             "(default: .cache/policies).")
-    parser.add_argument("--policy-seed", type=int, default=0, help="training seed of the toy policy (default 0).")
-    parser.add_argument("--policy-init", choices=("trained", "random"), default="trained",
-                        help="trained: the BC-trained toy policy (default). random: the same chunk head with "
-                             "untrained random weights (seed --policy-seed), for plumbing checks only; its "
-                             "results mean nothing and the run's config records it.")
+    add_policy_options(parser, what="toy policy", trained_where="trained there")
     parser.set_defaults(_parser=parser)
 
 
