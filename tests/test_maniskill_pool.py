@@ -99,13 +99,24 @@ def test_repeated_failure_is_a_clear_error_and_the_pool_recovers(worlds, batch, 
     _, pool = worlds
     ex = pool.executor
     saved = ex.step_timeout, ex.max_retries
-    ex.step_timeout, ex.max_retries = 1e-3, 1  # every attempt "hangs": it cannot answer in 1 ms
+    victims = list(ex.pids)
+    # Every worker really hangs (alive, answering nothing) and no retry is allowed, so the call must
+    # fail after max_retries + 1 = 1 attempt. (A 1 ms timeout was racy: a fast worker's answer could
+    # arrive within the pool's 50 ms wait and be accepted.)
+    ex.step_timeout, ex.max_retries = 1.0, 0
+    for pid in victims:
+        os.kill(pid, signal.SIGSTOP)
     try:
-        with pytest.warns(RuntimeWarning), pytest.raises(WorkerPoolError, match="failed 2 times"):
+        with pytest.raises(WorkerPoolError, match="failed 1 times.*hung"):
             ex.step({k: np.asarray(getattr(batch[0], k)) for k in batch[0]._fields},
                     np.asarray(batch[1]))
     finally:
         ex.step_timeout, ex.max_retries = saved
+        for pid in victims:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
     # the next call restarts what was killed and works again
     assert _equal(jax.vmap(pool.step)(*batch), reference)
 
