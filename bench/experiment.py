@@ -43,11 +43,12 @@ class Experiment:
     episodes: int                             # episodes 0 .. episodes-1 per setting and method
     seed: int
     replan_every: int
-    world_for_setting: Callable[[str], Any] | None = None
+    world_model: str = "clone"                # the planners' world model (worldmodels.clone.WORLD_MODELS)
+    world_for_setting: Callable[[str], Any] | None = None  # the real environment of a setting
     policy: Any = None
     world_info: Mapping | None = None         # what identifies the world (name, horizon, version)
     policy_info: Mapping | None = None        # what identifies the policy (e.g. weights hash)
-    model_world_for_setting: Callable[[str], Any] | None = None  # planner's world model (default: same)
+    model_world_for_setting: Callable[[str], Any] | None = None  # planner's model (default: from world_model)
     episode_steps: int | None = None          # override of world.episode_steps (worlds without it)
     chunk_len: int | None = None              # override of world.chunk_len
 
@@ -100,6 +101,7 @@ def run_config(exp: Experiment) -> dict:
         "profile_note": exp.profile.note,
         "seed": exp.seed,
         "replan_every": exp.replan_every,
+        "world_model": exp.world_model,
         "methods": {m: exp.profile.method(m).to_json() for m in exp.methods},
         "world": dict(exp.world_info or {}),
         "policy": dict(exp.policy_info or {}),
@@ -123,6 +125,19 @@ def episode_order(methods: Sequence[str], seed: int, setting: str, episode: int)
 
     rng = np.random.default_rng([int(seed) % 2**32, zlib.crc32(setting.encode()), int(episode)])
     return [methods[i] for i in rng.permutation(len(methods))]
+
+
+def environment_and_model(exp: Experiment, setting: str) -> tuple[Any, Any]:
+    """The real environment of ``setting`` (``world_for_setting`` made clonable: its randomness
+    lives in its state) and the planners' world model named by ``exp.world_model``: the environment
+    itself (``clone``), the same simulator with redrawn noise (``resampled``), or what
+    ``model_world_for_setting`` builds (``learned``)."""
+    from worldmodels.clone import clonable, planner_world
+
+    env = clonable(exp.world_for_setting(setting))
+    if exp.model_world_for_setting is not None:
+        return env, exp.model_world_for_setting(setting)
+    return env, planner_world(env, exp.world_model)
 
 
 def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop_after: int | None = None,
@@ -155,8 +170,7 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
         for s in exp.settings:
             if not any(pending[(s, m)] for m in exp.methods):
                 continue
-            world = exp.world_for_setting(s)
-            model_world = exp.model_world_for_setting(s) if exp.model_world_for_setting else world
+            world, model_world = environment_and_model(exp, s)
             steps, _, chunks = episode_shape(world, exp.episode_steps, exp.chunk_len)
             for m in exp.methods:
                 if pending[(s, m)]:
@@ -216,6 +230,13 @@ def machine_line() -> str:
     return f"{os.cpu_count()}-core {platform.machine()} {platform.system()}, {backend}"
 
 
+WORLD_MODEL_TEXT = {
+    "clone": "the environment itself, state and random stream copied: an executed plan unfolds as imagined",
+    "resampled": "the same simulator, its random draws redrawn from the planner's keys",
+    "learned": "a dynamics model learned from logged transitions, executed in the true environment",
+}
+
+
 def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, sessions: int,
                   horizon: int | None, chunk_len: int | None) -> str:
     """The paragraph printed above every table: scale, protocol, intervals, conventions, machine."""
@@ -225,15 +246,17 @@ def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, s
     chunk_text = f" ({-(-horizon // chunk_len)} chunks of {chunk_len})" if horizon and chunk_len else ""
     planners = [m for m in methods if config["methods"][m]["kind"] != "decode"]
     decoders = [m for m in methods if config["methods"][m]["kind"] == "decode"]
+    world_model = config.get("world_model", "resampled")  # folders written before the axis existed
     lines = [
         f"**Run** `{config['run']}`, profile `{config['profile']}` ({config['profile_note']}); seed {config['seed']}.",
         "**Methods**: " + "; ".join(describe_method(m, config["methods"][m]) for m in methods) + ".",
         f"**Protocol**: closed loop, episode horizon {horizon_text}{chunk_text}. "
-        + (f"Planners ({', '.join(planners)}) plan from the true state with the same simulator as world model "
-           f"(fresh randomness) and replan every {replan} chunk{'s' if replan != 1 else ''}; " if planners else "")
+        + (f"Planners ({', '.join(planners)}) plan from the true state in the world model below and replan "
+           f"every {replan} chunk{'s' if replan != 1 else ''}; " if planners else "")
         + (f"decoding methods ({', '.join(decoders)}) sample one chunk from the real observation at every "
            "chunk boundary. " if decoders else "")
         + "Episode i has the same initial state and environment noise for every method.",
+        f"**World model** of the planners: `{world_model}` ({WORLD_MODEL_TEXT.get(world_model, world_model)}).",
         f"**Intervals**: 95% percentile bootstrap over episodes ({num_resamples} resamples, paired across "
         "methods within a setting, stratified over settings); axis rows are means over their settings, "
         "the OOD average is axis-balanced.",
@@ -272,14 +295,16 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
     summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
                         level=level, seed=exp.seed)
     header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)
-    markdown = report_markdown(summary, header, title=f"Closed-loop benchmark: {exp.run} ({exp.profile.name})")
+    world_model = store.config.get("world_model", "resampled")
+    markdown = report_markdown(summary, header, title=f"Closed-loop benchmark: {exp.run} ({exp.profile.name}, "
+                                                      f"world model {world_model})")
     markdown += "\n" + diagnostics_markdown(diagnostics)
     out = store.out_dir
     tmp = os.path.join(out, f".results.md.tmp{os.getpid()}")
     with open(tmp, "w") as f:
         f.write(markdown)
     os.replace(tmp, os.path.join(out, "results.md"))
-    write_json_atomic(os.path.join(out, "summary.json"), summary_to_json(summary))
+    write_json_atomic(os.path.join(out, "summary.json"), summary_to_json(summary, world_model))
     if make_plot and cells:
         from bench.plot import plot_summary
 
@@ -305,14 +330,16 @@ def diagnostics_markdown(diagnostics: Mapping[str, Mapping[str, list]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def summary_to_json(summary) -> dict:
+def summary_to_json(summary, world_model: str | None = None) -> dict:
     def est(e):
         return None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
 
     def block(by_method):
         return {m: {k: est(v) for k, v in d.items()} for m, d in by_method.items()}
 
+    diffs = summary.differences or {}
     return {
+        "world_model": world_model,
         "methods": list(summary.methods),
         "baseline": summary.baseline,
         "axis_settings": {a: list(ss) for a, ss in summary.axis_settings.items()},
@@ -321,4 +348,9 @@ def summary_to_json(summary) -> dict:
         "ood_average": block(summary.ood_average),
         "counts": summary.counts,
         "training_axis": TRAINING_AXIS,
+        "differences_to_baseline": {
+            "settings": {s: block(d) for s, d in diffs.get("settings", {}).items()},
+            "axes": {a: block(d) for a, d in diffs.get("axes", {}).items()},
+            "ood_average": block(diffs.get("ood_average", {})),
+        },
     }

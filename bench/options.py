@@ -26,8 +26,17 @@ def _positive_int(option: str):
     return parse
 
 
+WORLD_MODEL_HELP = {
+    "clone": "the planner's model is the environment itself, state and random stream copied, so an executed "
+             "plan unfolds as imagined (paper.md's setting)",
+    "resampled": "the same simulator with its random draws redrawn from the planner's keys",
+    "learned": "a dynamics model trained from logged transitions (worldmodels/learned.py)",
+}
+
+
 def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapping[str, Profile],
-                    default_profile: str, axes: Mapping[str, Sequence[str]]) -> None:
+                    default_profile: str, axes: Mapping[str, Sequence[str]],
+                    world_models: Sequence[str] = ("clone", "resampled")) -> None:
     settings = [s for ss in axes.values() for s in ss]
     methods = list(profiles[default_profile].method_names)
     optional = [m for m in profiles[default_profile].all_method_names if m not in methods]
@@ -53,7 +62,7 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out: finished episodes are kept and never rerun, missing "
                              "ones run. Refused if the folder's config.json (profile, method parameters, seed, "
-                             "replan interval, world, policy weights) differs; --episodes/--settings/--methods "
+                             "replan interval, world model, world, policy weights) differs; --episodes/--settings/--methods "
                              "may differ (they only select episodes).")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the episode keys (initial states, environment and planner noise; default 0).")
@@ -61,6 +70,10 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                         help="planners (psmc, mh) execute R chunks of each plan before replanning "
                              "(default: the profile's, the planning horizon P=10: one plan per 80-step "
                              "episode as in the paper; 1 = receding horizon). Decoding always replans every chunk.")
+    parser.add_argument("--world-model", choices=list(world_models), default=world_models[0],
+                        help=f"the planners' world model (default: {world_models[0]}): "
+                             + "; ".join(f"{w} = {WORLD_MODEL_HELP[w]}" for w in world_models)
+                             + ". Recorded in config.json; a resume with another value is refused.")
     parser.add_argument("--bootstrap", type=_positive_int("--bootstrap"), default=2000, metavar="B",
                         help="bootstrap resamples for the 95%% intervals (default 2000).")
     parser.add_argument("--stop-after", type=_positive_int("--stop-after"), default=None, metavar="K",
@@ -127,7 +140,7 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     profile, methods, settings, episodes, replan, out = resolve_run_options(
         parser, args, run=run, profiles=profiles, axes=axes)
     exp = Experiment(run=run, profile=profile, methods=methods, settings=settings, axes=axes,
-                     episodes=episodes, seed=args.seed, replan_every=replan)
+                     episodes=episodes, seed=args.seed, replan_every=replan, world_model=args.world_model)
     if args.report_only:
         store = RunStore.open_readonly(out)
         exp.profile = profiles.get(store.config.get("profile"), profile)

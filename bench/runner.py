@@ -1,16 +1,18 @@
 """The closed-loop episode runner, generic over any (world, policy) pair.
 
-Protocol (issue 3 item 4): the real environment is ``world`` (``reset(key)``, ``observe(state)``,
+Protocol: the real environment is ``world`` (``reset(key)``, ``observe(state)``,
 ``step(state, actions, key) -> (state, info)`` with ``info["success"]`` bool[K]). At a replanning
 boundary the method's planner picks a plan of L chunks from the current TRUE state using
-``model_world`` (by default the same simulator, driven by the planner's own fresh keys); the runner
-executes the plan's chunks in the real environment with the environment's own key stream, and
-replans after ``replan_every`` chunks (or when the plan is used up). Decoding methods have L = 1:
-they sample one chunk from the current real observation at every boundary (closed-loop decoding).
+``model_world`` (the planners' world model: in a benchmark, the environment itself for ``clone``,
+the same simulator with redrawn noise for ``resampled``, see ``worldmodels.clone``); the runner
+executes the plan's chunks in the real environment and replans after ``replan_every`` chunks (or
+when the plan is used up). Decoding methods have L = 1: they sample one chunk from the current real
+observation at every boundary (closed-loop decoding).
 
 Common random numbers: the keys of an episode depend only on (seed, setting, episode index), never
 on the method, so the same episode index gives every method the same initial state and the same
-environment noise stream (chunk m always uses the m-th environment key).
+environment noise stream (chunk m uses the m-th environment key, or, for a clonable environment,
+the m-th split of the stream its reset key seeded).
 """
 from __future__ import annotations
 

@@ -29,6 +29,9 @@ class Summary(NamedTuple):
     axis_settings: dict  # axis -> tuple of settings (those present in the run)
     counts: dict        # setting -> method -> number of episodes
     baseline: str | None
+    # method - baseline, paired over the same episodes: {"settings": s -> m -> metric, "axes": a -> m ->
+    # metric, "ood_average": m -> metric} -> Estimate | None (None: the episodes are not the same ones)
+    differences: dict = {}
 
 
 def _setting_seed(seed: int, setting: str) -> list[int]:
@@ -67,6 +70,73 @@ def _estimate(point: float, reps: np.ndarray, n: int, level: float) -> Estimate:
     return Estimate(point, low, high, n)
 
 
+DIFFERENCE_METRICS = ("success_once", "success_at_end", "actions")
+
+
+def _setting_estimates(per_setting: Mapping, methods: Sequence[str], metrics: Sequence[str], counts: Mapping,
+                       level: float) -> dict:
+    """s -> m -> metric -> Estimate | None from per_setting[s][m][k] = (point, replicates)."""
+    return {s: {m: {k: (_estimate(*by_method[m][k], counts[s][m], level)
+                        if m in by_method and k in by_method[m] else None)
+                    for k in metrics} for m in methods}
+            for s, by_method in per_setting.items()}
+
+
+def _aggregate(per_setting: Mapping, axis_settings: Mapping, methods: Sequence[str], metrics: Sequence[str],
+               counts: Mapping, level: float) -> tuple[dict, dict]:
+    """Axis estimates (plain means of their settings' values, per bootstrap replicate) and the
+    axis-balanced OOD average, from per_setting[s][m][k] = (point, replicates)."""
+    axis_reps: dict = {}
+    axes_est: dict = {}
+    for a, ss in axis_settings.items():
+        axis_reps[a], axes_est[a] = {}, {}
+        for m in methods:
+            axis_reps[a][m], axes_est[a][m] = {}, {}
+            for k in metrics:
+                parts = [per_setting[s].get(m, {}).get(k) for s in ss]
+                if any(p is None for p in parts):
+                    axes_est[a][m][k] = None
+                    continue
+                point = float(np.mean([p[0] for p in parts]))
+                reps = np.mean([p[1] for p in parts], axis=0)
+                axis_reps[a][m][k] = (point, reps)
+                axes_est[a][m][k] = _estimate(point, reps, sum(counts[s].get(m, 0) for s in ss), level)
+
+    ood_axes = [a for a in axis_settings if a != TRAINING_AXIS]
+    ood_est: dict = {}
+    for m in methods:
+        ood_est[m] = {}
+        for k in metrics:
+            parts = [axis_reps[a][m].get(k) for a in ood_axes]
+            if not parts or any(p is None for p in parts):
+                ood_est[m][k] = None
+                continue
+            point = float(np.mean([p[0] for p in parts]))
+            reps = np.mean([p[1] for p in parts], axis=0)
+            n = sum(counts[s].get(m, 0) for a in ood_axes for s in axis_settings[a])
+            ood_est[m][k] = _estimate(point, reps, n, level)
+    return axes_est, ood_est
+
+
+def _paired_differences(cells: Mapping, per_setting_reps: Mapping, methods: Sequence[str],
+                        baseline: str | None) -> dict:
+    """s -> m -> metric -> (point, replicates) of method minus baseline, where both hold the same
+    episode indices (same initial states and environment noise, resampled with the same draws)."""
+    out: dict = {}
+    for s, by_method in per_setting_reps.items():
+        out[s] = {}
+        if baseline not in by_method:
+            continue
+        for m in methods:
+            if m == baseline or m not in by_method:
+                continue
+            if not np.array_equal(np.sort(cells[(s, m)]["episode"]), np.sort(cells[(s, baseline)]["episode"])):
+                continue
+            out[s][m] = {k: (by_method[m][k][0] - by_method[baseline][k][0],
+                             by_method[m][k][1] - by_method[baseline][k][1]) for k in DIFFERENCE_METRICS}
+    return out
+
+
 def summarize(cells: Mapping, axes: Mapping[str, Sequence[str]], methods: Sequence[str],
               baseline: str | None = "baseline", num_resamples: int = 2000, level: float = 0.95,
               seed: int = 0) -> Summary:
@@ -85,39 +155,11 @@ def summarize(cells: Mapping, axes: Mapping[str, Sequence[str]], methods: Sequen
     counts = {s: {m: int(cells[(s, m)]["episode"].size) for m in methods if (s, m) in cells}
               for s in per_setting_reps}
 
-    settings_est: dict = {}
-    for s, by_method in per_setting_reps.items():
-        settings_est[s] = {m: {k: (_estimate(*by_method[m][k], counts[s][m], level)
-                                   if m in by_method and k in by_method[m] else None)
-                               for k in METRICS} for m in methods}
-
-    axis_reps: dict = {}
-    axes_est: dict = {}
-    for a, ss in axis_settings.items():
-        axis_reps[a], axes_est[a] = {}, {}
-        for m in methods:
-            axis_reps[a][m], axes_est[a][m] = {}, {}
-            for k in METRICS:
-                parts = [per_setting_reps[s].get(m, {}).get(k) for s in ss]
-                if any(p is None for p in parts):
-                    axes_est[a][m][k] = None
-                    continue
-                point = float(np.mean([p[0] for p in parts]))
-                reps = np.mean([p[1] for p in parts], axis=0)
-                axis_reps[a][m][k] = (point, reps)
-                axes_est[a][m][k] = _estimate(point, reps, sum(counts[s][m] for s in ss), level)
-
-    ood_axes = [a for a in axis_settings if a != TRAINING_AXIS]
-    ood_est: dict = {}
-    for m in methods:
-        ood_est[m] = {}
-        for k in METRICS:
-            parts = [axis_reps[a][m].get(k) for a in ood_axes]
-            if not parts or any(p is None for p in parts):
-                ood_est[m][k] = None
-                continue
-            point = float(np.mean([p[0] for p in parts]))
-            reps = np.mean([p[1] for p in parts], axis=0)
-            n = sum(counts[s][m] for a in ood_axes for s in axis_settings[a])
-            ood_est[m][k] = _estimate(point, reps, n, level)
-    return Summary(methods, settings_est, axes_est, ood_est, axis_settings, counts, base)
+    settings_est = _setting_estimates(per_setting_reps, methods, METRICS, counts, level)
+    axes_est, ood_est = _aggregate(per_setting_reps, axis_settings, methods, METRICS, counts, level)
+    diff_reps = _paired_differences(cells, per_setting_reps, methods, base)
+    diff_methods = tuple(m for m in methods if m != base) if base else ()
+    diff_settings = _setting_estimates(diff_reps, diff_methods, DIFFERENCE_METRICS, counts, level)
+    diff_axes, diff_ood = _aggregate(diff_reps, axis_settings, diff_methods, DIFFERENCE_METRICS, counts, level)
+    differences = {"settings": diff_settings, "axes": diff_axes, "ood_average": diff_ood}
+    return Summary(methods, settings_est, axes_est, ood_est, axis_settings, counts, base, differences)

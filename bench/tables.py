@@ -86,6 +86,45 @@ def axis_detail_table(summary: Summary, axis: str, number: str, header: str = ""
     return _table(title, header, blocks, summary.methods, intervals)
 
 
+def format_difference(metric: str, est: Estimate | None) -> str:
+    """``+0.031 [-0.010, +0.072]``; bold when the 95% interval excludes 0 (a difference the episodes
+    resolve)."""
+    if est is None:
+        return MISSING
+    d = DECIMALS[metric]
+    text = f"{est.value:+.{d}f}"
+    if est.low > 0 or est.high < 0:
+        text = f"**{text}**"
+    return f"{text} [{est.low:+.{d}f}, {est.high:+.{d}f}]"
+
+
+def differences_table(summary: Summary, header: str = "") -> str:
+    """Paired differences method - baseline per split (training, each OOD axis, OOD average) with
+    their 95% paired bootstrap intervals; empty when there is no baseline or nothing to compare."""
+    diffs = summary.differences or {}
+    methods = [m for m in summary.methods if m != summary.baseline]
+    if not summary.baseline or not methods or not diffs.get("axes"):
+        return ""
+    from bench.summary import DIFFERENCE_METRICS
+
+    blocks = [(axis_label(a), diffs["axes"].get(a, {})) for a in summary.axis_settings]
+    if any(a != TRAINING_AXIS for a in summary.axis_settings):
+        blocks.append(("OOD average (axis-balanced)", diffs["ood_average"]))
+    base = method_label(summary.baseline)
+    lines = ["### Paired differences to the baseline (method - baseline)", ""]
+    if header:
+        lines += [header, ""]
+    lines += [f"Same episodes (initial states and environment noise) for every method; 95% paired "
+              f"bootstrap intervals; **bold**: the interval excludes 0. Actions: lower is better.", ""]
+    lines.append("| Split | Metric | " + " | ".join(f"{method_label(m)} - {base}" for m in methods) + " |")
+    lines.append("|---|---|" + "---|" * len(methods))
+    for split, by_method in blocks:
+        for j, metric in enumerate(DIFFERENCE_METRICS):
+            cells = [format_difference(metric, by_method.get(m, {}).get(metric)) for m in methods]
+            lines.append("| " + " | ".join([split if j == 0 else "", METRIC_LABELS[metric], *cells]) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def counts_note(summary: Summary) -> str:
     """One line on how many episodes each cell holds (uniform, or the range and the short cells)."""
     counts = {(s, m): by_m.get(m, 0) for s, by_m in summary.counts.items() for m in summary.methods}
@@ -105,6 +144,7 @@ def report_markdown(summary: Summary, header: str, intervals: bool = True, title
     full_header = header + ("\n\n" if header else "") + counts_note(summary)
     parts = [f"## {title}\n" if title else ""]
     parts.append(axis_summary_table(summary, full_header, intervals))
+    parts.append(differences_table(summary, full_header))
     number = 3
     for axis, settings in summary.axis_settings.items():
         if axis == TRAINING_AXIS and len(settings) < 2:

@@ -1,7 +1,9 @@
 """``python -m bench toy``: the closed-loop OOD benchmark on the analytic toy pick-and-place world.
 
 World: ``worldmodels.toy`` (16 settings mirroring paper.md E.1: training, 5 vision, 7 semantic,
-3 execution); policy: the BC-trained binned chunk policy of ``policies.toy_policy`` (trained on the
+3 execution), made clonable (``worldmodels.clone``: its random stream lives in its state); the
+planners' world model is ``--world-model clone`` (the environment itself, paper.md's setting,
+default) or ``resampled`` (the same simulator with noise redrawn from the planner's keys); policy: the BC-trained binned chunk policy of ``policies.toy_policy`` (trained on the
 training setting only, cached under --policy-cache). Methods, metrics, tables, intervals, plot and
 resume are the generic ones of ``bench.experiment``.
 """
@@ -19,6 +21,7 @@ Examples:
   python -m bench toy --profile quick --out results/toy-quick            # what `make bench` runs
   python -m bench toy --profile quick --out results/toy-quick --resume   # continue after a kill
   python -m bench toy --profile paper --settings execution --methods baseline mh psmc
+  python -m bench toy --world-model resampled --replan-every 1 --out results/toy-resampled-r1
   python -m bench toy --out results/toy-quick --report-only              # tables from what is on disk
 """
 
@@ -33,7 +36,8 @@ def _axes():
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=_axes())
+    add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=_axes(),
+                    world_models=("clone", "resampled"))
     add_policy_options(parser, what="toy policy", trained_where="trained there")
     parser.set_defaults(_parser=parser)
 

@@ -39,8 +39,9 @@ def test_axis_summary_and_detail_tables_layout():
     tables = _tables(md)
     titles = list(tables)
     assert titles[0].startswith("Table A2")
-    assert [t.split(".")[0] for t in titles] == ["Table A2", "Table A3", "Table A4", "Table A5"]
-    assert "vision" in titles[1] and "semantic" in titles[2] and "execution" in titles[3]
+    assert [t.split(".")[0] for t in titles] == ["Table A2", "Paired differences to the baseline (method - baseline)",
+                                                 "Table A3", "Table A4", "Table A5"]
+    assert "vision" in titles[2] and "semantic" in titles[3] and "execution" in titles[4]
     a2 = tables[titles[0]]
     assert a2[0] == ["Split", "Metric", "Baseline (0.6)", "Low temp (0.4)", "Power-SMC"]
     body = a2[2:]
@@ -49,11 +50,35 @@ def test_axis_summary_and_detail_tables_layout():
     assert splits == ["Training (IND)", "Vision (OOD)", "Semantic (OOD)", "Execution (OOD)",
                       "OOD average (3 axes, axis-balanced)"]
     assert [r[1] for r in body[:4]] == ["Success@once ↑", "Success@end ↑", "Actions ↓", "Latency ↓"]
-    a3 = tables[titles[1]][2:]
+    a3 = tables[titles[2]][2:]
     assert [r[0] for r in a3 if r[0]] == ["Vision avg.", "Unseen table", "Dynamic noise (weak)"]
     # the header precedes every table
-    assert md.count("HEADER: quick scale") == 4
-    assert md.count("Episodes per setting and method: 10.") == 4
+    assert md.count("HEADER: quick scale") == 5
+    assert md.count("Episodes per setting and method: 10.") == 5
+
+
+def test_paired_differences_to_the_baseline():
+    """psmc makes 6 fewer actions than the baseline on every episode (same successes): its paired
+    difference is exactly -6 with a degenerate interval (bold: it excludes 0), success differences
+    are exactly 0; an unpaired cell (other episode indices) gets no difference."""
+    cells = _cells()
+    summ = summarize(cells, AXES, METHODS, num_resamples=100)
+    d = summ.differences
+    for split in (d["axes"]["vision"], d["ood_average"], d["settings"]["training"]):
+        est = split["psmc"]["actions"]
+        assert np.allclose((est.value, est.low, est.high), -6.0, atol=1e-9)
+        assert split["psmc"]["success_once"].value == 0.0 and split["lt0.4"]["actions"].value == -3.0
+    assert "baseline" not in d["ood_average"]
+    rows = _tables(report_markdown(summ, header=""))["Paired differences to the baseline (method - baseline)"]
+    assert rows[0] == ["Split", "Metric", "Low temp (0.4) - Baseline (0.6)", "Power-SMC - Baseline (0.6)"]
+    actions = [r for r in rows if r[1] == "Actions ↓"]
+    assert actions[-1][3] == "**-6.00** [-6.00, -6.00]" and actions[-1][0] == ""
+    assert rows[2][2] == "+0.000 [+0.000, +0.000]"  # no difference: not bold
+    shifted = dict(cells)
+    shifted[("unseen_table", "psmc")] = {**cells[("unseen_table", "psmc")], "episode": np.arange(10, 20)}
+    unpaired = summarize(shifted, AXES, METHODS, num_resamples=50).differences
+    assert unpaired["settings"]["unseen_table"]["psmc"]["actions"] is None and unpaired["axes"]["vision"]["psmc"]["actions"] is None
+    assert unpaired["ood_average"]["psmc"]["actions"] is None
 
 
 def test_cells_have_intervals_and_best_is_bold():
