@@ -28,6 +28,8 @@ RUNS = {
                          "(16 settings, 5 methods; paper.md Tables A2-A5)", "bench helper"),
     "maniskill": ("bench.maniskill", "closed-loop benchmark on ManiSkill3 PickCube (training + execution axis)",
                   "maniskill helper"),
+    "compare": ("bench.compare", "finished runs side by side (world models, replan intervals) with paired "
+                                 "differences to the baseline, from their summary.json", "lead"),
     "perf": ("bench.perf", "planner performance: propagation limit, other implementations, scaling "
                            "(paper.md Appendix I)", "perf helper"),
 }

@@ -304,7 +304,12 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
     with open(tmp, "w") as f:
         f.write(markdown)
     os.replace(tmp, os.path.join(out, "results.md"))
-    write_json_atomic(os.path.join(out, "summary.json"), summary_to_json(summary, world_model))
+    summary_json = summary_to_json(summary, world_model)
+    summary_json["diagnostics"] = {m: {k: sum(v) / len(v) for k, v in by_key.items()}
+                                   for m, by_key in diagnostics.items()}
+    summary_json["replan_every"] = store.config.get("replan_every")
+    summary_json["profile"] = store.config.get("profile")
+    write_json_atomic(os.path.join(out, "summary.json"), summary_json)
     if make_plot and cells:
         from bench.plot import plot_summary
 
@@ -343,6 +348,7 @@ def summary_to_json(summary, world_model: str | None = None) -> dict:
         "methods": list(summary.methods),
         "baseline": summary.baseline,
         "axis_settings": {a: list(ss) for a, ss in summary.axis_settings.items()},
+        "axis_order": list(summary.axis_settings),  # the table order (JSON objects are written sorted)
         "settings": {s: block(d) for s, d in summary.settings.items()},
         "axes": {a: block(d) for a, d in summary.axes.items()},
         "ood_average": block(summary.ood_average),

@@ -1,0 +1,135 @@
+"""``python -m bench compare DIR [DIR ...]``: several finished runs side by side (world models, replan
+intervals), read from each folder's ``summary.json`` (written by every closed-loop run's report).
+
+Two markdown tables: the values (Success@once / Success@end / Actions per split and method) with
+each run's cost (latency ratio to the baseline, plans per episode), and the paired differences
+method - baseline with their 95% paired bootstrap intervals, per split. Each row names its run's
+world model (clone / resampled / learned), replan interval, profile and episodes per cell, so a
+table copied on its own still says in which setting it was measured.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from typing import Mapping, Sequence
+
+from bench.bootstrap import Estimate
+from bench.metrics import METRIC_LABELS
+from bench.names import axis_label, method_label
+from bench.tables import format_difference
+
+DESCRIPTION = __doc__ + """
+Example:
+  python -m bench compare results/toy-quick-clone results/toy-quick-resampled results/toy-quick-learned
+"""
+SPLIT_METRICS = ("success_once", "success_at_end", "actions")
+
+
+def load_run(folder: str) -> dict:
+    """The summary.json of a run folder, with a readable label; a clear error if it is missing."""
+    path = os.path.join(folder, "summary.json")
+    if not os.path.isfile(path):
+        raise SystemExit(f"bench compare: {path} not found: run the benchmark (or --report-only) there first")
+    with open(path) as f:
+        summary = json.load(f)
+    cells = [n for by_m in summary.get("counts", {}).values() for n in by_m.values()]
+    episodes = f"{min(cells)}-{max(cells)}" if cells and min(cells) != max(cells) else (str(cells[0]) if cells else "0")
+    summary["label"] = (f"`{summary.get('world_model') or 'resampled'}`, replan every {summary.get('replan_every', '?')}"
+                        f" ({summary.get('profile', '?')}, {episodes} ep.)")
+    return summary
+
+
+def _splits(summary: Mapping) -> list[tuple[str, str]]:
+    """(label, key) of the training axis, each OOD axis and the OOD average present in a run."""
+    axes = summary.get("axis_order") or sorted(summary.get("axis_settings", {}),
+                                               key=lambda a: a != summary.get("training_axis"))
+    out = [(axis_label(a), a) for a in axes]
+    if any(a != summary.get("training_axis") for a in axes):
+        out.append(("OOD average", "ood_average"))
+    return out
+
+
+def _block(summary: Mapping, key: str) -> Mapping:
+    return summary["ood_average"] if key == "ood_average" else summary["axes"].get(key, {})
+
+
+def _diff_block(summary: Mapping, key: str) -> Mapping:
+    diffs = summary.get("differences_to_baseline", {})
+    return diffs.get("ood_average", {}) if key == "ood_average" else diffs.get("axes", {}).get(key, {})
+
+
+def _value(est: Mapping | None, decimals: int) -> str:
+    return "—" if not est else f"{est['value']:.{decimals}f}"
+
+
+def values_table(runs: Sequence[Mapping], splits: Sequence[str] | None = None) -> str:
+    methods = list(dict.fromkeys(m for r in runs for m in r["methods"]))
+    lines = ["| Run | Split | " + " | ".join(method_label(m) for m in methods) + " |",
+             "|---|---|" + "---|" * len(methods)]
+    for r in runs:
+        for j, (label, key) in enumerate(_splits(r)):
+            if splits and key not in splits:
+                continue
+            block = _block(r, key)
+            cells = []
+            for m in methods:
+                e = block.get(m) or {}
+                cells.append(" / ".join([_value(e.get("success_once"), 3), _value(e.get("success_at_end"), 3),
+                                         _value(e.get("actions"), 1)]))
+            lines.append(f"| {r['label'] if j == 0 else ''} | {label} | " + " | ".join(cells) + " |")
+        cost = []
+        for m in methods:
+            lat = (r["ood_average"].get(m) or {}).get("latency") or next(
+                ((r["axes"][a].get(m) or {}).get("latency") for a in r["axes"]), None)
+            plans = r.get("diagnostics", {}).get(m, {}).get("plans per episode")
+            cost.append(("—" if not lat else f"{lat['value']:.2f}x") + ("" if plans is None else f", {plans:.3g} plans"))
+        lines.append("|  | cost: latency, plans/episode | " + " | ".join(cost) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def differences_table(runs: Sequence[Mapping], splits: Sequence[str] | None = None) -> str:
+    methods = list(dict.fromkeys(m for r in runs for m in r["methods"] if m != r.get("baseline")))
+    base = method_label(runs[0].get("baseline") or "baseline")
+    lines = ["| Run | Split | Metric | " + " | ".join(f"{method_label(m)} - {base}" for m in methods) + " |",
+             "|---|---|---|" + "---|" * len(methods)]
+    for r in runs:
+        first = True
+        for label, key in _splits(r):
+            if splits and key not in splits:
+                continue
+            block = _diff_block(r, key)
+            for j, metric in enumerate(SPLIT_METRICS):
+                cells = []
+                for m in methods:
+                    e = (block.get(m) or {}).get(metric)
+                    cells.append(format_difference(metric, Estimate(e["value"], e["low"], e["high"], e["n"]) if e else None))
+                lines.append(f"| {r['label'] if first else ''} | {label if j == 0 else ''} | "
+                             f"{METRIC_LABELS[metric]} | " + " | ".join(cells) + " |")
+                first = False
+    return "\n".join(lines) + "\n"
+
+
+def compare_markdown(runs: Sequence[Mapping], splits: Sequence[str] | None = None) -> str:
+    return ("### Values: Success@once / Success@end / Actions (lower is better) per split\n\n"
+            + values_table(runs, splits)
+            + "\n### Paired differences to the baseline, 95% paired bootstrap intervals (**bold**: excludes 0)\n\n"
+            + differences_table(runs, splits))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("folders", nargs="+", metavar="DIR", help="run folders (each with a summary.json)")
+    parser.add_argument("--splits", nargs="+", default=None, metavar="S",
+                        help="only these splits: axis names (training, vision, ...) and/or ood_average")
+    parser.add_argument("--out", default=None, metavar="FILE", help="also write the markdown to FILE")
+
+
+def main(args: argparse.Namespace) -> int:
+    markdown = compare_markdown([load_run(f) for f in args.folders], args.splits)
+    print(markdown)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(markdown)
+        print(f"bench compare: written to {args.out}", file=sys.stderr)
+    return 0
