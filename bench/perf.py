@@ -271,7 +271,7 @@ def section_others(env: dict) -> dict:
     cfg = _psmc_config(prof, n, p)
     key = jax.random.key(21)
     c_psmc, _ = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
-    t_pol, t_world = tr.TorchChunkPolicy(pol), tr.TorchToyWorld(world)
+    t_pol, t_world = tr.TorchMLPHead(pol), tr.TorchToyWorld(world)
     t_s0 = tr.TorchToyWorld.state_from_jax(s0)
     run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731
     run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731

@@ -63,7 +63,7 @@ class TorchChunkStep:
         from bench import torch_reference as tr
 
         self.tr = tr
-        self.policy, self.world = tr.TorchChunkPolicy(jax_policy), tr.TorchToyWorld(jax_world)
+        self.policy, self.world = tr.TorchMLPHead(jax_policy), tr.TorchToyWorld(jax_world)
 
     def initial(self, jax_state, num: int) -> dict:
         s0 = self.tr.TorchToyWorld.state_from_jax(jax_state)

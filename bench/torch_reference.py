@@ -8,7 +8,8 @@ torch's global RNG (seeded with ``torch.manual_seed``). It is NOT part of psmc a
 imports it. Target "policy" only (the benchmarks' target).
 
 Ported from the JAX code with the same weights and constants:
-- ``TorchChunkPolicy``: the MLP chunk head of ``policies.mlp`` + the bin decoding of ``policies.binned``;
+- ``TorchChunkPolicy``: ``policies.torch_mlp.TorchMLPHead``, the MLP chunk head of ``policies.mlp`` + the bin
+  decoding of ``policies.binned`` (not the bridge ``policies.torch_bridge.TorchChunkPolicy``);
 - ``TorchToyWorld``: ``worldmodels.toy.ToyWorld.observe`` / ``step`` (per-step noise passed
   explicitly to ``step_once`` so tests can feed the JAX world's noise and compare transitions);
 - ``TorchTabularPolicy`` / ``TorchTabularWorld``: ``policies.tabular`` / ``worldmodels.discrete``
@@ -22,9 +23,8 @@ from typing import Any
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
-from policies.mlp import FINE_SCALE
+from policies.torch_mlp import TorchMLPHead
 from worldmodels import toy as toy_mod
 
 
@@ -34,39 +34,8 @@ def _t(x, dtype=None) -> torch.Tensor:
 
 # ---------------------------------------------------------------- policies
 
-class TorchChunkPolicy(torch.nn.Module):
-    """The binned MLP chunk head (policies.mlp.apply, fine features included, + policies.binned decode) in torch.
-
-    forward(obs float[N, D]) -> logits float[N, J, B]; decode(tokens long[N, J]) -> float[N, K, d].
-    """
-
-    def __init__(self, jax_policy):
-        super().__init__()
-        p = {k: _t(v, torch.float32) for k, v in jax_policy.params.items()}
-        self.w1, self.b1, self.w2, self.b2 = p["w1"], p["b1"], p["w2"], p["b2"]
-        self.w_slot, self.b_slot, self.w_bin, self.b_bin = p["w_slot"], p["b_slot"], p["w_bin"], p["b_bin"]
-        fine = getattr(jax_policy, "fine_index", None)
-        self.fine_index = _t(np.zeros(0) if fine is None else fine, torch.int64)
-        self.low = _t(jax_policy.action_low, torch.float32)
-        self.high = _t(jax_policy.action_high, torch.float32)
-        self.num_slots, self.num_bins = self.b_bin.shape
-        self.action_dim, self.slot_embed = self.w_bin.shape[0], self.w_bin.shape[1]
-        self.centres = -1.0 + (torch.arange(self.num_bins, dtype=torch.float32) + 0.5) * (2.0 / self.num_bins)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        n = obs.shape[0]
-        if self.fine_index.shape[0]:  # policies.mlp.fine_features
-            obs = torch.cat([obs, torch.tanh(obs[:, self.fine_index] / FINE_SCALE)], dim=-1)
-        h = F.gelu(obs @ self.w1 + self.b1, approximate="tanh")  # jax.nn.gelu's default form
-        h = F.gelu(h @ self.w2 + self.b2, approximate="tanh")
-        e = F.gelu(h @ self.w_slot + self.b_slot, approximate="tanh")
-        e = e.reshape(n, self.num_slots // self.action_dim, self.action_dim, self.slot_embed)
-        logits = torch.einsum("nkde,deb->nkdb", e, self.w_bin).reshape(n, self.num_slots, self.num_bins)
-        return logits + self.b_bin
-
-    def decode(self, tokens: torch.Tensor) -> torch.Tensor:
-        c = self.centres[tokens].reshape(tokens.shape[0], -1, self.action_dim)
-        return (c + 1.0) / 2.0 * (self.high - self.low) + self.low
+# The MLP chunk head in torch lives in policies/ (the torch bridge's parity port uses it too).
+TorchChunkPolicy = TorchMLPHead  # the name this module's callers and tests/test_perf_torch_reference.py use
 
 
 class TorchTabularPolicy:
