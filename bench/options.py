@@ -149,12 +149,27 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     return exp, out
 
 
-def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_where: str) -> None:
-    """``--policy-cache``, ``--policy-seed``, ``--policy-init``: which base policy a run uses.
+POLICY_BACKEND_HELP = {
+    "jax-mlp": "the chunk head in JAX (policies.mlp)",
+    "torch-mlp": "the same head and weights ported to torch (policies.torch_mlp), called through the torch "
+                 "bridge (policies.torch_bridge: one torch forward per chunk for all particles)",
+}
+
+
+def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_where: str,
+                       backends: Sequence[str] = ()) -> None:
+    """``--policy-cache``, ``--policy-seed``, ``--policy-init`` (and ``--policy`` when ``backends`` are
+    given): which base policy a run uses.
 
     ``what`` names the policy in the help ("toy policy"); ``trained_where`` says what happens when
-    the cache is empty ("trained there").
+    the cache is empty ("trained there"); ``backends`` are the ``POLICY_BACKEND_HELP`` names the run
+    accepts for ``--policy`` (the first is the default).
     """
+    if backends:
+        parser.add_argument("--policy", choices=list(backends), default=backends[0],
+                            help=f"who computes the {what}'s logits (default: {backends[0]}): "
+                                 + "; ".join(f"{b} = {POLICY_BACKEND_HELP[b]}" for b in backends)
+                                 + ". Recorded in config.json (the weights' fingerprint differs too).")
     parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
                         help=f"where the BC-trained {what} is cached (.npz + JSON); {trained_where} if absent "
                              "(default: .cache/policies).")

@@ -38,7 +38,7 @@ def _axes():
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=_axes(),
                     world_models=("clone", "resampled"))
-    add_policy_options(parser, what="toy policy", trained_where="trained there")
+    add_policy_options(parser, what="toy policy", trained_where="trained there", backends=("jax-mlp", "torch-mlp"))
     parser.set_defaults(_parser=parser)
 
 
@@ -81,6 +81,10 @@ def main(args: argparse.Namespace) -> int:
     from worldmodels import toy
 
     policy = _load_policy(args)
+    if args.policy == "torch-mlp":  # the same head and weights in torch, through policies.torch_bridge
+        from policies.torch_mlp import torch_mlp_policy
+
+        policy = torch_mlp_policy(policy)
     worlds: dict = {}
 
     def world_for_setting(name: str):
@@ -94,6 +98,8 @@ def main(args: argparse.Namespace) -> int:
                       "fingerprint": _world_fingerprint(toy, list(toy.SETTINGS))}
     exp.policy_info = {"name": f"toy_policy ({args.policy_init})", "seed": args.policy_seed,
                        "fingerprint": pytree_fingerprint(policy)}
+    if args.policy != "jax-mlp":  # (jax-mlp runs keep the config they had before --policy existed)
+        exp.policy_info["logits"] = args.policy
     with RunStore.open(out, run_config(exp), resume=args.resume) as store:
         stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
         markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
