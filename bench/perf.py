@@ -13,6 +13,8 @@ Sections (each written to ``perf.json`` as soon as it is done; ``report.md`` and
   appendix_i  baseline, MH (P = B = 10, M = 64) and Power-SMC (N = 64) planner-side times over the
               baseline, against 1 + M (G + 1) / 4 and N / s_eff(N); s_eff measured
   maniskill   the ManiSkill bridge's numbers (worldmodels.maniskill_perf.measure) when it is there
+  torch_bridge  the torch policy bridge (policies.torch_bridge) against the JAX-native head at N = 64:
+              per-chunk overhead inside psmc, the crossing cost, torch calls per plan (bench.perf_torch_bridge)
 
 All times: warm (first call excluded), compile excluded, ``block_until_ready``, medians of
 interleaved repetitions (bench.perf_timing).
@@ -62,7 +64,7 @@ PROFILES = {
                         particles_n=8, horizon=3),
 }
 
-SECTIONS = ("limit", "compile", "others", "resampling", "scaling", "appendix_i", "maniskill")
+SECTIONS = ("limit", "compile", "others", "resampling", "scaling", "appendix_i", "maniskill", "torch_bridge")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -507,6 +509,10 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
                 results[name] = section_scaling(env, results.get("limit"))
             elif name == "appendix_i":
                 results[name] = section_appendix_i(env, results.get("limit"))
+            elif name == "torch_bridge":
+                from bench import perf_torch_bridge
+
+                results[name] = perf_torch_bridge.measure(env)
             elif name == "maniskill":
                 results[name] = section_maniskill(env) if profile.maniskill else {
                     "available": False, "reason": f"skipped in the {profile.name} profile"}

@@ -140,6 +140,29 @@ def _maniskill_md(r: dict) -> list[str]:
     return lines + [""]
 
 
+def _torch_bridge_md(r: dict) -> list[str]:
+    t = r["times"]
+    rows = [("jax_logits", "JAX head: jit(vmap(logits)) of N observations"),
+            ("bridge_logits", "torch port through the bridge: jit(vmap(logits)), one pure_callback"),
+            ("torch_forward", "the torch module alone (eager, inference_mode, no JAX)"),
+            ("psmc_jax", f"jit(psmc.power_smc), JAX head (P={r['horizon']})"),
+            ("psmc_bridge", f"jit(psmc.power_smc), torch head through the bridge (P={r['horizon']})"),
+            ("tiny_openvla", "tiny OpenVLA-OFT stand-in (2-layer Llama) through the bridge, 56 x 256 logits")]
+    lines = [f"## 6. Torch policy bridge (N={r['num_particles']}, toy world, same weights)", "",
+             "| program | median ms |", "|---|---|"]
+    lines += [f"| {label} | {t[k]['median_s'] * 1e3:.3f} |" for k, label in rows if k in t]
+    calls = r["torch_calls_per_plan"]
+    one_call = calls == [r["num_particles"]] * r["horizon"]
+    lines += ["", f"Bridge overhead inside Power-SMC: **{r['bridge_overhead_per_chunk_ms']:+.2f} ms per chunk** "
+              f"(psmc_bridge / psmc_jax = {r['psmc_bridge_over_jax']:.2f}); crossing cost (bridge_logits - "
+              f"torch_forward): {r['crossing_ms']:+.3f} ms per call. Torch calls per plan: {len(calls)} of batch "
+              f"{sorted(set(calls))} ({'one per chunk for all particles' if one_call else 'NOT one per chunk'}); "
+              f"same plan as the JAX head for the same key: {r['same_plan_as_jax']}; max |logit difference| / "
+              f"max |logit|: {r['max_logit_difference_relative']:.1e}. torch {r['torch_version']}, "
+              f"{r['torch_threads']} threads, load average {r['load_average']:.1f}.", ""]
+    return lines
+
+
 def _plot_all(results: dict, out_dir: Path) -> list[str]:
     import matplotlib
 
@@ -233,8 +256,9 @@ def write_report(results: dict, out_dir: Path) -> Path:
              f"- total run time {meta.get('elapsed_s', 0):.0f} s (this invocation). All times warm, compile excluded, block_until_ready, "
              "medians of interleaved repetitions.", ""]
     writers = {"limit": _limit_md, "others": _others_md, "resampling": _resampling_md, "scaling": _scaling_md,
-               "compile": _compile_md, "appendix_i": _appendix_md, "maniskill": _maniskill_md}
-    for name in ("limit", "others", "resampling", "scaling", "compile", "appendix_i", "maniskill"):
+               "compile": _compile_md, "appendix_i": _appendix_md, "maniskill": _maniskill_md,
+               "torch_bridge": _torch_bridge_md}
+    for name in ("limit", "others", "resampling", "scaling", "compile", "appendix_i", "maniskill", "torch_bridge"):
         r = results.get(name)
         if r is None:
             continue

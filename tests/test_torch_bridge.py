@@ -289,3 +289,21 @@ def test_readme_torch_section_runs_as_written(capsys):
     assert len(block.splitlines()) <= 10  # the ten lines the README keeps
     runpy.run_path(str(ROOT / "examples" / "torch_vla.py"), run_name="__main__")
     assert capsys.readouterr().out.startswith("(10, 24)")  # plan int32[P=10, J=24]
+
+
+def test_perf_section_measures_the_bridge_and_renders(tmp_path):
+    """bench perf's torch_bridge section on a small world (the toy world's compile is what makes
+    `python -m bench perf --sections torch_bridge` slow; the code path is the same)."""
+    from bench import perf, perf_report, perf_torch_bridge
+
+    env = {"profile": perf.PROFILES["tiny"], "world": PointWorld(), "state0": S0,
+           "policies": {"random": _small_jax_policy()}, "main_policy": "random"}
+    r = perf_torch_bridge.measure(env)
+    assert r["torch_calls_per_plan"] == [8] * 3 and r["same_plan_as_jax"]
+    assert r["max_logit_difference_relative"] <= 2e-6
+    assert set(r["times"]) == {"jax_logits", "bridge_logits", "torch_forward", "psmc_jax", "psmc_bridge",
+                               "tiny_openvla"}
+    meta = {"date": "d", "cpu_count": 2, "machine": "x", "jax": jax.__version__, "devices": [], "command": "c",
+            "profile": {"name": "tiny"}, "policy_source": "p"}
+    text = perf_report.write_report({"meta": meta, "torch_bridge": r}, tmp_path).read_text()
+    assert "## 6. Torch policy bridge (N=8" in text and "one per chunk for all particles" in text
