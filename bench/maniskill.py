@@ -1,9 +1,12 @@
 """``python -m bench maniskill``: the closed-loop benchmark on ManiSkill3 PickCube-v1 (real simulator).
 
-World: ``worldmodels.maniskill_settings`` (training + the execution axis of paper.md E.1: unseen
+World: ``worldmodels.maniskill_settings`` (training, the execution axis of paper.md E.1: unseen
 cube/goal positions outside the training square, randomised initial robot pose, cube moved at step
-5), physics-only on the CPU through the bridge's worker pool; the planners' world model is the same
-simulator. Policy: the binned MLP chunk head BC-trained on scripted-expert demonstrations of the
+5; and a dynamics axis: a steel cube, a slippery cube), physics-only on the CPU through the bridge's
+worker pool. The planners' world model (``--world-model``) is the simulator restored to the real
+state with the episode's random stream (``clone``, default: the reposition target and any action
+noise are the environment's) or with them redrawn from the planner's keys (``resampled``).
+Policy: the binned MLP chunk head BC-trained on scripted-expert demonstrations of the
 training setting (``policies.maniskill_policy``, cached under --policy-cache). Methods, metrics,
 tables, intervals, plot and resume are the generic ones of ``bench.experiment``.
 
@@ -20,11 +23,10 @@ from bench.options import add_policy_options, add_run_options, experiment_from_a
 from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
 from worldmodels.maniskill_perf import measure  # noqa: F401  (the perf helper's entry point)
 
-AXES = {"training": ["training"],
-        "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"]}
+from worldmodels.maniskill_settings import AXES  # noqa: E402  (training, execution, dynamics)
 
 QUICK_EPISODES = 16
-QUICK_PSMC = dict(PAPER_PSMC, num_particles=16)
+QUICK_PSMC = dict(PAPER_PSMC)  # Table A1: N=64, P=10
 
 
 def _decoders():
@@ -36,9 +38,8 @@ QUICK = Profile(
     name="quick", episodes=QUICK_EPISODES,
     methods=_decoders() + (MethodSpec.power_smc("psmc", **QUICK_PSMC),),
     replan_every=10,
-    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc with "
-          f"N={QUICK_PSMC['num_particles']} particles (paper: 64), otherwise Table A1; no mh (serial, "
-          "one simulator call per move); about 15 minutes on 2 CPU cores"),
+    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc at Table A1 "
+          f"(N={QUICK_PSMC['num_particles']}, P=10); no mh (serial, one simulator call per move)"),
 )
 FULL = Profile(
     name="full", episodes=128,
@@ -89,10 +90,10 @@ def world_info() -> dict:
     from worldmodels import maniskill_settings as ms
 
     constants = {k: getattr(ms, k) for k in ("TRAIN_HALF", "OOD_HALF", "ROBOT_INIT_NOISE", "REPOSITION_STEP",
-                                             "REPOSITION_MIN_DIST")}
+                                             "REPOSITION_MIN_DIST", "HEAVY_CUBE_MASS", "SLIPPERY_FRICTION")}
     return {"name": "maniskill", "env_id": "PickCube-v1", "control_mode": "pd_ee_delta_pos",
             "episode_steps": ms.EPISODE_STEPS, "chunk_len": ms.CHUNK_LEN, "settings": constants,
-            "action_noise": 0.0, "version": "maniskill-settings-1"}
+            "action_noise": 0.0, "version": "maniskill-settings-2"}
 
 
 def main(args: argparse.Namespace) -> int:
@@ -111,12 +112,11 @@ def main(args: argparse.Namespace) -> int:
     profile, settings = exp.profile, exp.settings
 
     from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train
-    from worldmodels.maniskill import make_world
-    from worldmodels.maniskill_settings import CHUNK_LEN, SettingWorld
+    from worldmodels.maniskill_settings import CHUNK_LEN, SettingWorld, make_base_world
 
     print(f"bench maniskill: profile {profile.name}: {profile.note}", file=sys.stderr)
-    base = make_world("PickCube-v1", "pd_ee_delta_pos", backend=args.backend, num_workers=args.workers,
-                      num_envs=args.num_envs, chunk_len=CHUNK_LEN)
+    base = make_base_world(backend=args.backend, num_workers=args.workers, num_envs=args.num_envs,
+                           chunk_len=CHUNK_LEN)
     try:
         print(f"bench maniskill: loading (or training) the PickCube policy in {args.policy_cache} ...",
               file=sys.stderr)

@@ -158,3 +158,36 @@ def test_state_pytree_layout(pick_world):
     assert s0.physics.shape == (L.physics_dim,) and s0.obs.shape == (L.obs_dim,)
     cube = np.asarray(s0.physics[L.slice_of("cube")])
     assert cube.shape == (13,) and abs(cube[2] - 0.02) < 1e-3  # resting on the table (half size 0.02)
+
+
+def _grasp(sim, seed):
+    """Run the scripted expert from reset(seed) until the fingers hold the cube (is_grasped = 1)."""
+    from policies.maniskill_expert import expert_action
+
+    rec = sim.reset(seed)
+    for _ in range(40):  # the expert reaches and closes on the cube within ~20 steps
+        rec = sim.step_chunk(np.asarray(expert_action(rec["obs"][0]))[None, None])
+        if rec["obs"][0, 18] > 0.5:
+            return
+    raise AssertionError("the expert did not grasp: the test would prove nothing")
+
+
+def test_reset_and_refresh_observations_do_not_depend_on_the_env_history():
+    """``is_grasped`` (obs[18]) comes from the last physics step's contacts. After the scripted expert
+    grasps the cube, a reset's or a refresh's observation must still be the one of a fresh env
+    (contact-free, ``SimEnv.settle_contacts``), not the stale grasp."""
+    from worldmodels.maniskill_env import EnvSpec, SimEnv, refresh_records
+
+    sim = SimEnv(EnvSpec(), seed=0)
+    try:
+        fresh = sim.reset(3)
+        _grasp(sim, 5)
+        again = sim.reset(3)
+        for k in fresh:
+            np.testing.assert_array_equal(again[k], fresh[k])
+        assert again["obs"][0, 18] == 0.0
+        _grasp(sim, 5)
+        boundary = {k: fresh[k] for k in ("physics", "controller", "elapsed", "task")}
+        np.testing.assert_array_equal(refresh_records(sim, boundary)["obs"], fresh["obs"])
+    finally:
+        sim.close()

@@ -11,14 +11,13 @@ import pytest
 pytest.importorskip("mani_skill")
 
 from worldmodels import maniskill_settings as ms  # noqa: E402
-from worldmodels.maniskill import make_world  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 
 @pytest.fixture(scope="module")
 def base():
-    w = make_world("PickCube-v1", backend="local", chunk_len=8)
+    w = ms.make_base_world(backend="local", chunk_len=8)
     yield w
     w.close()
 

@@ -242,6 +242,12 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
     elif backend == "pool":
         from worldmodels.maniskill_pool import WorkerPool
 
+        if task_hook is not None:  # workers import the module that registered the hook
+            from worldmodels.maniskill_env import TASK_HOOKS
+
+            module = TASK_HOOKS[task_hook].get.__module__
+            mods = tuple(pool_kwargs.pop("hook_modules", ()))
+            pool_kwargs["hook_modules"] = mods + ((module,) if module not in mods else ())
         executor = WorkerPool(spec, num_workers=num_workers, **pool_kwargs)
     elif backend == "gpu":
         from worldmodels.maniskill_gpu import GpuExecutor

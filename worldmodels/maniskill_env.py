@@ -52,16 +52,19 @@ class EnvSpec:
 
 
 class TaskHook(NamedTuple):
-    """Task state outside physics: ``get(env) -> float32[size]``, ``set(env, float32[size])``.
+    """Task state outside physics: ``get(env) -> float32[n, size]``, ``set(env, float32[n, size])``,
+    and optionally ``reset(env)``, called after every ``env.reset`` (the task's defaults).
 
     Used for state a task keeps in Python attributes rather than in actors (physics); e.g. a goal
-    that is not a (kinematic) actor. PickCube/PushCube keep their goal in a kinematic actor, which
-    ``get_state`` already covers, so they need no hook.
+    that is not a (kinematic) actor, an episode's scheduled event, or physical parameters set at run
+    time (``worldmodels.maniskill_task_state``). PickCube/PushCube keep their goal in a kinematic
+    actor, which ``get_state`` already covers, so they need no hook for it.
     """
 
     size: int
     get: Callable
     set: Callable
+    reset: Callable | None = None
 
 
 TASK_HOOKS: dict[str, TaskHook] = {}
@@ -123,7 +126,11 @@ class SimEnv:
             self.env = env.unwrapped
             obs, _ = self.env.reset(seed=seed)
         self.device = self.env.device
-        self.hook = TASK_HOOKS.get(spec.task_hook) if spec.task_hook else None
+        self._canonical = None  # physics of reset(seed=0): the state whose contacts reset/refresh read
+        if spec.task_hook is not None and spec.task_hook not in TASK_HOOKS:  # e.g. a worker that did not import it
+            raise ValueError(f"task_hook {spec.task_hook!r} is not registered in this process; import the module "
+                             f"that registers it first (known: {sorted(TASK_HOOKS)})")
+        self.hook = TASK_HOOKS[spec.task_hook] if spec.task_hook else None
         self.layout = self._probe_layout(obs)
 
     # ---- layout -------------------------------------------------------------------------
@@ -195,6 +202,25 @@ class SimEnv:
         """float32[n, D_obs] state observation of the current (restored) state."""
         return _to_np(self.env.get_obs()).astype(np.float32).reshape(self.num_envs, -1)
 
+    def settle_contacts(self) -> None:
+        """Make this env's contact buffers those of one physics step from a canonical state.
+
+        Contact-derived observation entries (PickCube's ``is_grasped``) are read from the contacts of
+        the last physics step. After a reset or a restore without a step they would be the contacts
+        of whatever this env simulated last (the previous episode, another particle, another
+        worker's history), so a reset's or refresh's observation would depend on that history
+        (e.g. ``is_grasped = 1`` at the start of an episode that followed a successful one). Called
+        before such reads, it simulates one physics step from the physics of ``reset(seed=0)``
+        (robot at rest, gripper open, nothing grasped), the same in every process; the caller then
+        resets or restores the state it wants, so only the contact buffers are affected.
+        """
+        if self._canonical is None:
+            with physics_only_render_stub(self.spec.obs_mode, self.spec.render_backend):
+                self.env.reset(seed=0)
+            self._canonical = self._physics().clone()
+        self.env.set_state(self._canonical)
+        self.env.scene.step()
+
     # ---- chunk ---------------------------------------------------------------------------
     def edit_physics(self, start: int, stop: int, values: np.ndarray, rows: np.ndarray) -> None:
         """Overwrite ``physics[rows, start:stop]`` of the live env with ``values`` float32[len(rows), stop-start]."""
@@ -231,8 +257,11 @@ class SimEnv:
 
     def reset(self, seed: int) -> dict:
         """ManiSkill's own episode randomisation for ``seed``; returns the boundary record."""
+        self.settle_contacts()
         with physics_only_render_stub(self.spec.obs_mode, self.spec.render_backend):
             obs, _ = self.env.reset(seed=int(seed) if np.isscalar(seed) else [int(x) for x in seed])
+        if self.hook is not None and self.hook.reset is not None:
+            self.hook.reset(self.env)
         rec = self.read()
         rec["obs"] = _to_np(obs).astype(np.float32).reshape(self.num_envs, -1)
         return rec
@@ -266,12 +295,14 @@ def step_records(sim: SimEnv, batch: dict, actions: np.ndarray, edit: dict | Non
 def refresh_records(sim: SimEnv, batch: dict) -> dict:
     """Restore each particle and re-read it with its observation (after editing a state by hand).
 
-    Contact-derived observation entries (e.g. PickCube's ``is_grasped``) reflect the last simulated
-    step of this env, not the edited state, until the next step.
+    Contact-derived observation entries (e.g. PickCube's ``is_grasped``) are not recomputed for the
+    edited state (that needs a physics step): they read as for a canonical contact-free state
+    (``SimEnv.settle_contacts``), the same in every process, until the next step.
     """
     n = batch["physics"].shape[0]
     outs = []
     for i in range(n):
+        sim.settle_contacts()
         sim.restore(batch["physics"][i:i + 1], batch["controller"][i:i + 1],
                     batch["elapsed"][i:i + 1], batch["task"][i:i + 1])
         rec = sim.read()

@@ -86,6 +86,7 @@ class GpuExecutor:
         n, outs = batch["physics"].shape[0], []
         for lo, hi in self._groups(n):
             b = self._pad(batch, lo, hi)
+            self.sim.settle_contacts()
             self.sim.restore(b["physics"], b["controller"], b["elapsed"], b["task"])
             rec = self.sim.read()
             rec["obs"] = self.sim.observe()

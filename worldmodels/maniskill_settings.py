@@ -1,8 +1,10 @@
-"""PickCube-v1 benchmark settings: the training setting and the execution axis of paper.md E.1.
+"""PickCube-v1 benchmark settings: the training setting, the execution axis of paper.md E.1, and a
+dynamics axis (physical shifts that need no rendering).
 
-``SettingWorld`` wraps a :class:`worldmodels.maniskill.ManiSkillWorld` and puts the shift in the
-world (the policy never sees which setting it is in). Everything is jittable: resets and the
-mid-episode event go through the bridge's ``pure_callback``.
+``SettingWorld`` wraps a :class:`worldmodels.maniskill.ManiSkillWorld` built with the task hook of
+:mod:`worldmodels.maniskill_task_state` (:func:`make_base_world`) and puts the shift in the world
+(the policy never sees which setting it is in). Everything is jittable: resets and the mid-episode
+event go through the bridge's ``pure_callback``.
 
 Settings (cube half size 0.02 m; ManiSkill's PickCube frame: table centre at the origin):
 
@@ -13,11 +15,21 @@ Settings (cube half size 0.02 m; ManiSkill's PickCube frame: table centre at the
 * ``unseen_robot_init``: the 7 arm joints additionally perturbed by U[-0.3, 0.3] rad at reset.
 * ``mid_episode_reposition``: training resets; just before low-level step 5 the cube is moved to a
   new position of the training square, at least 0.06 m from where it was, with a new yaw and zero
-  velocity (drawn from the chunk's key, so every method sees the same move in episode i).
+  velocity.
+* ``heavy_cube`` (dynamics): a steel cube of the same size: 7850 kg/m^3 x (0.04 m)^3 = 0.502 kg
+  instead of ManiSkill's 0.064 kg (1000 kg/m^3); the arm's controller carries a load 8x heavier.
+* ``slippery_cube`` (dynamics): the cube's friction coefficient 0.05 (a PTFE-like surface) instead
+  of ManiSkill's 0.3: against the table it slides 6x more easily; against the Panda fingers
+  (friction 2.0, PhysX averages the two) the grip friction drops from 1.15 to 1.025.
 
-The planner's world model is the same ``SettingWorld`` (bench default: same simulator, fresh keys),
-so imagined rollouts of ``mid_episode_reposition`` also move the cube, to positions drawn from the
-planner's keys.
+The episode's script lives in the particle state (``ManiSkillState.task``, see
+:mod:`worldmodels.maniskill_task_state`): the reset writes the reposition step (or -1) and the cube's
+mass and friction there, so a state copied from the real episode carries the same event and the
+same physics. The reposition event fires inside ``step`` for imagined and executed rollouts alike;
+its random target (position and yaw) is drawn from the chunk's ``key`` when it fires. Under
+``worldmodels.clone.ClonableWorld`` (the bench's ``clone`` world model) that key comes from the random
+stream carried in the state, so the planner imagines exactly the environment's move; under
+``ResampledWorld`` (``resampled``) it comes from the planner's key, so imagination redraws the target.
 """
 from __future__ import annotations
 
@@ -27,11 +39,14 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from worldmodels.maniskill import ManiSkillState, ManiSkillWorld
+from worldmodels import maniskill_task_state as task_state
+from worldmodels.maniskill import ManiSkillState, ManiSkillWorld, make_world
 
-SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition")
+SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_cube",
+            "slippery_cube")
 AXES = {"training": ["training"],
-        "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"]}
+        "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"],
+        "dynamics": ["heavy_cube", "slippery_cube"]}
 EPISODE_STEPS = 80
 CHUNK_LEN = 8
 
@@ -41,6 +56,13 @@ CUBE_HALF = 0.02
 ROBOT_INIT_NOISE = 0.3    # rad, uniform, on the 7 arm joints (training: N(0, 0.02^2))
 REPOSITION_STEP = 5
 REPOSITION_MIN_DIST = 0.06
+HEAVY_CUBE_MASS = 7850.0 * 0.04 ** 3   # kg: steel; ManiSkill's cube is 1000 kg/m^3 (0.064 kg)
+SLIPPERY_FRICTION = 0.05               # PTFE-like; ManiSkill's default material: 0.3
+
+
+def make_base_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos", **kwargs) -> ManiSkillWorld:
+    """``worldmodels.maniskill.make_world`` with the task hook the settings need (task float32[3])."""
+    return make_world(env_id, control_mode, task_hook=task_state.HOOK_NAME, **kwargs)
 
 
 def _yaw_quat(yaw):
@@ -85,6 +107,10 @@ class SettingWorld:
     def __post_init__(self):
         if self.setting not in SETTINGS:
             raise ValueError(f"setting must be one of {SETTINGS}, got {self.setting!r}")
+        if self.base.layout.task_dim != len(task_state.FIELDS):
+            raise ValueError(f"base: the settings keep the episode's script in the task state "
+                             f"(float32[{len(task_state.FIELDS)}]); build the world with make_base_world() "
+                             f"(task_hook={task_state.HOOK_NAME!r}), got task_dim {self.base.layout.task_dim}")
 
     @property
     def chunk_len(self) -> int:
@@ -98,10 +124,19 @@ class SettingWorld:
         return self.base.observe(state)
 
     def reset(self, key) -> ManiSkillState:
-        """Episode start for this setting (ManiSkill's randomisation, then the setting's shift)."""
+        """Episode start for this setting (ManiSkill's randomisation, then the setting's shift and
+        its script in ``task``)."""
         k_base, k_shift = jax.random.split(key)
         state = self.base.reset(k_base)
-        if self.setting == "training" or self.setting == "mid_episode_reposition":
+        task = jnp.asarray(task_state.DEFAULTS)
+        if self.setting == "mid_episode_reposition":
+            task = task.at[0].set(REPOSITION_STEP)
+        elif self.setting == "heavy_cube":
+            task = task.at[1].set(HEAVY_CUBE_MASS)
+        elif self.setting == "slippery_cube":
+            task = task.at[2].set(SLIPPERY_FRICTION)
+        state = state._replace(task=jnp.broadcast_to(task, state.task.shape).astype(jnp.float32))
+        if self.setting not in ("unseen_position", "unseen_robot_init"):
             return state
         L = self.layout
         phys = state.physics
@@ -112,7 +147,7 @@ class SettingWorld:
             yaw = jax.random.uniform(k3, (), minval=-jnp.pi, maxval=jnp.pi)
             phys = phys.at[cube].set(cube_record(_ring_xy(k1), yaw))
             phys = phys.at[goal.start:goal.start + 2].set(_ring_xy(k2))
-        elif self.setting == "unseen_robot_init":
+        else:
             robot = L.slice_of(self._robot_name())
             q0 = robot.start + 13  # after root pose (7) and root velocities (6)
             noise = jax.random.uniform(k_shift, (7,), minval=-ROBOT_INIT_NOISE, maxval=ROBOT_INIT_NOISE)
@@ -123,13 +158,14 @@ class SettingWorld:
         return self.layout.articulation_dofs[0][0]
 
     def step(self, state: ManiSkillState, actions, key):
-        if self.setting != "mid_episode_reposition":
-            return self.base.step(state, actions, key)
+        """One chunk. The scheduled reposition (``state.task[0]``, the elapsed step it happens at;
+        -1 = none) fires inside it when due; its target is drawn from ``key``."""
         k_noise, k_xy, k_yaw = jax.random.split(key, 3)
         cube = self.layout.slice_of("cube")
         old_xy = state.physics[cube.start:cube.start + 2]
         new = cube_record(_away_xy(k_xy, old_xy), jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi))
-        return self.base.step_with_edit(state, actions, k_noise, "cube", REPOSITION_STEP, new)
+        at = jnp.round(state.task[0]).astype(jnp.int32)
+        return self.base.step_with_edit(state, actions, k_noise, "cube", at, new)
 
 
 def make_setting_worlds(base: ManiSkillWorld, settings=SETTINGS) -> dict[str, SettingWorld]:
