@@ -360,3 +360,59 @@ def load_openvla_oft(checkpoint: str, *, unnorm_key: str, instruction: str, devi
     decoder = OpenVLAActionDecoder.from_norm_stats(vla.norm_stats, unnorm_key, gripper=gripper)
     return TorchChunkPolicy(OpenVLAOFTForward(), slots=NUM_ACTION_TOKENS, bins=NUM_BINS, decode=decoder,
                             device=device, dtype=dtype)
+
+
+# ---------------------------------------------------------------- command line: does a policy plug in?
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m policies.openvla --policy tiny|openvla-oft [--checkpoint PATH]``: build the policy behind
+    the torch bridge, run ONE forward for --particles copies of an observation (as one Power-SMC chunk
+    does), sample a chunk at temperature 0.6 and print the decoded actions[8, 7] and the forward's time."""
+    import argparse
+    import os
+    import time
+
+    parser = argparse.ArgumentParser(prog="python -m policies.openvla", description=main.__doc__)
+    parser.add_argument("--policy", choices=("tiny", "openvla-oft"), default="tiny",
+                        help="tiny: the local random stand-in (runs anywhere); openvla-oft: a checkpoint folder "
+                             "(GPU path, not run on the project's CPU machine)")
+    parser.add_argument("--checkpoint", metavar="PATH", help="with --policy openvla-oft: the local Hugging Face folder")
+    parser.add_argument("--unnorm-key", default="bridge_orig", help="norm_stats key (default bridge_orig, RLinf ManiSkill)")
+    parser.add_argument("--instruction", default="put the carrot on the plate")
+    parser.add_argument("--image", metavar="PNG", help="with openvla-oft: the observation image (default: mid-grey)")
+    parser.add_argument("--particles", type=int, default=64, help="batch of one forward (default 64 = Table A1 N)")
+    parser.add_argument("--device", default=None, help="torch device (default: cuda for openvla-oft, cpu for tiny)")
+    args = parser.parse_args(argv)
+    if args.particles < 1:
+        parser.error(f"--particles must be >= 1, got {args.particles}")
+    import psmc
+
+    if args.policy == "openvla-oft":
+        if not args.checkpoint or not os.path.isdir(args.checkpoint):
+            parser.error(f"--checkpoint: --policy openvla-oft needs a local checkpoint folder, got {args.checkpoint!r}")
+        policy = load_openvla_oft(args.checkpoint, unnorm_key=args.unnorm_key, instruction=args.instruction,
+                                  device=args.device or "cuda")
+        if args.image:
+            from PIL import Image
+
+            obs = jnp.asarray(np.asarray(Image.open(args.image).convert("RGB").resize((224, 224))), jnp.uint8)
+        else:
+            obs = jnp.full((224, 224, 3), 128, jnp.uint8)
+    else:
+        policy = tiny_openvla_policy(14, gripper="binary")
+        obs = jnp.linspace(-1.0, 1.0, 14)
+    batch = jnp.broadcast_to(obs, (args.particles,) + obs.shape)
+    logits = jax.jit(jax.vmap(policy.logits))
+    jax.block_until_ready(logits(batch))  # compile + first forward
+    t0 = time.perf_counter()
+    z = jax.block_until_ready(logits(batch))
+    ms = (time.perf_counter() - t0) * 1e3
+    actions = policy.decode(psmc.sample_chunk(jax.random.key(0), policy, obs, 0.6))
+    print(f"{policy}: logits {tuple(z.shape)} in {ms:.1f} ms (one forward of batch {args.particles}); "
+          f"a chunk at T=0.6 decodes to actions {tuple(actions.shape)}:")
+    print(np.array2string(np.asarray(actions), precision=3, suppress_small=True))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

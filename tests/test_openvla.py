@@ -170,3 +170,12 @@ def test_real_checkpoint():
     z = jax.jit(jax.vmap(pol.logits))(jnp.stack([image, image]))
     assert z.shape == (2, 56, 256) and bool(jnp.all(jnp.isfinite(z)))
     assert pol.decode(psmc.sample_chunk(jax.random.key(0), pol, image, 0.6)).shape == (8, 7)
+
+
+def test_command_line_plugs_the_tiny_policy_in_and_refuses_a_missing_checkpoint(capsys, tmp_path):
+    assert ov.main(["--policy", "tiny", "--particles", "4"]) == 0
+    out = capsys.readouterr().out
+    assert "logits (4, 56, 256)" in out and "one forward of batch 4" in out and "actions (8, 7)" in out
+    with pytest.raises(SystemExit) as err:
+        ov.main(["--policy", "openvla-oft", "--checkpoint", str(tmp_path / "missing")])
+    assert err.value.code == 2 and "--checkpoint" in capsys.readouterr().err
