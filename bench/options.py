@@ -144,6 +144,9 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     if args.report_only:
         store = RunStore.open_readonly(out)
         exp.profile = profiles.get(store.config.get("profile"), profile)
+        if args.episodes is None:  # every episode on disk, whatever profile default the CLI has
+            found = [max(store.finished(s, m), default=-1) + 1 for s in settings for m in exp.methods]
+            exp.episodes = max(found + [1])
         print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
         return None
     return exp, out

@@ -148,5 +148,11 @@ def test_cli_world_model_axis(tmp_path, capsys):
     assert json.load(open(f"{out}/summary.json"))["world_model"] == "resampled"
     assert cli.main([*argv, "--resume"]) == 2  # default clone != resampled in the folder
     assert "world_model: 'resampled' in the folder != 'clone' now" in capsys.readouterr().err
+    # --report-only without --episodes reports every episode on disk, not the default profile's 32
+    assert cli.main([*argv[:6], "33", *argv[7:], "--world-model", "resampled", "--resume"]) == 0
+    capsys.readouterr()
+    assert cli.main(["toy", "--settings", "training", "--methods", "baseline", "--out", out, "--report-only",
+                     "--no-plot", "--bootstrap", "20"]) == 0
+    assert "Episodes per setting and method: 33." in capsys.readouterr().out
     with pytest.raises(ConfigMismatchError, match="world_model"):
         RunStore.open(out, {**json.load(open(f"{out}/config.json")), "world_model": "clone"}, resume=True)
