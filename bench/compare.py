@@ -17,7 +17,7 @@ from typing import Mapping, Sequence
 
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS
-from bench.names import axis_label, method_label
+from bench.names import axis_label, method_label, setting_label
 from bench.tables import format_difference
 
 DESCRIPTION = __doc__ + """
@@ -111,22 +111,49 @@ def differences_table(runs: Sequence[Mapping], splits: Sequence[str] | None = No
     return "\n".join(lines) + "\n"
 
 
-def compare_markdown(runs: Sequence[Mapping], splits: Sequence[str] | None = None) -> str:
+def settings_table(run: Mapping, metric: str = "success_once") -> str:
+    """One row per setting of one run: each method's ``metric`` and the paired differences to the
+    baseline with their intervals (the per-setting view of Tables A3-A5)."""
+    base = run.get("baseline") or "baseline"
+    others = [m for m in run["methods"] if m != base]
+    decimals = 1 if metric == "actions" else 3
+    lines = [f"{METRIC_LABELS[metric]} per setting, {run['label']}", "",
+             "| Setting | " + " | ".join(method_label(m) for m in run["methods"]) + " | "
+             + " | ".join(f"{method_label(m)} - {method_label(base)}" for m in others) + " |",
+             "|---|" + "---|" * (len(run["methods"]) + len(others))]
+    diffs = run.get("differences_to_baseline", {}).get("settings", {})
+    for axis in run.get("axis_order") or run["axis_settings"]:
+        for setting in run["axis_settings"][axis]:
+            values = [_value((run["settings"][setting].get(m) or {}).get(metric), decimals) for m in run["methods"]]
+            cells = []
+            for m in others:
+                e = (diffs.get(setting, {}).get(m) or {}).get(metric)
+                cells.append(format_difference(metric, Estimate(e["value"], e["low"], e["high"], e["n"]) if e else None))
+            lines.append(f"| {setting_label(setting)} | " + " | ".join(values + cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def compare_markdown(runs: Sequence[Mapping], splits: Sequence[str] | None = None,
+                     per_setting: str | None = None) -> str:
+    detail = "".join("\n" + settings_table(r, per_setting) for r in runs) if per_setting else ""
     return ("### Values: Success@once / Success@end / Actions (lower is better) per split\n\n"
             + values_table(runs, splits)
             + "\n### Paired differences to the baseline, 95% paired bootstrap intervals (**bold**: excludes 0)\n\n"
-            + differences_table(runs, splits))
+            + differences_table(runs, splits) + detail)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("folders", nargs="+", metavar="DIR", help="run folders (each with a summary.json)")
     parser.add_argument("--splits", nargs="+", default=None, metavar="S",
                         help="only these splits: axis names (training, vision, ...) and/or ood_average")
+    parser.add_argument("--per-setting", default=None, choices=SPLIT_METRICS, metavar="METRIC",
+                        help="also one table per run with a row per setting for METRIC "
+                             f"({', '.join(SPLIT_METRICS)}) and the paired differences to the baseline")
     parser.add_argument("--out", default=None, metavar="FILE", help="also write the markdown to FILE")
 
 
 def main(args: argparse.Namespace) -> int:
-    markdown = compare_markdown([load_run(f) for f in args.folders], args.splits)
+    markdown = compare_markdown([load_run(f) for f in args.folders], args.splits, args.per_setting)
     print(markdown)
     if args.out:
         with open(args.out, "w") as f:

@@ -57,6 +57,10 @@ def test_compare_names_each_setting_and_reads_the_paired_differences(tmp_path, c
     assert f"{base['success_once']['value']:.3f} / {base['success_at_end']['value']:.3f}" in \
         [line for line in md.splitlines() if "| OOD average |" in line][1]
     assert values.count("/") == 4
+    assert cli.main(["compare", str(tmp_path / "clone"), "--per-setting", "actions"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| Shifted |")]
+    d = clone["differences_to_baseline"]["settings"]["shifted"]["psmc"]["actions"]
+    assert len(rows) == 1 and f"{d['value']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]" in rows[0].replace("**", "")
 
 
 def test_compare_refuses_a_folder_without_summary(tmp_path):
