@@ -1,0 +1,112 @@
+"""Logged transitions for the learned toy world model: the base policy plus exploration noise.
+
+An episode runs in the real toy world chunk by chunk, as the benchmark's baseline does: at each of
+the 10 boundaries the policy's chunk is sampled with ``psmc.sample_chunk`` at a temperature drawn
+once per episode from ``temperatures`` (psmc proposes at 1/a_m between 1 and 1/alpha, MH at 0.6),
+and with probability ``noisy_chunk_prob`` the chunk is perturbed before it is executed: Gaussian
+noise of std ``action_noise`` on (dx, dy) of every step and a flipped grip command with probability
+``grip_flip`` per step, so the data also hold failed grasps, drops, pushes and recoveries. The
+*executed* (perturbed, clipped) actions are recorded with the boundary states around them.
+Deterministic for a key; collected in one jitted ``vmap`` x ``scan``.
+"""
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+import psmc
+from worldmodels.toy import ToyState
+
+
+class Exploration(NamedTuple):
+    """Exploration noise of the data collection (traced numbers; see the module docstring).
+    temperatures: float[n] choices, one drawn per episode."""
+
+    temperatures: Any = (0.4, 0.6, 1.0)
+    noisy_chunk_prob: float = 0.3
+    action_noise: float = 0.3
+    grip_flip: float = 0.05
+
+
+class Transitions(NamedTuple):
+    """Boundary-to-boundary transitions, leaves with leading axis S (flattened episodes x chunks).
+
+    state, next_state: ToyState; actions float[S, K, 3] (executed); success bool[S, K] (per step);
+    episode int32[S] (index of the episode the transition came from, for held-out splits);
+    chunk int32[S] (boundary index m)."""
+
+    state: ToyState
+    actions: jax.Array
+    next_state: ToyState
+    success: jax.Array
+    episode: jax.Array
+    chunk: jax.Array
+
+
+def _explore(key, actions, exploration: Exploration):
+    k_on, k_noise, k_flip = jax.random.split(key, 3)
+    on = jax.random.bernoulli(k_on, exploration.noisy_chunk_prob)
+    noise = exploration.action_noise * jax.random.normal(k_noise, actions[:, :2].shape)
+    flip = jax.random.bernoulli(k_flip, exploration.grip_flip, actions[:, 2].shape)
+    noisy = actions.at[:, :2].add(noise).at[:, 2].multiply(jnp.where(flip, -1.0, 1.0))
+    return jnp.clip(jnp.where(on, noisy, actions), -1.0, 1.0)
+
+
+@jax.jit
+def _collect(world, policy, keys, exploration: Exploration):
+    temperatures = jnp.asarray(exploration.temperatures, jnp.float32)
+
+    def episode(key):
+        k_reset, k_temp, k_run = jax.random.split(key, 3)
+        temperature = temperatures[jax.random.randint(k_temp, (), 0, temperatures.shape[0])]
+
+        def body(s, k):
+            k_pol, k_exp, k_step = jax.random.split(k, 3)
+            tokens = psmc.sample_chunk(k_pol, policy, world.observe(s), temperature)
+            actions = _explore(k_exp, policy.decode(tokens), exploration)
+            s2, info = world.step(s, actions, k_step)
+            return s2, (s, actions, s2, info["success"])
+
+        _, out = jax.lax.scan(body, world.reset(k_reset), jax.random.split(k_run, world.num_chunks))
+        return out
+
+    return jax.vmap(episode)(keys)
+
+
+def collect_transitions(world, policy, key: jax.Array, num_episodes: int,
+                        exploration: Exploration = Exploration(), batch_episodes: int = 256) -> Transitions:
+    """``num_episodes`` episodes of ``policy`` (+ exploration) in ``world`` (a bare ToyWorld),
+    flattened to S = num_episodes * num_chunks transitions (episode-major). Episodes run in jitted
+    calls of ``batch_episodes`` (the result does not depend on it: episode i uses key i)."""
+    if not isinstance(num_episodes, int) or isinstance(num_episodes, bool) or num_episodes < 1:
+        raise ValueError(f"num_episodes: expected a positive int, got {num_episodes!r}")
+    if not 0.0 <= exploration.noisy_chunk_prob <= 1.0:
+        raise ValueError(f"exploration.noisy_chunk_prob: expected in [0, 1], got {exploration.noisy_chunk_prob!r}")
+    if not 0.0 <= exploration.grip_flip <= 1.0:
+        raise ValueError(f"exploration.grip_flip: expected in [0, 1], got {exploration.grip_flip!r}")
+    if exploration.action_noise < 0:
+        raise ValueError(f"exploration.action_noise: expected >= 0, got {exploration.action_noise!r}")
+    if len(exploration.temperatures) < 1 or min(exploration.temperatures) <= 0:
+        raise ValueError(f"exploration.temperatures: expected positive temperatures, got {exploration.temperatures!r}")
+    exploration = Exploration(tuple(float(t) for t in exploration.temperatures), *map(float, exploration[1:]))
+    keys = jax.random.split(key, num_episodes)
+    batch = min(num_episodes, batch_episodes)
+    pad = -num_episodes % batch  # fixed-size calls: one compilation whatever num_episodes is
+    keys = jnp.concatenate([keys, keys[:pad]]) if pad else keys
+    parts = [_collect(world, policy, keys[i:i + batch], exploration) for i in range(0, keys.shape[0], batch)]
+    states, actions, nexts, success = jax.tree_util.tree_map(
+        lambda *xs: jnp.concatenate(xs)[:num_episodes], *parts)
+    E, C = actions.shape[:2]
+    flat = lambda tree: jax.tree_util.tree_map(lambda x: x.reshape(E * C, *x.shape[2:]), tree)
+    idx = jnp.arange(E * C, dtype=jnp.int32)
+    return Transitions(flat(states), flat(actions), flat(nexts), flat(success), idx // C, idx % C)
+
+
+def subset(transitions: Transitions, mask: jax.Array) -> Transitions:
+    """The transitions where ``mask`` bool[S] holds (host-side selection)."""
+    import numpy as np
+
+    idx = np.flatnonzero(np.asarray(mask))
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[idx]), transitions)
