@@ -10,13 +10,19 @@ import numpy as np
 
 import psmc
 from bench import perf_particles as pp
-from tests.tabular_problems import histogram_tolerance, random_problem
+from tests.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
+from tests.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
 
 
 def test_particles_model_targets_the_exact_power_distribution():
-    prob = random_problem(5, num_states=2, num_slots=2, num_bins=2)
+    prob = random_problem(24, num_states=2, num_slots=1, num_bins=3)  # 27 plans, neighbours far apart
     horizon, alpha, runs, n = 3, 2.5, 150, 128
     log_target, log_z = psmc.exact.power_target(prob.logits, prob.transition, 0, horizon, alpha)
+    # Tolerances from the nominal N x runs and the known law (multinomial-resampling CLT: conservative
+    # for the library's systematic resampling), with power against the nearest wrong laws.
+    laws = [asymptotics(prob, horizon, alpha, 2, s) for s in limiting_schedules(prob, horizon, alpha, 2, 2, 1.0)]
+    tol = tv_tolerance(laws, n, runs)
+    assert_tolerance_has_power(tol, log_target, neighbour_laws(prob, horizon, alpha))
     np.random.seed(0)
     plans, weights, evid, flags = [], [], [], []
     for r in range(runs):
@@ -27,14 +33,12 @@ def test_particles_model_targets_the_exact_power_distribution():
         evid.append(out["log_evidence"])
         flags.append(out["resampled"])
     plans = np.stack(plans)
-    assert plans.shape == (runs, n, horizon, 2)
+    assert plans.shape == (runs, n, horizon, 1)
     hist = psmc.exact.weighted_plan_histogram(plans, np.stack(weights), prob.num_bins)
-    # Rao-Blackwellised over runs: variance <= that of `runs` single draws; 0.02 for the O(1/N) SNIS bias
-    tol = histogram_tolerance(log_target, runs, bias=0.02)
     assert psmc.exact.total_variation(log_target, hist) < tol
-    z_hat = np.exp(np.asarray(evid))
-    # the library's logLt is the standard SMC evidence estimate: unbiased for Z (4 standard errors)
-    assert abs(z_hat.mean() - np.exp(log_z)) < 4 * z_hat.std(ddof=1) / np.sqrt(runs) + 1e-6
+    # the library's logLt is the standard SMC evidence estimate: unbiased for Z
+    z_ratio = np.exp(np.asarray(evid) - log_z)
+    assert abs(z_ratio.mean() - 1.0) < evidence_tolerance(laws, n, runs)
     # resampling only where psmc checks (after chunk m + 1 = 2: the library's iteration t = 2)
     flags = np.asarray(flags)
     assert not flags[:, [0, 1]].any() and flags[:, 2].all()  # kappa = 1: every check resamples

@@ -16,7 +16,8 @@ import torch
 import psmc
 from bench import torch_reference as tr
 from psmc import chunk_distribution as cd
-from tests.tabular_problems import histogram_tolerance, random_problem
+from tests.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
+from tests.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
 from worldmodels.toy import CHUNK_LEN, make_world
 
 
@@ -134,6 +135,12 @@ def test_torch_sampler_targets_the_exact_power_distribution(seed):
     prob = random_problem(seed, num_states=2, num_slots=2, num_bins=2)
     horizon, alpha, runs, n = 2, 2.5, 300, 128
     log_target, log_z = psmc.exact.power_target(prob.logits, prob.transition, 0, horizon, alpha)
+    # Tolerances from the nominal N x runs and the known law (multinomial-resampling CLT over the
+    # schedules kappa = 0.5 may follow: conservative for systematic), with power against the
+    # nearest wrong laws (low-temperature decoding at 1/alpha, alpha -/+ 0.75).
+    laws = [asymptotics(prob, horizon, alpha, 7, s) for s in limiting_schedules(prob, horizon, alpha, 7, 2, 0.5)]
+    tol = tv_tolerance(laws, n, runs)
+    assert_tolerance_has_power(tol, log_target, neighbour_laws(prob, horizon, alpha))
     policy = tr.TorchTabularPolicy(prob.logits)
     world = tr.TorchTabularWorld(np.log(np.maximum(prob.transition, 1e-300)), prob.num_bins)
     torch.manual_seed(seed)
@@ -144,9 +151,7 @@ def test_torch_sampler_targets_the_exact_power_distribution(seed):
         weights.append(out["log_weights"].numpy())
         evid.append(out["log_evidence"])
     hist = psmc.exact.weighted_plan_histogram(np.stack(plans), np.stack(weights), prob.num_bins)
-    # Rao-Blackwellised over runs: variance <= that of `runs` single draws, so runs is conservative
-    tol = histogram_tolerance(log_target, runs, bias=0.02)
     assert psmc.exact.total_variation(log_target, hist) < tol
-    z_hat = np.exp(np.asarray(evid))
     # exp(log_evidence) is unbiased for Z (ramp R = 7 > P = 2: the final exact correction is used)
-    assert abs(z_hat.mean() - np.exp(log_z)) < 4 * z_hat.std(ddof=1) / np.sqrt(runs) + 1e-6
+    z_ratio = np.exp(np.asarray(evid) - log_z)
+    assert abs(z_ratio.mean() - 1.0) < evidence_tolerance(laws, n, runs)

@@ -1,8 +1,11 @@
 """Power-SMC against exact enumeration on small random tabular worlds (paper.md 3, A.1-A.7).
 
-Statistical tolerances come from ``histogram_tolerance``: per-plan sampling noise (3 standard
-deviations each, from the effective number of weighted samples) plus 0.015 for the O(1/N) bias of
-self-normalised SMC. All keys and hypothesis examples are fixed (derandomised).
+Statistical tolerances are derived from the nominal N and the known law, never from the sampler's
+own output: ``smc_asymptotics`` gives the large-N sd and O(1/N) bias of every plan's weighted
+frequency (the multinomial-resampling CLT, by enumeration; over every schedule ESS-triggered
+resampling may follow) and ``histogram_tolerance`` the noise of independent draws. Every test that
+checks "targets the exact law" first asserts that its tolerance can tell the target from its
+nearest wrong neighbours (``neighbour_laws``). All keys and hypothesis examples are fixed.
 """
 import dataclasses
 
@@ -10,15 +13,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import Phase, assume, given, settings
 from hypothesis import strategies as st
 
 import psmc
 from psmc import exact
-from tabular_problems import future_matters_problem, histogram_tolerance, problems, random_problem
+from smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
+from tabular_problems import (assert_tolerance_has_power, future_matters_problem, histogram_tolerance,
+                              neighbour_laws, problems, random_problem, weakest_neighbour)
 
-RUNS = 128
-PARTICLES = 512
+RUNS = 256
+PARTICLES = 1024
+NO_SHRINK = (Phase.explicit, Phase.reuse, Phase.generate)
 
 
 def run_many(problem, config, runs=RUNS, seed=0):
@@ -32,42 +38,74 @@ def smc_histogram(problem, out):
     return exact.weighted_plan_histogram(np.asarray(out.tokens), np.asarray(out.log_weights), problem.num_bins)
 
 
-def effective_samples(out):
-    """Runs x mean terminal ESS: the effective sample size of the pooled weighted histogram."""
-    return out.tokens.shape[0] * float(jnp.mean(psmc.ess(out.log_weights) if out.log_weights.ndim == 1
-                                                else jax.vmap(psmc.ess)(out.log_weights)))
+def laws_of(problem, config):
+    """The large-N laws of ``config`` on every schedule its ESS-triggered resampling may follow."""
+    args = (problem, config.horizon, float(config.alpha), config.ramp_chunks)
+    schedules = limiting_schedules(*args, config.resample_every, float(config.ess_threshold), config.target,
+                                   config.top_k)
+    return [asymptotics(*args, s, config.target, config.top_k) for s in schedules]
 
 
-@settings(max_examples=10)
-@given(problem_horizon=problems(), alpha=st.sampled_from([1.5, 2.5, 4.0]), target=st.sampled_from(["policy", "full"]),
-       ramp=st.sampled_from(["none", "partial", "incomplete"]), kappa=st.sampled_from([0.3, 0.5, 1.0]),
-       every=st.sampled_from([1, 2]))
-def test_selected_plan_law_matches_exact_target(problem_horizon, alpha, target, ramp, kappa, every):
-    problem, horizon = problem_horizon
-    ramp_chunks = {"none": 0, "partial": max(horizon - 1, 1), "incomplete": horizon + 2}[ramp]
-    config = psmc.PowerSMCConfig(num_particles=PARTICLES, horizon=horizon, alpha=alpha, ess_threshold=kappa,
-                                 ramp_chunks=ramp_chunks, resample_every=every, target=target)
-    out = run_many(problem, config)
-    log_p, log_z = exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, target)
+def check_against_exact(problem, config, runs=RUNS, seed=0, discard_weak=False):
+    """Runs ``runs`` independent samplers and checks the pooled weighted histogram (TV) and the
+    evidence against psmc.exact, after asserting that the tolerance has power (before any run)."""
+    horizon, alpha = config.horizon, float(config.alpha)
+    log_p, log_z = exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, config.target,
+                                      config.top_k)
+    laws = laws_of(problem, config)
+    tol = tv_tolerance(laws, config.num_particles, runs)
+    neighbours = neighbour_laws(problem, horizon, alpha, config.target, config.top_k)
+    if discard_weak:  # a random problem whose neighbours no finite test could tell apart: draw another
+        assume(weakest_neighbour(tol, log_p, neighbours) is None)
+    assert_tolerance_has_power(tol, log_p, neighbours)
+    out = run_many(problem, config, runs, seed)
     hist = smc_histogram(problem, out)
     tv = exact.total_variation(log_p, hist)
-    assert tv < histogram_tolerance(log_p, effective_samples(out)), (tv, problem, horizon)
-    # exp(log_evidence) is unbiased for Z: the mean over runs lies within 4 standard errors.
-    z_hat = np.exp(np.asarray(out.log_evidence, np.float64))
-    se = z_hat.std() / np.sqrt(len(z_hat))
-    assert abs(z_hat.mean() - np.exp(log_z)) <= 4 * se + 1e-6 * np.exp(log_z), (z_hat.mean(), np.exp(log_z), se)
+    assert tv < tol, (tv, tol, problem, config)
+    z_ratio = np.exp(np.asarray(out.log_evidence, np.float64) - log_z)
+    assert abs(z_ratio.mean() - 1.0) < evidence_tolerance(laws, config.num_particles, runs), z_ratio.mean()
+    return log_p, hist, laws, out
+
+
+@settings(max_examples=6, phases=NO_SHRINK)  # each example compiles; shrinking a failure would take minutes
+@given(problem_horizon=problems(), alpha=st.sampled_from([1.5, 2.5, 4.0]), target=st.sampled_from(["policy", "full"]),
+       ramp=st.sampled_from(["none", "complete", "partial", "incomplete"]), kappa=st.sampled_from([0.3, 0.5, 1.0]),
+       every=st.sampled_from([1, 2]))
+def test_selected_plan_law_matches_exact_target(problem_horizon, alpha, target, ramp, kappa, every):
+    # "complete" ends the ramp at the last chunk, "partial" before it (R = max(2, P - 1): a real
+    # ramp, never R = 1, which is no ramp), "incomplete" after it (R = P + 2: the final exact
+    # correction to alpha is used). Examples whose target is within 2 tolerances of a neighbour
+    # (e.g. a negligible future correction) are discarded: every example that runs has power.
+    problem, horizon = problem_horizon
+    ramp_chunks = {"none": 0, "complete": horizon, "partial": max(2, horizon - 1), "incomplete": horizon + 2}[ramp]
+    config = psmc.PowerSMCConfig(num_particles=PARTICLES, horizon=horizon, alpha=alpha, ess_threshold=kappa,
+                                 ramp_chunks=ramp_chunks, resample_every=every, target=target)
+    check_against_exact(problem, config, discard_weak=True)
 
 
 def test_select_plan_draws_from_the_weighted_particles():
-    problem, horizon = random_problem(11, 3, 1, 3), 2
+    problem, horizon = random_problem(34, 3, 1, 3), 2  # its neighbours lie > 2 tolerances away
     config = psmc.PowerSMCConfig(num_particles=256, horizon=horizon, alpha=2.5, ramp_chunks=1, resample_every=1)
     runs = 4000
     out = run_many(problem, config, runs=runs, seed=5)
     plans = jax.vmap(psmc.select_plan)(jax.random.split(jax.random.PRNGKey(9), runs), out)
     counts = np.bincount(exact.plan_index(np.asarray(plans), problem.num_bins), minlength=9)  # C**P = 3**2 plans
     log_p, _ = exact.power_target(problem.logits, problem.transition, 0, horizon, 2.5)
-    # One draw per run: the noise is that of 4000 multinomial samples.
-    assert exact.total_variation(log_p, counts / runs) < histogram_tolerance(log_p, runs)
+    # One draw per run: 4000 independent draws from E[p_hat] = p + b / N (the O(1/N) bias, bounded
+    # over the schedules ESS-triggered resampling may follow).
+    bias = 0.5 * float(np.max([np.abs(law.bias) for law in laws_of(problem, config)], axis=0).sum()) / 256
+    tol = histogram_tolerance(log_p, runs, bias=bias)
+    assert_tolerance_has_power(tol, log_p, neighbour_laws(problem, horizon, 2.5))
+    assert exact.total_variation(log_p, counts / runs) < tol
+    # Given one run, select_index draws particle i with probability W_i: 200000 draws, exact multinomial noise.
+    one = jax.tree_util.tree_map(lambda x: x[0], out)
+    draws = 200_000
+    picks = jax.vmap(lambda k: psmc.select_index(k, one))(jax.random.split(jax.random.PRNGKey(4), draws))
+    log_w = np.asarray(one.log_weights, np.float64)
+    freq = np.bincount(np.asarray(picks), minlength=256) / draws
+    assert exact.total_variation(log_w, freq) < histogram_tolerance(log_w, draws)
+    # ... and a uniform pick would not pass: the weights are far from uniform here.
+    assert exact.total_variation(log_w, np.full(256, 1 / 256)) > 2 * histogram_tolerance(log_w, draws)
 
 
 def test_evidence_is_unbiased_with_and_without_resampling():
@@ -80,9 +118,10 @@ def test_evidence_is_unbiased_with_and_without_resampling():
         frequency = float(jnp.mean(out.resampled))
         # kappa = 0 never resamples; kappa = 1 resamples whenever weights are not all equal.
         assert frequency == 0.0 if kappa == 0.0 else frequency > 0.9
-        z_hat = np.exp(np.asarray(out.log_evidence, np.float64))
-        se = z_hat.std() / np.sqrt(len(z_hat))
-        assert abs(z_hat.mean() - np.exp(log_z)) <= 4 * se, (kappa, z_hat.mean(), np.exp(log_z), se)
+        # Z_hat is unbiased; the sd of its run mean comes from the known law (smc_asymptotics), 4 sd.
+        z_ratio = np.exp(np.asarray(out.log_evidence, np.float64) - log_z)
+        tol = evidence_tolerance(laws_of(problem, config), 64, 2000)
+        assert abs(z_ratio.mean() - 1.0) < tol, (kappa, z_ratio.mean(), tol)
 
 
 def test_alpha_one_recovers_the_base_closed_loop_plan_law():
@@ -98,7 +137,12 @@ def test_alpha_one_recovers_the_base_closed_loop_plan_law():
     np.testing.assert_allclose(np.asarray(out.ess), PARTICLES, rtol=1e-4)
     assert not bool(jnp.any(out.resampled))
     hist = smc_histogram(problem, out)
-    assert exact.total_variation(log_base, hist) < histogram_tolerance(log_base, RUNS * PARTICLES)
+    # Zero weights: RUNS * PARTICLES independent draws from the base law.
+    tol = histogram_tolerance(log_base, RUNS * PARTICLES)
+    neighbours = {k: v for k, v in neighbour_laws(problem, horizon, 1.0).items() if not k.startswith("decoding")}
+    neighbours["decoding T=0.6"] = exact.decoding_plan_distribution(problem.logits, problem.transition, 0, horizon, 0.6)
+    assert_tolerance_has_power(tol, log_base, neighbours)
+    assert exact.total_variation(log_base, hist) < tol
 
 
 def test_low_temperature_decoding_is_not_the_power_target():
@@ -113,11 +157,8 @@ def test_low_temperature_decoding_is_not_the_power_target():
     assert first_target[1] > 0.55 and first_lt[1] < 0.45, (first_target, first_lt)
     # Power-SMC finds the target, and is measurably away from low-temperature decoding.
     config = psmc.PowerSMCConfig(num_particles=PARTICLES, horizon=horizon, alpha=alpha, ramp_chunks=0)
-    out = run_many(problem, config)
-    hist = smc_histogram(problem, out)
-    tol = histogram_tolerance(log_p, effective_samples(out))
-    assert exact.total_variation(log_p, hist) < tol
-    assert exact.total_variation(log_lt, hist) > gap - tol
+    _, hist, laws, _ = check_against_exact(problem, config)
+    assert exact.total_variation(log_lt, hist) > gap - tv_tolerance(laws, PARTICLES, RUNS)
     # So is plain low-temperature decoding run closed loop through the same world.
     keys = jax.random.split(jax.random.PRNGKey(2), 4000)
 
@@ -163,15 +204,10 @@ def test_exact_next_chunk_conditional_is_the_first_chunk_marginal(problem_horizo
 
 
 def test_top_k_target_lives_on_the_truncated_support():
-    problem, horizon, alpha = random_problem(5, 2, 1, 3), 2, 2.0
-    config = psmc.PowerSMCConfig(num_particles=PARTICLES, horizon=horizon, alpha=alpha, ramp_chunks=1, top_k=2)
-    out = run_many(problem, config)
-    log_p, log_z = exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, top_k=2)
-    hist = smc_histogram(problem, out)
+    problem, horizon, alpha = random_problem(26, 2, 1, 3), 2, 2.0  # neighbours > 2 tolerances away
+    config = psmc.PowerSMCConfig(num_particles=PARTICLES, horizon=horizon, alpha=alpha, ramp_chunks=2, top_k=2)
+    log_p, hist, _, _ = check_against_exact(problem, config)
     assert np.all(hist[np.exp(log_p) == 0] == 0)  # nothing outside the top-2 bins of each state
-    assert exact.total_variation(log_p, hist) < histogram_tolerance(log_p, effective_samples(out))
-    z_hat = np.exp(np.asarray(out.log_evidence, np.float64))
-    assert abs(z_hat.mean() - np.exp(log_z)) <= 4 * z_hat.std() / np.sqrt(len(z_hat))
 
 
 def test_schedule_and_resampling_diagnostics_follow_the_config():

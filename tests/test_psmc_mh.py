@@ -1,15 +1,23 @@
-"""Suffix-regeneration MH (Algorithm A2) against exact enumeration, and its bookkeeping."""
+"""Suffix-regeneration MH (Algorithm A2) against its exact finite-move law, and its bookkeeping.
+
+``mh_exact.output_law`` is the exact law of the plan after the configured moves (the MH kernel by
+enumeration, with the target checked invariant), so the only noise is that of independent chains
+(multinomial, ``histogram_tolerance`` at the nominal chain count) and no convergence slack is needed;
+each law test first asserts that its tolerance can tell the law from its nearest wrong neighbours.
+"""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
 import psmc
+from mh_exact import output_law, stationary_gap
 from psmc import exact
 from psmc.mh import MHState, log_acceptance_ratio
-from tabular_problems import histogram_tolerance, random_problem
+from tabular_problems import assert_tolerance_has_power, histogram_tolerance, neighbour_laws, random_problem
 
-CHAINS = 3000
+CHAINS = 8000
+PROBLEM = random_problem(34, 3, 1, 3)  # neighbours of both targets > 2 tolerances away at 8000 chains
 
 
 def run_chains(problem, config, chains=CHAINS, seed=0):
@@ -17,17 +25,31 @@ def run_chains(problem, config, chains=CHAINS, seed=0):
     return jax.jit(jax.vmap(lambda k: psmc.mh_plan(k, problem.policy, problem.world, problem.state0, config)))(keys)
 
 
-@pytest.mark.parametrize("target,block_size,temperature", [("policy", 3, 0.6), ("policy", 1, 1.0), ("full", 2, 0.8)])
-def test_many_moves_converge_to_the_exact_target(target, block_size, temperature):
-    problem, horizon, alpha = random_problem(21, 3, 1, 3), 3, 2.5
+def plan_frequencies(problem, tokens):
+    num_plans = problem.num_bins ** (problem.num_slots * tokens.shape[1])
+    return np.bincount(exact.plan_index(np.asarray(tokens), problem.num_bins), minlength=num_plans) / tokens.shape[0]
+
+
+@pytest.mark.parametrize("target,block_size,temperature,top_k",
+                         [("policy", 3, 0.6, None), ("policy", 1, 1.0, None), ("full", 2, 0.8, None),
+                          ("policy", 2, 0.6, 2)])
+def test_many_moves_reach_the_exact_target(target, block_size, temperature, top_k):
+    problem, horizon, alpha = PROBLEM, 3, 2.5
     config = psmc.MHConfig(horizon=horizon, block_size=block_size, num_steps=60, alpha=alpha,
-                           temperature=temperature, target=target)
+                           temperature=temperature, target=target, top_k=top_k)
+    # The oracle: Appendix B's ratio leaves the target invariant, and after 60 moves per block the
+    # exact output law is within 1e-3 of the target (negligible next to the tolerance, ~0.04).
+    assert stationary_gap(problem, horizon, alpha, temperature, target, top_k) < 1e-12
+    log_p, _ = exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, target, top_k)
+    law = output_law(problem, horizon, block_size, 60, alpha, temperature, target, top_k)
+    assert exact.total_variation(log_p, law, q_is_log=True) < 1e-3
+    tol = histogram_tolerance(law, CHAINS)  # independent chains: exact multinomial noise
+    assert_tolerance_has_power(tol, law, neighbour_laws(problem, horizon, alpha, target, top_k))
     out = run_chains(problem, config)
-    log_p, _ = exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, target)
-    counts = np.bincount(exact.plan_index(np.asarray(out.tokens), problem.num_bins), minlength=27)
-    # Independent chains: multinomial noise of 3000 draws (3 sd per plan) + 0.015 for residual
-    # non-convergence after 60 moves per block on a 27-plan space.
-    assert exact.total_variation(log_p, counts / CHAINS) < histogram_tolerance(log_p, CHAINS)
+    freq = plan_frequencies(problem, out.tokens)
+    if top_k is not None:
+        assert np.all(freq[np.exp(log_p) == 0] == 0), "a chain left the top-k support"
+    assert exact.total_variation(law, freq) < tol
     assert 0.0 < float(out.acceptance_rate.mean()) < 1.0
 
 
@@ -36,8 +58,12 @@ def test_zero_moves_is_closed_loop_decoding_at_the_proposal_temperature():
     config = psmc.MHConfig(horizon=horizon, block_size=1, num_steps=0, alpha=2.5, temperature=0.7)
     out = run_chains(problem, config)
     log_lt = exact.decoding_plan_distribution(problem.logits, problem.transition, 0, horizon, 0.7)
-    counts = np.bincount(exact.plan_index(np.asarray(out.tokens), problem.num_bins), minlength=16)
-    assert exact.total_variation(log_lt, counts / CHAINS) < histogram_tolerance(log_lt, CHAINS, bias=0.0)
+    np.testing.assert_allclose(np.exp(output_law(problem, horizon, 1, 0, 2.5, 0.7)), np.exp(log_lt), atol=1e-12)
+    tol = histogram_tolerance(log_lt, CHAINS)
+    assert_tolerance_has_power(tol, log_lt, {
+        f"decoding T={t}": exact.decoding_plan_distribution(problem.logits, problem.transition, 0, horizon, t)
+        for t in (0.4, 1.0)})
+    assert exact.total_variation(log_lt, plan_frequencies(problem, out.tokens)) < tol
     assert float(out.acceptance_rate.max()) == 0.0
 
 
