@@ -149,12 +149,14 @@ def _torch_bridge_md(r: dict) -> list[str]:
             ("psmc_bridge", f"jit(psmc.power_smc), torch head through the bridge (P={r['horizon']})"),
             ("tiny_openvla", "tiny OpenVLA-OFT stand-in (2-layer Llama) through the bridge, 56 x 256 logits")]
     lines = [f"## 6. Torch policy bridge (N={r['num_particles']}, toy world, same weights)", "",
-             "| program | median ms |", "|---|---|"]
-    lines += [f"| {label} | {t[k]['median_s'] * 1e3:.3f} |" for k, label in rows if k in t]
+             "| program | median ms | min ms |", "|---|---|---|"]
+    lines += [f"| {label} | {t[k]['median_s'] * 1e3:.3f} | {t[k]['min_s'] * 1e3:.3f} |" for k, label in rows if k in t]
+    min_overhead = (t["psmc_bridge"]["min_s"] - t["psmc_jax"]["min_s"]) / r["horizon"] * 1e3
     calls = r["torch_calls_per_plan"]
     one_call = calls == [r["num_particles"]] * r["horizon"]
     lines += ["", f"Bridge overhead inside Power-SMC: **{r['bridge_overhead_per_chunk_ms']:+.2f} ms per chunk** "
-              f"(psmc_bridge / psmc_jax = {r['psmc_bridge_over_jax']:.2f}); crossing cost (bridge_logits - "
+              f"(medians; from the minima {min_overhead:+.2f} ms; psmc_bridge / psmc_jax = {r['psmc_bridge_over_jax']:.2f}, "
+              f"median of per-round ratios); crossing cost (bridge_logits - "
               f"torch_forward): {r['crossing_ms']:+.3f} ms per call. Torch calls per plan: {len(calls)} of batch "
               f"{sorted(set(calls))} ({'one per chunk for all particles' if one_call else 'NOT one per chunk'}); "
               f"same plan as the JAX head for the same key: {r['same_plan_as_jax']}; max |logit difference| / "
