@@ -59,21 +59,58 @@ def test_new_policy_weights_and_alpha_do_not_retrace():
         decode(jax.random.PRNGKey(0), PROBLEM.policy, t)
 
 
-def test_vmap_over_keys_states_policies_and_alpha():
-    keys = jax.random.split(jax.random.PRNGKey(3), 5)
-    over_keys = jax.jit(jax.vmap(lambda k: psmc.power_smc(k, PROBLEM.policy, PROBLEM.world, PROBLEM.state0, CFG)))(keys)
-    assert over_keys.tokens.shape == (5, 16, 4, 2) and over_keys.log_evidence.shape == (5,)
-    # vmapped run i equals the single run with key i.
-    single = jax.jit(psmc.power_smc)(keys[2], PROBLEM.policy, PROBLEM.world, PROBLEM.state0, CFG)
-    np.testing.assert_array_equal(over_keys.tokens[2], single.tokens)
+def assert_same_run(batched, i, single):
+    """Row i of a vmapped SMCOutput equals the single call: tokens/ancestors/flags exactly, numbers to float32."""
+    row = jax.tree_util.tree_map(lambda x: x[i], batched)
+    for field in ("tokens", "ancestors", "resampled", "degenerate", "final_states"):
+        np.testing.assert_array_equal(getattr(row, field), getattr(single, field), err_msg=field)
+    for field in ("log_weights", "log_evidence", "ess", "incremental_log_weights", "log_evidence_increments",
+                  "exponents"):
+        np.testing.assert_allclose(getattr(row, field), getattr(single, field), rtol=1e-5, atol=1e-5, err_msg=field)
+
+
+def test_vmap_over_keys_states_policies_and_alpha_equals_the_loop_of_single_calls():
+    # One vmap over all four at once (one compile): row i must equal the single call with key i,
+    # state i, policy table i and alpha i, so broadcasting any one of them from row 0 fails.
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    states = jnp.array([0, 1, 2, 0], jnp.int32)
+    tables = jnp.stack([PROBLEM.policy.table, -PROBLEM.policy.table, 2.0 * PROBLEM.policy.table,
+                        PROBLEM.policy.table + 1.0])
+    alphas = [1.0, 2.5, 4.0, 1.5]
+
+    def run(k, s, t, a):
+        return psmc.power_smc(k, PROBLEM.policy._replace(table=t), PROBLEM.world, s, dataclasses.replace(CFG, alpha=a))
+
+    batched = jax.jit(jax.vmap(run))(keys, states, tables, jnp.array(alphas))
+    single = jax.jit(run)
+    for i in range(4):
+        assert_same_run(batched, i, single(keys[i], states[i], tables[i], alphas[i]))
+    # each argument matters: changing it alone changes the run
+    base = single(keys[1], states[1], tables[1], alphas[1])
+    for changed in (single(keys[0], states[1], tables[1], alphas[1]), single(keys[1], states[2], tables[1], alphas[1]),
+                    single(keys[1], states[1], tables[0], alphas[1]), single(keys[1], states[1], tables[1], alphas[2])):
+        assert not np.allclose(changed.log_weights, base.log_weights) or not np.array_equal(changed.tokens, base.tokens)
+    np.testing.assert_allclose(batched.exponents[0], 1.0)  # alpha = 1: every stage exponent is 1
+    np.testing.assert_allclose(batched.incremental_log_weights[0], 0.0, atol=1e-5)  # proposal = target
+
+
+def test_mh_and_decoding_vmap_equal_the_loop_of_single_calls():
+    keys = jax.random.split(jax.random.PRNGKey(0), 3)
     states = jnp.array([0, 1, 2], jnp.int32)
-    over_states = jax.jit(jax.vmap(lambda s: psmc.power_smc(keys[0], PROBLEM.policy, PROBLEM.world, s, CFG)))(states)
-    assert over_states.tokens.shape == (3, 16, 4, 2)
-    tables = jnp.stack([PROBLEM.policy.table, -PROBLEM.policy.table])
-    over_policies = jax.jit(jax.vmap(lambda t: psmc.power_smc(keys[0], PROBLEM.policy._replace(table=t), PROBLEM.world,
-                                                      PROBLEM.state0, CFG)))(tables)
-    assert over_policies.tokens.shape == (2, 16, 4, 2)
-    over_alpha = jax.jit(jax.vmap(lambda a: psmc.power_smc(keys[0], PROBLEM.policy, PROBLEM.world, PROBLEM.state0,
-                                                   dataclasses.replace(CFG, alpha=a))))(jnp.array([1.0, 2.5]))
-    np.testing.assert_allclose(over_alpha.exponents[0], 1.0)  # alpha = 1: every stage exponent is 1
-    assert over_alpha.exponents.shape == (2, 4)
+    alphas = [1.0, 2.5, 4.0]
+
+    def run(k, s, a):
+        return psmc.mh_plan(k, PROBLEM.policy, PROBLEM.world, s, dataclasses.replace(MH, alpha=a))
+
+    many = jax.jit(jax.vmap(run))(keys, states, jnp.array(alphas))
+    for i in range(3):
+        one = jax.jit(run)(keys[i], states[i], alphas[i])
+        np.testing.assert_array_equal(many.tokens[i], one.tokens)
+        np.testing.assert_allclose(many.acceptance_rate[i], one.acceptance_rate, rtol=1e-6)
+        np.testing.assert_allclose(many.log_q[i], one.log_q, rtol=1e-5, atol=1e-5)
+        np.testing.assert_array_equal(many.final_state[i], one.final_state)
+    temps = jnp.array([0.0, 0.25, 1.0])
+    chunks = jax.jit(jax.vmap(lambda k, s, t: psmc.sample_chunk(k, PROBLEM.policy, s, t)))(keys, states, temps)
+    for i in range(3):
+        np.testing.assert_array_equal(chunks[i], jax.jit(psmc.sample_chunk)(keys[i], PROBLEM.policy, states[i],
+                                                                            temps[i]))

@@ -14,7 +14,7 @@ import psmc
 from mh_exact import output_law, stationary_gap
 from psmc import exact
 from psmc.mh import MHState, log_acceptance_ratio
-from tabular_problems import assert_tolerance_has_power, histogram_tolerance, neighbour_laws, random_problem
+from tabular_problems import Problem, assert_tolerance_has_power, histogram_tolerance, neighbour_laws, random_problem
 
 CHAINS = 8000
 PROBLEM = random_problem(34, 3, 1, 3)  # neighbours of both targets > 2 tolerances away at 8000 chains
@@ -85,13 +85,22 @@ def test_log_ratio_is_appendix_b():
     assert float(log_acceptance_ratio(cur1, same, 1, 3, cfg)) == pytest.approx(1.0 * ((-1.0 + 2.0) + (-1.0 + 3.0)))
 
 
-def test_mh_outputs_and_vmap_over_alpha():
-    problem = random_problem(9, 3, 2, 2)
+def test_mh_outputs_are_the_values_of_the_final_plan():
+    # A deterministic world (chunk c from state s leads to (s + c + 1) mod 3): the path is fixed by
+    # the plan, so log_q and final_state can be recomputed independently (psmc.exact's numpy pmf).
+    base = random_problem(9, 3, 2, 2)
+    t = np.zeros((3, 4, 3))
+    for s in range(3):
+        for c in range(4):
+            t[s, c, (s + c + 1) % 3] = 1.0
+    problem = Problem(base.logits, t)
     config = psmc.MHConfig(horizon=4, block_size=3, num_steps=8)
-    out = jax.jit(psmc.mh_plan)(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0, config)
-    assert out.tokens.shape == (4, 2) and out.tokens.dtype == jnp.int32 and out.log_q.shape == (4,)
-    assert np.all(np.isfinite(np.asarray(out.log_q)))
-    alphas = jnp.array([1.0, 2.5, 4.0])
-    many = jax.jit(jax.vmap(lambda a: psmc.mh_plan(jax.random.PRNGKey(0), problem.policy, problem.world, problem.state0,
-                                           psmc.MHConfig(horizon=4, block_size=3, num_steps=8, alpha=a))))(alphas)
-    assert many.tokens.shape == (3, 4, 2)
+    out = run_chains(problem, config, chains=64)
+    chunk = exact.chunk_index(np.asarray(out.tokens), 2)  # int[64, P]
+    log_pmf = exact.chunk_log_pmf(problem.logits)  # float[S, C]
+    s = np.zeros(64, int)
+    for j in range(4):
+        np.testing.assert_allclose(np.asarray(out.log_q[:, j]), log_pmf[s, chunk[:, j]], rtol=1e-5, atol=1e-5)
+        s = (s + chunk[:, j] + 1) % 3
+    np.testing.assert_array_equal(np.asarray(out.final_state), s)
+    assert 0.0 < float(out.acceptance_rate.mean()) < 1.0
