@@ -286,7 +286,14 @@ def make_tiny_openvla_class():
             return action_logits(out.logits, first_action_position=self.first_action_position,
                                  vocab_size=self.vocab_size)
 
+    TinyOpenVLA.__qualname__ = "TinyOpenVLA"  # pickle finds it as policies.openvla.TinyOpenVLA (__getattr__)
     return TinyOpenVLA
+
+
+def __getattr__(name: str):
+    if name == "TinyOpenVLA":  # the class, built at first use (torch and transformers are imported then)
+        return make_tiny_openvla_class()
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def tiny_openvla_policy(obs_dim: int, *, q01=None, q99=None, mask=None, gripper: str = "raw",

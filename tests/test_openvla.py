@@ -179,3 +179,15 @@ def test_command_line_plugs_the_tiny_policy_in_and_refuses_a_missing_checkpoint(
     with pytest.raises(SystemExit) as err:
         ov.main(["--policy", "openvla-oft", "--checkpoint", str(tmp_path / "missing")])
     assert err.value.code == 2 and "--checkpoint" in capsys.readouterr().err
+
+
+def test_tiny_policy_survives_pickling_for_remote_workers():
+    """Ray executors ship the policy to worker processes by pickle: the bridge, its static module and
+    the decoder must round-trip (the module class is built lazily but found as policies.openvla.TinyOpenVLA)."""
+    import pickle
+
+    pol = ov.tiny_openvla_policy(14, seed=1)
+    again = pickle.loads(pickle.dumps(pol))
+    obs = jnp.linspace(-1.0, 1.0, 14)
+    np.testing.assert_array_equal(np.asarray(again.logits(obs)), np.asarray(pol.logits(obs)))
+    np.testing.assert_array_equal(np.asarray(again.decode(jnp.arange(56))), np.asarray(pol.decode(jnp.arange(56))))

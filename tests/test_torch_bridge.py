@@ -307,3 +307,14 @@ def test_perf_section_measures_the_bridge_and_renders(tmp_path):
             "profile": {"name": "tiny"}, "policy_source": "p"}
     text = perf_report.write_report({"meta": meta, "torch_bridge": r}, tmp_path).read_text()
     assert "## 6. Torch policy bridge (N=8" in text and "one per chunk for all particles" in text
+
+
+def test_bridge_policy_survives_pickling_for_remote_workers():
+    import pickle
+
+    jax_pol = _small_jax_policy(3)
+    pol = torch_mlp_policy(jax_pol)
+    again = pickle.loads(pickle.dumps(pol))
+    obs = jnp.arange(4.0)
+    np.testing.assert_array_equal(np.asarray(again.logits(obs)), np.asarray(pol.logits(obs)))
+    assert again.device == pol.device and again.dtype == pol.dtype and again.slots == 4
