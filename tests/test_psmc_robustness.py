@@ -7,6 +7,8 @@ import numpy as np
 import pytest
 
 import psmc
+from psmc import exact
+from tabular_problems import histogram_tolerance
 from worldmodels.discrete import TabularWorld
 
 
@@ -32,12 +34,16 @@ class FlatLogitsPolicy(NamedTuple):
         return tokens
 
 
-def _world():
-    # 3 states, 1 slot x 2 bins; chunk 0 from state 0 leads to state 1, chunk 1 to state 2.
+def _transition():
+    # 3 states, 1 slot x 2 bins; chunk 0 from state 0 leads to state 1, chunk 1 to state 2 (absorbing).
     t = np.zeros((3, 2, 3))
     t[0, 0, 1] = t[0, 1, 2] = 1.0
     t[1, :, 1] = t[2, :, 2] = 1.0
-    return TabularWorld.from_probs(t, num_bins=2)
+    return t
+
+
+def _world():
+    return TabularWorld.from_probs(_transition(), num_bins=2)
 
 
 CFG = psmc.PowerSMCConfig(num_particles=32, horizon=3, alpha=2.0, ramp_chunks=2, resample_every=1)
@@ -98,3 +104,69 @@ def test_masked_bins_are_never_sampled():
     keys = jax.random.split(jax.random.PRNGKey(7), 200)
     chunks = jax.vmap(lambda k: psmc.sample_chunk(k, policy, jnp.int32(0), 0.25))(keys)
     assert int(chunks.max()) == 0
+
+
+class BadLogProbWorld(NamedTuple):
+    """``_world()`` whose info["log_prob"] is ``bad`` (NaN or +inf) on the transition into state 1."""
+
+    inner: TabularWorld
+    bad: float
+
+    def observe(self, state):
+        return state
+
+    def step(self, state, actions, key):
+        nxt, info = self.inner.step(state, actions, key)
+        return nxt, {**info, "log_prob": jnp.where(nxt == 1, self.bad, info["log_prob"])}
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_invalid_rollout_log_prob_drops_the_particle_with_the_full_target(bad):
+    # kappa = 0 (no resampling) and no ramp: the particles are iid proposal draws, the proposal at
+    # T = 1/alpha makes every valid particle's weight the same constant (deterministic world), so
+    # the weighted plans are the valid draws, an exact sample of the target given chunk 0 = 1.
+    table = np.asarray(np.random.default_rng(0).normal(size=(3, 1, 2)), np.float32)
+    policy = TablePolicy(jnp.asarray(table))
+    config = psmc.PowerSMCConfig(num_particles=256, horizon=3, alpha=2.0, ess_threshold=0.0, ramp_chunks=0,
+                                 target="full")
+    keys = jax.random.split(jax.random.PRNGKey(8), 64)
+    out = jax.jit(jax.vmap(lambda k: psmc.power_smc(k, policy, BadLogProbWorld(_world(), bad), jnp.int32(0), config)))(
+        keys)
+    for leaf in (out.log_weights, out.ess, out.log_evidence, out.incremental_log_weights):
+        assert not bool(jnp.any(jnp.isnan(leaf)))
+    assert not bool(jnp.any(out.degenerate)) and np.all(np.isfinite(np.asarray(out.log_evidence)))
+    weights = np.exp(np.asarray(out.log_weights, np.float64))
+    first = np.asarray(out.tokens[:, :, 0, 0])
+    assert np.all(weights[first == 0] == 0.0)
+    np.testing.assert_allclose((weights * (first == 1)).sum(1), 1.0, rtol=1e-5)
+    valid = first == 1
+    np.testing.assert_allclose(weights[valid], np.broadcast_to(1 / valid.sum(1, keepdims=True), valid.shape)[valid],
+                               rtol=1e-4)
+    # the law of the valid plans: the target given chunk 0 = 1, i.e. chunks 1 and 2 from state 2
+    log_p, _ = exact.power_target(table, np.asarray(_transition()), 0, 3, 2.0, "full")
+    given = np.where(np.arange(8) >= 4, np.exp(log_p), 0.0)
+    given /= given.sum()
+    plans = exact.plan_index(np.asarray(out.tokens)[valid], 2)
+    freq = np.bincount(plans, minlength=8) / plans.size
+    assert exact.total_variation(np.log(np.maximum(given, 1e-300)), freq) < histogram_tolerance(
+        np.log(np.maximum(given, 1e-300)), plans.size)
+
+
+def test_mh_leaves_invalid_logits_and_targets_the_valid_plans():
+    # State 1 (reached by chunk 0) has NaN logits: any plan through it has target mass 0. A move at
+    # r = 0 proposing chunk 1 (probability 1/3 * 1/2 per move) is always accepted (its Delta is
+    # +inf), so after 100 moves a chain is still in the invalid branch with probability
+    # <= (5/6)^100 ~ 1e-8; the valid plans continue from state 2, whose logits are all 0: uniform.
+    table = np.zeros((3, 1, 2), np.float32)
+    table[1, 0, 0] = np.nan
+    policy = TablePolicy(jnp.asarray(table))
+    config = psmc.MHConfig(horizon=3, block_size=3, num_steps=100, alpha=2.5, temperature=1.0)
+    chains = 4000
+    keys = jax.random.split(jax.random.PRNGKey(9), chains)
+    out = jax.jit(jax.vmap(lambda k: psmc.mh_plan(k, policy, _world(), jnp.int32(0), config)))(keys)
+    tokens = np.asarray(out.tokens[:, :, 0])
+    assert np.all(tokens[:, 0] == 1), "a chain stayed on a plan through the invalid state"
+    assert np.all(np.isfinite(np.asarray(out.log_q))) and np.all(np.asarray(out.final_state) == 2)
+    freq = np.bincount(tokens[:, 1] * 2 + tokens[:, 2], minlength=4) / chains
+    uniform = np.log(np.full(4, 0.25))
+    assert exact.total_variation(uniform, freq) < histogram_tolerance(uniform, chains)
