@@ -318,3 +318,25 @@ def test_bridge_policy_survives_pickling_for_remote_workers():
     obs = jnp.arange(4.0)
     np.testing.assert_array_equal(np.asarray(again.logits(obs)), np.asarray(pol.logits(obs)))
     assert again.device == pol.device and again.dtype == pol.dtype and again.slots == 4
+
+
+def test_bench_toy_policy_torch_mlp_runs_the_same_episodes_as_jax_mlp(tmp_path, capsys):
+    """`python -m bench toy --policy torch-mlp` (untrained head: no training run here) gives the same
+    per-step success flags as --policy jax-mlp for the same episodes, and records the backend."""
+    import json
+
+    import bench.__main__ as cli
+
+    runs = {}
+    for backend in ("jax-mlp", "torch-mlp"):
+        out = tmp_path / backend
+        argv = ["toy", "--profile", "smoke", "--settings", "unseen_position", "--episodes", "2", "--methods",
+                "psmc", "--policy-init", "random", "--policy", backend, "--out", str(out),
+                "--no-progress", "--no-plot", "--bootstrap", "50"]
+        assert cli.main(argv) == 0
+        capsys.readouterr()
+        runs[backend] = {p.relative_to(out / "episodes").as_posix(): json.loads(p.read_text())["success"]
+                         for p in sorted((out / "episodes").rglob("*.json"))}
+        runs[backend + "-config"] = json.loads((out / "config.json").read_text())["policy"]
+    assert len(runs["jax-mlp"]) == 2 and runs["jax-mlp"] == runs["torch-mlp"]
+    assert runs["torch-mlp-config"]["logits"] == "torch-mlp" and "logits" not in runs["jax-mlp-config"]
