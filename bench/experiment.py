@@ -51,6 +51,7 @@ class Experiment:
     model_world_for_setting: Callable[[str], Any] | None = None  # planner's model (default: from world_model)
     episode_steps: int | None = None          # override of world.episode_steps (worlds without it)
     chunk_len: int | None = None              # override of world.chunk_len
+    execution: Any = None                     # how to run (bench.executors.Execution); None: serial, here
 
     def __post_init__(self):
         if self.episodes < 1:
@@ -140,6 +141,34 @@ def environment_and_model(exp: Experiment, setting: str) -> tuple[Any, Any]:
     return env, planner_world(env, exp.world_model)
 
 
+def run_setting(exp: Experiment, setting: str, pending: Mapping[str, Sequence[int]], planners: Mapping[str, Any],
+                warmup_s: dict, status: Callable[[str | None], None] = lambda s: None):
+    """Yields the records of ``pending`` (method -> episode indices) of one setting, one finished
+    episode at a time, in the order of the protocol above: every method with pending episodes is
+    warmed up (compiled) first (seconds into ``warmup_s["setting/method"]``), then episodes run in
+    index order, the methods of an episode in ``episode_order``. ``status(text)`` reports progress
+    (``None`` once the warm-up is over). Records lack ``session`` (the writer adds it)."""
+    from bench.runner import episode_keys, episode_shape, run_episode, warm_up
+
+    world, model_world = environment_and_model(exp, setting)
+    steps, _, chunks = episode_shape(world, exp.episode_steps, exp.chunk_len)
+    for m in exp.methods:
+        if pending.get(m):
+            status(f"{setting}: compiling {m}")
+            warmup_s[f"{setting}/{m}"] = round(
+                warm_up(planners[m], world, exp.policy, model_world=model_world, seed=exp.seed), 3)
+    status(None)
+    for e in sorted({e for m in exp.methods for e in pending.get(m, ())}):
+        keys = episode_keys(exp.seed, setting, e, chunks)
+        for m in episode_order(exp.methods, exp.seed, setting, e):
+            if e not in pending.get(m, ()):
+                continue
+            status(f"{setting} / {m}")
+            result = run_episode(planners[m], world, exp.policy, keys, replan_every=exp.replan_every,
+                                 episode_steps=steps, model_world=model_world)
+            yield {"setting": setting, "method": m, "episode": e, "seed": exp.seed, "horizon": steps, **result}
+
+
 def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop_after: int | None = None,
                    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
                    on_episode: Callable[[dict], None] | None = None) -> dict:
@@ -148,12 +177,12 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
     Episodes already in ``store`` are skipped (never repeated). ``stop_after``: stop cleanly after
     that many new episodes (time-boxed runs, and the tests' simulated kill). Returns counts and the
     warm-up seconds per (setting, method). ``on_episode(record)`` is called after each episode is on
-    disk (an exception raised there aborts the run like a crash would).
+    disk (an exception raised there aborts the run like a crash would). With ``exp.execution`` set
+    (``bench.executors.Execution``: batched episodes, a Ray cluster) the work goes through
+    ``bench.executors.run_units`` into the same store.
     """
     from bench.methods import make_planner
-    from bench.runner import episode_keys, episode_shape, run_episode, warm_up
 
-    planners = {m: make_planner(exp.profile.method(m)) for m in exp.methods}
     pending = {(s, m): [e for e in range(exp.episodes) if e not in store.finished(s, m)]
                for s in exp.settings for m in exp.methods}
     total = sum(len(v) for v in pending.values())
@@ -164,37 +193,35 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
                "warmup_s": {}, "written": 0}
     if already:
         log(f"resuming: {already} episodes already on disk are kept, {total} to run")
+    if getattr(exp, "execution", None) is not None:
+        from bench.executors import run_units
+
+        return run_units(exp, store, pending, session, already=already, progress=progress,
+                         stop_after=stop_after, log=log, on_episode=on_episode)
+    planners = {m: make_planner(exp.profile.method(m)) for m in exp.methods}
     written = 0
     bar = _progress_bar(total, f"{exp.run} {exp.profile.name}", progress)
+
+    def status(text):
+        if text is None:
+            bar.unpause()  # the ETA counts episodes only, not the warm-up compilation
+        else:
+            bar.set_postfix_str(text)
+
     try:
         for s in exp.settings:
-            if not any(pending[(s, m)] for m in exp.methods):
+            todo = {m: pending[(s, m)] for m in exp.methods}
+            if not any(todo.values()):
                 continue
-            world, model_world = environment_and_model(exp, s)
-            steps, _, chunks = episode_shape(world, exp.episode_steps, exp.chunk_len)
-            for m in exp.methods:
-                if pending[(s, m)]:
-                    bar.set_postfix_str(f"{s}: compiling {m}")
-                    session["warmup_s"][f"{s}/{m}"] = round(
-                        warm_up(planners[m], world, exp.policy, model_world=model_world, seed=exp.seed), 3)
-            bar.unpause()  # the ETA counts episodes only, not the warm-up compilation
-            for e in sorted({e for m in exp.methods for e in pending[(s, m)]}):
-                keys = episode_keys(exp.seed, s, e, chunks)
-                for m in episode_order(exp.methods, exp.seed, s, e):
-                    if e not in pending[(s, m)]:
-                        continue
-                    bar.set_postfix_str(f"{s} / {m}")
-                    result = run_episode(planners[m], world, exp.policy, keys, replan_every=exp.replan_every,
-                                         episode_steps=steps, model_world=model_world)
-                    record = {"setting": s, "method": m, "episode": e, "seed": exp.seed, "horizon": steps,
-                              "session": session["session"], **result}
-                    store.write(record)
-                    written += 1
-                    if on_episode is not None:
-                        on_episode(record)
-                    bar.update(1)
-                    if stop_after is not None and written >= stop_after:
-                        raise StopRun
+            for record in run_setting(exp, s, todo, planners, session["warmup_s"], status):
+                record["session"] = session["session"]
+                store.write(record)
+                written += 1
+                if on_episode is not None:
+                    on_episode(record)
+                bar.update(1)
+                if stop_after is not None and written >= stop_after:
+                    raise StopRun
     except StopRun:
         log(f"stopped after {written} new episodes (--stop-after); rerun with --resume to continue")
     finally:
@@ -279,9 +306,11 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
     horizon = chunk_len = None
     sessions = set()
     diagnostics: dict = {}
+    by_method: dict = {}
     for s in exp.settings:
         for m in exp.methods:
             records = store.load(s, m, range(exp.episodes))
+            by_method.setdefault(m, []).extend(records)
             if records:
                 cells[(s, m)] = episode_arrays(records)
                 for r in records:
@@ -294,11 +323,18 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
     axes = exp.selected_axes()
     summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
                         level=level, seed=exp.seed)
+    from bench.executors import latency_note, timing_markdown, timing_summary
+
+    timing = timing_summary(by_method)  # serial latency subset vs batched episodes (bench.executors)
     header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)
+    if latency_note(timing):
+        header += "\n" + latency_note(timing)
     world_model = store.config.get("world_model", "resampled")
     markdown = report_markdown(summary, header, title=f"Closed-loop benchmark: {exp.run} ({exp.profile.name}, "
                                                       f"world model {world_model})")
     markdown += "\n" + diagnostics_markdown(diagnostics)
+    if timing_markdown(timing):
+        markdown += "\n" + timing_markdown(timing)
     out = store.out_dir
     tmp = os.path.join(out, f".results.md.tmp{os.getpid()}")
     with open(tmp, "w") as f:
@@ -309,6 +345,7 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
                                    for m, by_key in diagnostics.items()}
     summary_json["replan_every"] = store.config.get("replan_every")
     summary_json["profile"] = store.config.get("profile")
+    summary_json["timing"] = timing
     write_json_atomic(os.path.join(out, "summary.json"), summary_json)
     if make_plot and cells:
         from bench.plot import plot_summary

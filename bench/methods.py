@@ -114,11 +114,16 @@ def _mh_plan(key, policy, world, state, config):
 Planner = Callable[[Any, Any, Any, Any], tuple[Any, dict]]
 
 
+def planner_function(spec: MethodSpec) -> tuple[Callable, Any]:
+    """(fn, params): the jitted planner of ``spec`` and its traced parameters (the temperature for
+    decoding, the PowerSMCConfig / MHConfig otherwise), called as fn(key, policy, world, state, params).
+    Whole-episode programs (bench.batched) call fn inside their own jit with params traced."""
+    if spec.kind == "decode":
+        return _decode_plan, jnp.float32(spec.temperature)
+    return (_psmc_plan if spec.kind == "psmc" else _mh_plan), spec.config()
+
+
 def make_planner(spec: MethodSpec) -> Planner:
     """The jitted planner of ``spec``: (key, policy, world_model, state) -> (int32[L, J], diagnostics)."""
-    if spec.kind == "decode":
-        temperature = jnp.float32(spec.temperature)
-        return lambda key, policy, world, state: _decode_plan(key, policy, world, state, temperature)
-    config = spec.config()
-    fn = _psmc_plan if spec.kind == "psmc" else _mh_plan
-    return lambda key, policy, world, state: fn(key, policy, world, state, config)
+    fn, params = planner_function(spec)
+    return lambda key, policy, world, state: fn(key, policy, world, state, params)

@@ -70,5 +70,7 @@ def episode_arrays(records: Iterable[Mapping], horizon: int | None = None) -> di
         "success_once": np.array([row["success_once"] for row in rows], dtype=np.float64),
         "success_at_end": np.array([row["success_at_end"] for row in rows], dtype=np.float64),
         "actions": np.array([row["actions"] for row in rows], dtype=np.float64),
-        "wall_s": np.array([float(r["wall_s"]) for r in ordered], dtype=np.float64),
+        # NaN for an episode without a wall clock of its own (run in a batch, bench.batched)
+        "wall_s": np.array([np.nan if r.get("wall_s") is None else float(r["wall_s"]) for r in ordered],
+                           dtype=np.float64),
     }

@@ -83,6 +83,31 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                              "(--settings/--methods/--episodes) from the episodes already in --out.")
     parser.add_argument("--no-plot", action="store_true", help="do not write summary.png.")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr.")
+    add_execution_options(parser)
+
+
+def add_execution_options(parser: argparse.ArgumentParser) -> None:
+    """Where and how episodes run (``bench.executors``; never part of a run's config, so a run may
+    switch between resumes): --executor, --ray-address, --batch-episodes, --batch-mode, --latency-episodes."""
+    group = parser.add_argument_group("execution (results do not depend on these; a resumed run may change them)")
+    group.add_argument("--executor", choices=("local", "ray"), default="local",
+                       help="local: this process (default). ray: every work unit (setting x episode shard for "
+                            "serial episodes, setting x method x batch for batched ones) is a Ray task; ray.init() "
+                            "starts a local cluster unless --ray-address names one. The driver writes every "
+                            "episode into --out as it arrives; a unit whose worker dies is retried.")
+    group.add_argument("--ray-address", default=None, metavar="ADDR",
+                       help="join an existing Ray cluster (e.g. 'auto' or 'HOST:6379'; needs --executor ray).")
+    group.add_argument("--batch-episodes", type=_positive_int("--batch-episodes"), default=None, metavar="B",
+                       help="run B episodes at a time as one jitted program (pure-JAX worlds only: toy, tabular, "
+                            "learned; bench.batched). Episodes are the serial runner's; latency comes from the "
+                            "serially run --latency-episodes subset, throughput from the batches.")
+    group.add_argument("--batch-mode", choices=("map", "vmap"), default="map",
+                       help="with --batch-episodes: map = loop over the episodes inside the program, bit for bit "
+                            "the serial runner's records (default); vmap = vectorised over episodes (for "
+                            "accelerators; float diagnostics can differ in the last bits).")
+    group.add_argument("--latency-episodes", type=int, default=4, metavar="S",
+                       help="with --batch-episodes: episodes 0..S-1 of every setting run serially, methods "
+                            "interleaved, for the latency column (default 4; 0: no latency).")
 
 
 def _expand(parser, option: str, given: Sequence[str] | None, known: Sequence[str],
@@ -140,7 +165,8 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     profile, methods, settings, episodes, replan, out = resolve_run_options(
         parser, args, run=run, profiles=profiles, axes=axes)
     exp = Experiment(run=run, profile=profile, methods=methods, settings=settings, axes=axes,
-                     episodes=episodes, seed=args.seed, replan_every=replan, world_model=args.world_model)
+                     episodes=episodes, seed=args.seed, replan_every=replan, world_model=args.world_model,
+                     execution=execution_from_args(parser, args))
     if args.report_only:
         store = RunStore.open_readonly(out)
         exp.profile = profiles.get(store.config.get("profile"), profile)
@@ -157,6 +183,28 @@ POLICY_BACKEND_HELP = {
     "torch-mlp": "the same head and weights ported to torch (policies.torch_mlp), called through the torch "
                  "bridge (policies.torch_bridge: one torch forward per chunk for all particles)",
 }
+
+
+RAY_SHARD_EPISODES = 8  # serial episodes per Ray task: what a dying worker can lose
+
+
+def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace):
+    """The ``bench.executors.Execution`` of the options, or None for the default (serial, here)."""
+    from bench.executors import Execution
+
+    executor = getattr(args, "executor", "local")
+    address = getattr(args, "ray_address", None)
+    batch = getattr(args, "batch_episodes", None)
+    latency = getattr(args, "latency_episodes", 4)
+    if address is not None and executor != "ray":
+        parser.error("argument --ray-address: needs --executor ray")
+    if latency < 0:
+        parser.error(f"argument --latency-episodes: must be >= 0, got {latency}")
+    if executor == "local" and batch is None:
+        return None
+    return Execution(executor=executor, ray_address=address, batch_episodes=batch,
+                     batch_mode=getattr(args, "batch_mode", "map"), latency_episodes=latency,
+                     shard_episodes=RAY_SHARD_EPISODES if executor == "ray" else None)
 
 
 def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_where: str,

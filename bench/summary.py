@@ -44,7 +44,10 @@ def _cell_replicates(cells: Mapping, setting: str, methods: Sequence[str], basel
     rng = np.random.default_rng(_setting_seed(seed, setting))
     draws: dict[int, np.ndarray] = {}
     present = [m for m in methods if (setting, m) in cells and cells[(setting, m)]["episode"].size]
-    for n in sorted({cells[(setting, m)]["episode"].size for m in present}):
+    timed = {m: np.isfinite(cells[(setting, m)]["wall_s"]) for m in present}  # batched episodes: NaN
+    sizes = {cells[(setting, m)]["episode"].size for m in present}
+    sizes |= {int(t.sum()) for t in timed.values() if 0 < t.sum() < t.size}
+    for n in sorted(sizes):
         draws[n] = resample_indices(rng, n, num_resamples)
     out: dict = {}
     walls = {}
@@ -53,10 +56,14 @@ def _cell_replicates(cells: Mapping, setting: str, methods: Sequence[str], basel
         idx = draws[arr["episode"].size]
         out[m] = {k: (float(arr[k].mean()), bootstrap_mean(arr[k], idx))
                   for k in ("success_once", "success_at_end", "actions")}
-        walls[m] = (float(arr["wall_s"].mean()), bootstrap_mean(arr["wall_s"], idx))
+        if timed[m].any():  # latency from the episodes with a wall clock of their own (serially run)
+            wall = arr["wall_s"][timed[m]]
+            walls[m] = (float(wall.mean()), bootstrap_mean(wall, draws[wall.size]))
     if baseline in walls:
         base_point, base_reps = walls[baseline]
         for m in present:
+            if m not in walls:  # no serially run episode: no latency
+                continue
             point, reps = walls[m]
             if m == baseline:
                 out[m]["latency"] = (1.0, np.ones_like(reps))
