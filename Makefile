@@ -6,7 +6,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: test bench perf clean
+.PHONY: test bench perf mutate clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -23,6 +23,10 @@ bench: $(STAMP)
 
 perf: $(STAMP)
 	$(PY) -m bench perf --out results/perf
+
+# mutation testing of psmc/ (docs/testing.md): every planted bug must be caught; not part of `make test`
+mutate: $(STAMP)
+	$(PY) tools/mutate.py --out results/mutate.json
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .hypothesis
