@@ -93,15 +93,83 @@ def test_step_jit_vmap_shapes_and_chunk_equals_steps():
         world.step(s0, jnp.zeros((4, 3)), keys[0])
 
 
+def _motion_log_density(world, before, after, action):
+    """float64[n]: log N(eps; 0, I) / sigma^2 of the motion noise recovered from the realised move."""
+    sigma = float(world.sigma_motion)
+    a = np.clip(np.asarray(action, np.float64), -1, 1)
+    eps = (np.asarray(after, np.float64) - np.asarray(before, np.float64) - float(world.v_max) * a[:2]) / sigma
+    return np.sum(-0.5 * eps**2 - 0.5 * np.log(2 * np.pi) - np.log(sigma), axis=-1)
+
+
+# float32 positions: eps is recovered to ~1e-7 / sigma; the Gaussian term is then exact to ~1e-3.
+LOG_PROB_ATOL = 2e-3
+
+
 def test_motion_log_prob_is_gaussian_density_of_realised_noise():
     world = make_world("training")
-    s = _state(world, gripper=[0.0, 0.0])  # far from everything: motion only
+    s = _state(world, gripper=[0.0, 0.0])  # far from everything, open: motion only
     a = jnp.array([0.3, -0.2, -1.0])
-    s2, _, lp = _step1(world, s, a, jax.random.PRNGKey(3))
-    sigma = float(world.sigma_motion)
-    eps = (np.asarray(s2.gripper) - np.asarray(s.gripper) - 0.1 * np.array([0.3, -0.2])) / sigma
-    expected = np.sum(-0.5 * eps**2 - 0.5 * np.log(2 * np.pi) - np.log(sigma))
-    np.testing.assert_allclose(lp, expected, rtol=1e-4)
+    new, _, lp = _step_once_many(world, s, a, _keys(N_KEYS, 3))
+    expected = _motion_log_density(world, s.gripper, new.gripper, a)
+    np.testing.assert_allclose(np.asarray(lp, np.float64), expected, atol=LOG_PROB_ATOL)
+
+
+def test_grasp_log_prob_is_the_bernoulli_of_the_realised_outcome():
+    # p = p_max exp(-d^2 / (2 sigma_g^2)), d from the post-motion gripper to the grasp point of the
+    # nearest present object (computed here in numpy from the states): log p if grasped, log(1 - p)
+    # if not. Several distances, so that the exp term matters (a missing term is off by >= 0.03).
+    world = make_world("training")
+    s = _reset1(world, jax.random.PRNGKey(4))
+    close = jnp.array([0.0, 0.0, 1.0])
+    p_max, sg = float(world.grasp_p_max), float(world.grasp_sigma)
+    rates = []
+    for offset in (0.0, 0.02, 0.04):
+        at = s._replace(gripper=_grasp_point(world, s) + jnp.array([offset, 0.0]))
+        new, _, lp = _step_once_many(world, at, close, _keys(N_KEYS, 5))
+        g = np.asarray(new.gripper, np.float64)
+        point = np.asarray(s.obj_pos[0] + world.grasp_offset[s.obj_id[0]], np.float64)
+        p = p_max * np.exp(-np.sum((g - point) ** 2, axis=-1) / (2 * sg**2))
+        got = np.asarray(new.held) == 0
+        expected = _motion_log_density(world, at.gripper, new.gripper, close) + np.where(got, np.log(p), np.log1p(-p))
+        np.testing.assert_allclose(np.asarray(lp, np.float64), expected, atol=LOG_PROB_ATOL)
+        rates.append(got.mean())
+        # Bernoulli(p): 4000 keys, 4 SE (SE <= 0.008)
+        assert abs(got.mean() - p.mean()) < 4 * np.sqrt(p.mean() * (1 - p.mean()) / N_KEYS) + 1e-3
+    assert rates[0] > rates[1] > rates[2] > 0.05  # the distance term is exercised
+
+
+def test_slip_log_prob_is_the_bernoulli_of_the_realised_outcome():
+    world = make_world("training", slip_base=0.01, slip_speed=0.2)
+    s = _reset1(world, jax.random.PRNGKey(8))
+    carried = s._replace(gripper=jnp.array([-0.3, 0.0]), held=jnp.int32(0), closed=jnp.array(True))
+    for a in ([1.0, 0.0, 1.0], [0.5, -0.5, 1.0], [0.0, 0.0, 1.0]):
+        a = jnp.array(a)
+        new, _, lp = _step_once_many(world, carried, a, _keys(N_KEYS, 9))
+        p = 0.01 + 0.2 * float(a[0] ** 2 + a[1] ** 2)
+        slipped = np.asarray(new.held) == -1
+        expected = _motion_log_density(world, carried.gripper, new.gripper, a) + np.where(slipped, np.log(p),
+                                                                                          np.log1p(-p))
+        np.testing.assert_allclose(np.asarray(lp, np.float64), expected, atol=LOG_PROB_ATOL)
+        assert abs(slipped.mean() - p) < 4 * np.sqrt(p * (1 - p) / N_KEYS)  # 4 SE
+    # opening releases without a slip draw: no Bernoulli term at all
+    release = jnp.array([0.2, 0.1, -1.0])
+    new, _, lp = _step_once_many(world, carried, release, _keys(N_KEYS, 10))
+    assert np.all(np.asarray(new.held) == -1)
+    np.testing.assert_allclose(np.asarray(lp, np.float64),
+                               _motion_log_density(world, carried.gripper, new.gripper, release), atol=LOG_PROB_ATOL)
+
+
+def test_reposition_log_prob_is_the_uniform_density_once():
+    # the target jumps uniformly into the training object rectangle at t == 5: density 1 / area
+    world = make_world("mid_episode_reposition")
+    s = _reset1(world, jax.random.PRNGKey(31))._replace(gripper=jnp.array([0.5, 0.8]))  # parked, away from objects
+    park = jnp.array([0.0, 0.0, -1.0])
+    area = 4.0 * toy.OBJ_HALF[0] * toy.OBJ_HALF[1]
+    for t, extra in ((4, 0.0), (5, -np.log(area)), (6, 0.0)):
+        at = s._replace(t=jnp.int32(t))
+        new, _, lp = _step_once_many(world, at, park, _keys(64, 40 + t))
+        expected = _motion_log_density(world, at.gripper, new.gripper, park) + extra
+        np.testing.assert_allclose(np.asarray(lp, np.float64), expected, atol=LOG_PROB_ATOL, err_msg=f"t={t}")
 
 
 def test_grasp_is_stochastic_near_the_grasp_point_and_impossible_far_away():
@@ -109,13 +177,10 @@ def test_grasp_is_stochastic_near_the_grasp_point_and_impossible_far_away():
     s = _reset1(world, jax.random.PRNGKey(4))
     n = N_KEYS
     at = s._replace(gripper=_grasp_point(world, s))
-    new, _, lp = _step_once_many(world, at, jnp.array([0.0, 0.0, 1.0]), _keys(n, 5))
+    new, _, _ = _step_once_many(world, at, jnp.array([0.0, 0.0, 1.0]), _keys(n, 5))
     rate = float(np.mean(np.asarray(new.held) == 0))
     # Bernoulli(0.8): SE = sqrt(.8 * .2 / 4000) = 0.0063; 4 SE tolerance
     assert abs(rate - 0.8) < 4 * 0.0063
-    # log_prob = motion density + log p (grasped) or log(1 - p) (missed); p ~= 0.8 at d ~ 1e-4
-    motion = lp - jnp.where(new.held == 0, jnp.log(0.8), jnp.log(0.2))
-    assert float(jnp.std(motion)) < 3.0  # what remains is the chi-square spread of 2 Gaussian terms
     # far away: never
     far = s._replace(gripper=_grasp_point(world, s) + jnp.array([0.0, 0.3]))
     new, _, _ = _step_once_many(world, far, jnp.array([0.0, 0.0, 1.0]), _keys(N_KEYS, 6))
