@@ -1,0 +1,148 @@
+"""The Ray executor (bench.executors.RayExecutor) on a local Ray cluster of 2 CPUs that this module
+starts and stops itself (one cluster for all tests: start-up costs seconds). The work units run in
+real Ray worker processes; the driver writes into the same run folder as a local run. Checked: the
+records equal a local run's, a worker killed with SIGKILL loses only its unfinished unit (which Ray
+runs again, once), an exception inside a unit is not retried and names the unit, and batched units
+run on the workers too."""
+import json
+import os
+import signal
+import sys
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+ray = pytest.importorskip("ray")
+
+from bench.executors import Execution  # noqa: E402
+from bench.experiment import Experiment, run_config, run_experiment  # noqa: E402
+from bench.methods import MethodSpec  # noqa: E402
+from bench.profiles import Profile  # noqa: E402
+from bench.store import RunStore  # noqa: E402
+from policies.tabular import TabularPolicy  # noqa: E402
+from worldmodels.discrete import TabularWorld  # noqa: E402
+
+STEPS = 10
+PROFILE = Profile(name="tiny", episodes=8, replan_every=2, note="tiny test scale",
+                  methods=(MethodSpec.decoding("baseline", 0.6),
+                           MethodSpec.power_smc("psmc", num_particles=4, horizon=2, alpha=2.5, ess_threshold=0.9,
+                                                ramp_chunks=1, resample_every=1)))
+FIELDS = ("success", "num_plans", "diagnostics")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cluster():
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    # the worlds below are closures of this test module, which the workers cannot import: send them by value
+    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    yield
+    ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    ray.shutdown()
+
+
+def random_world(seed=0, states=5):
+    rng = np.random.default_rng(seed)
+    t = rng.dirichlet(np.ones(states) * 0.7, size=(states, 4))
+    world = TabularWorld.from_probs(t, success_states=np.arange(states) == states - 1, num_bins=2)
+    return world, TabularPolicy(jnp.asarray(rng.normal(size=(states, 2, 2)) * 1.5, jnp.float32))
+
+
+def logged_world(log_dir, kill_setting=None, fail_setting=None):
+    """world_for_setting that appends (setting, pid) to a log per call (one call per work unit), and
+    SIGKILLs its own worker process the first time it builds ``kill_setting`` / raises for ``fail_setting``."""
+    world, _ = random_world()
+
+    def world_for_setting(setting):
+        with open(os.path.join(log_dir, "calls.log"), "a") as f:
+            f.write(f"{setting} {os.getpid()}\n")
+        marker = os.path.join(log_dir, "killed")
+        if setting == kill_setting and not os.path.exists(marker):
+            with open(marker, "w") as f:
+                f.write(str(os.getpid()))
+            os.kill(os.getpid(), signal.SIGKILL)
+        if setting == fail_setting:
+            raise ValueError(f"no world for {setting!r} (a deterministic error)")
+        return world
+
+    return world_for_setting
+
+
+def make_experiment(world_for_setting, execution=None, episodes=8):
+    _, policy = random_world()
+    return Experiment(run="tabular", profile=PROFILE, methods=("baseline", "psmc"), settings=("a", "b"),
+                      axes={"training": ["a"], "shift": ["b"]}, episodes=episodes, seed=0, replan_every=2,
+                      world_for_setting=world_for_setting, policy=policy, world_info={"name": "random"},
+                      policy_info={"name": "tabular"}, episode_steps=STEPS, chunk_len=1, execution=execution)
+
+
+def run(exp, out, resume=False, **kw):
+    with RunStore.open(str(out), run_config(exp), resume=resume) as store:
+        return run_experiment(exp, store, progress=False, log=lambda s: None, **kw)
+
+
+def load(out):
+    found = {}
+    for root, _, names in os.walk(os.path.join(out, "episodes")):
+        for n in names:
+            r = json.load(open(os.path.join(root, n)))
+            found[(r["setting"], r["method"], r["episode"])] = r
+    return found
+
+
+def calls(log_dir):
+    with open(os.path.join(log_dir, "calls.log")) as f:
+        return [line.split() for line in f]
+
+
+@pytest.fixture(scope="module")
+def local_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("local")
+    run(make_experiment(random_world_for_setting), out)
+    return load(str(out))
+
+
+def random_world_for_setting(setting, _world=random_world()[0]):
+    return _world
+
+
+def test_a_killed_worker_loses_only_its_unfinished_unit(local_run, tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    exp = make_experiment(logged_world(str(logs), kill_setting="b"),
+                          Execution(executor="ray", shard_episodes=4, max_retries=2))
+    stats = run(exp, tmp_path / "run")
+    assert stats["written"] == 2 * 2 * 8
+    got = load(str(tmp_path / "run"))
+    assert set(got) == set(local_run)
+    assert all(got[k][f] == local_run[k][f] for k in got for f in FIELDS)  # the same episodes as locally
+    assert all(r["wall_s"] > 0 and ":" in r["worker"] for r in got.values())
+    log = calls(str(logs))
+    # 4 units (2 settings x 2 shards of 4 episodes); the first "b" unit died at its start and ran again
+    assert len(log) == 5 and sum(s == "b" for s, _ in log) == 3
+    killed_pid = next(pid for s, pid in log if s == "b")
+    # nothing of setting "b" comes from the dead worker (units it finished before, of "a", are kept)
+    assert all(r["worker"].split(":")[1] != killed_pid for r in got.values() if r["setting"] == "b")
+    assert os.path.exists(logs / "killed")
+
+
+def test_ray_batched_units_and_resume_from_a_local_run(local_run, tmp_path):
+    """Half the run locally (serial), the rest on Ray as batches of 4 with a serial latency subset."""
+    out = tmp_path / "run"
+    run(make_experiment(random_world_for_setting), out, stop_after=6)
+    exp = make_experiment(random_world_for_setting, Execution(executor="ray", batch_episodes=4, latency_episodes=2))
+    stats = run(exp, out, resume=True)
+    assert (stats["written"], stats["skipped"]) == (32 - 6, 6)
+    got = load(str(out))
+    assert all(got[k][f] == local_run[k][f] for k in local_run for f in FIELDS)
+    assert any(r.get("batch") for r in got.values()) and stats["batch_checks"]["different"] == []
+
+
+def test_an_exception_in_a_unit_is_not_retried(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    exp = make_experiment(logged_world(str(logs), fail_setting="b"), Execution(executor="ray", max_retries=3),
+                          episodes=2)
+    with pytest.raises(RuntimeError, match=r"serial unit b / baseline,psmc / episodes 0..1 failed in a Ray worker"):
+        run(exp, tmp_path / "run")
+    assert sum(s == "b" for s, _ in calls(str(logs))) == 1
