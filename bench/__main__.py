@@ -30,6 +30,8 @@ RUNS = {
                   "maniskill helper"),
     "compare": ("bench.compare", "finished runs side by side (world models, replan intervals) with paired "
                                  "differences to the baseline, from their summary.json", "lead"),
+    "sweep": ("bench.sweep", "Power-SMC compute-quality sweep over alpha, N, P, kappa on the toy world vs decoding "
+                             "T=0.6 (one compile per shape; plots + table with paired intervals)", "scale helper"),
     "perf": ("bench.perf", "planner performance: propagation limit, other implementations, scaling "
                            "(paper.md Appendix I)", "perf helper"),
 }
