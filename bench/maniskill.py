@@ -68,10 +68,11 @@ Examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="maniskill", profiles=PROFILES, default_profile="quick", axes=AXES)
     add_policy_options(parser, what="PickCube policy", trained_where="collected and trained there (a few minutes)")
-    parser.add_argument("--backend", choices=("pool", "local", "gpu"), default="pool",
+    parser.add_argument("--backend", choices=("pool", "local", "ray", "gpu"), default="pool",
                         help="simulator executor: pool = physx_cpu worker processes (default), local = one "
-                             "physx_cpu env in this process, gpu = one physx_cuda env with --num-envs rows "
-                             "(needs a GPU and the PhysX GPU library).")
+                             "physx_cpu env in this process, ray = --workers Ray actors with one physx_cpu env "
+                             "each (worldmodels.maniskill_ray; a local Ray cluster, or the one RAY_ADDRESS names), "
+                             "gpu = one physx_cuda env with --num-envs rows (needs a GPU and the PhysX GPU library).")
     parser.add_argument("--workers", type=int, default=None, metavar="W",
                         help="worker processes of the pool backend (default: the CPU cores available).")
     parser.add_argument("--num-envs", type=int, default=64, metavar="N",

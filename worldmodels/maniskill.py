@@ -225,7 +225,8 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
     """Build a :class:`ManiSkillWorld` and its executor.
 
     backend: "local" (one physx_cpu env in this process), "pool" (``num_workers`` spawned physx_cpu
-    workers), or "gpu" (one physx_cuda env with ``num_envs`` rows; needs a GPU and the PhysX GPU library).
+    workers), "ray" (``num_workers`` Ray actors, default 1, one physx_cpu env each: worldmodels.maniskill_ray;
+    ``address=`` joins a cluster), or "gpu" (one physx_cuda env with ``num_envs`` rows; needs a GPU and the PhysX GPU library).
     Call ``world.close()`` when done (it stops worker processes).
     """
     if int(chunk_len) < 1:
@@ -239,21 +240,26 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
         from worldmodels.maniskill_pool import LocalExecutor
 
         executor = LocalExecutor(spec, seed=seed)
-    elif backend == "pool":
-        from worldmodels.maniskill_pool import WorkerPool
-
+    elif backend in ("pool", "ray"):
         if task_hook is not None:  # workers import the module that registered the hook
             from worldmodels.maniskill_env import TASK_HOOKS
 
             module = TASK_HOOKS[task_hook].get.__module__
             mods = tuple(pool_kwargs.pop("hook_modules", ()))
             pool_kwargs["hook_modules"] = mods + ((module,) if module not in mods else ())
-        executor = WorkerPool(spec, num_workers=num_workers, **pool_kwargs)
+        if backend == "ray":  # one simulator per Ray actor (worldmodels.maniskill_ray), local or on a cluster
+            from worldmodels.maniskill_ray import RayActorExecutor
+
+            executor = RayActorExecutor(spec, num_actors=num_workers or 1, **pool_kwargs)
+        else:
+            from worldmodels.maniskill_pool import WorkerPool
+
+            executor = WorkerPool(spec, num_workers=num_workers, **pool_kwargs)
     elif backend == "gpu":
         from worldmodels.maniskill_gpu import GpuExecutor
 
         executor = GpuExecutor(spec, num_envs=num_envs, seed=seed)
     else:
-        raise ValueError(f"backend must be 'local', 'pool' or 'gpu', got {backend!r}")
+        raise ValueError(f"backend must be 'local', 'pool', 'ray' or 'gpu', got {backend!r}")
     return ManiSkillWorld(register_executor(executor), executor.layout, int(chunk_len),
                           jnp.float32(action_noise))

@@ -1,0 +1,78 @@
+"""The ManiSkill Ray-actor executor (worldmodels.maniskill_ray) against the real simulator at the
+smallest scale: one actor on a local Ray cluster of 1 CPU that this module starts and stops. Checked:
+a few particle steps equal the in-process executor's bit for bit (with the settings' task hook, so
+the actor imports the hook module); a SIGKILLed actor is restarted by Ray and the call gives the
+same answer; an exception inside the actor is a WorkerPoolError with its traceback."""
+from __future__ import annotations
+
+import os
+import signal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+pytest.importorskip("mani_skill")
+ray = pytest.importorskip("ray")
+
+from worldmodels.maniskill_pool import WorkerPoolError  # noqa: E402
+from worldmodels.maniskill_settings import make_base_world  # noqa: E402
+
+pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+
+N = 3
+
+
+@pytest.fixture(scope="module")
+def worlds():
+    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+    local = make_base_world(backend="local")
+    remote = make_base_world(backend="ray", num_workers=1, max_retries=1)
+    yield local, remote
+    remote.close()
+    local.close()
+    ray.shutdown()
+
+
+def _equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+@pytest.fixture(scope="module")
+def batch(worlds):
+    local, _ = worlds
+    states = jax.vmap(local.reset)(jax.random.split(jax.random.key(3), N))
+    actions = jax.random.uniform(jax.random.key(2), (N, local.chunk_len, 4), minval=-1, maxval=1)
+    return states, actions, jax.random.split(jax.random.key(0), N)
+
+
+def test_actor_steps_equal_the_local_executor(worlds, batch):
+    local, remote = worlds
+    assert remote.executor.num_workers == 1 and remote.layout == local.layout
+    assert _equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
+    ref = jax.vmap(local.step)(*batch)
+    got = jax.vmap(remote.step)(*batch)
+    assert _equal(got, ref)
+    # a second chunk from the first one's states (the restore path), and a single particle
+    nxt = jax.vmap(local.step)(ref[0], batch[1][::-1], batch[2])
+    assert _equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
+    one = jax.tree.map(lambda x: x[:1], batch)
+    assert _equal(jax.vmap(remote.step)(*one), jax.tree.map(lambda x: x[:1], ref))
+
+
+def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(worlds, batch):
+    local, remote = worlds
+    (victim,) = remote.executor.pids
+    os.kill(victim, signal.SIGKILL)
+    got = jax.vmap(remote.step)(*batch)
+    assert _equal(got, jax.vmap(local.step)(*batch))
+    assert remote.executor.pids != [victim]
+
+
+def test_exception_inside_the_actor_is_reraised(worlds, batch):
+    _, remote = worlds
+    rec = {k: np.asarray(getattr(batch[0], k)) for k in batch[0]._fields}
+    bad = np.zeros((N, remote.chunk_len, 3), np.float32)  # wrong action dimension, bypassing the JAX check
+    with pytest.raises(WorkerPoolError, match="raised during 'step'"):
+        remote.executor.step(rec, bad)
