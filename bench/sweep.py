@@ -1,0 +1,416 @@
+"""``python -m bench sweep``: the compute-quality sweep paper.md leaves to future work: a Power-SMC grid
+over alpha, N (particles), P (planning horizon) and kappa (ESS threshold) on the toy world, against
+the decoding baseline (T=0.6), closed loop.
+
+Every grid point is a method named ``psmc-a<alpha>-N<N>-P<P>-k<kappa>`` (the other Power-SMC fields
+are Table A1's: 7 ramp chunks, ESS check every 2 chunks, target policy); the run is an ordinary
+benchmark run (``bench.experiment``: common random numbers, one JSON per finished episode, written as
+it goes, ``--resume`` after a kill, ``--stop-after``, the executors of ``bench.executors``: batched
+episodes, Ray). A resumed sweep may add grid points or episodes: methods are compared by name.
+
+Compilation: alpha and kappa are traced leaves of ``psmc.PowerSMCConfig``, so the planner (and a
+batched episode program) compiles once per (N, P) shape and is reused for the whole alpha x kappa
+grid (tested with ``chex.assert_max_traces``).
+
+Output in --out: the benchmark's results.md / summary.json (every grid point as a method), and
+``sweep.md`` (one row per grid point: planner cost, and the paired differences to the baseline with
+95% bootstrap intervals on the training axis and the axis-balanced OOD average), ``sweep.json`` and
+``sweep.png`` (success_once / success_at_end / Actions against planner cost: chunk propagations per
+episode and wall seconds per episode).
+
+Planner cost: propagations = plans x N x P chunk steps of the world model per episode (decoding: 0,
+it samples one chunk from the real observation); wall seconds per episode = the batch's wall clock
+shared among its episodes for batched episodes (throughput), else the episode's own wall clock.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from typing import Mapping, Sequence
+
+from bench.methods import MethodSpec
+from bench.options import _expand, _positive_int, add_execution_options, add_policy_options
+from bench.profiles import PAPER_PSMC, Profile
+
+DESCRIPTION = __doc__ + """
+Examples:
+  python -m bench sweep --alpha 1 2.5 8 --particles 16 64 --episodes 16 --out results/sweep-small
+  python -m bench sweep --alpha 1 1.5 2.5 4 8 --particles 8 16 64 256 --settings training vision semantic \\
+      execution --episodes 16 --batch-episodes 16 --out results/sweep-toy
+  python -m bench sweep --out results/sweep-toy --resume ...        # after a kill: the same options
+  python -m bench sweep --out results/sweep-toy --report-only ...   # tables and plot from disk
+"""
+
+BASELINE = MethodSpec.decoding("baseline", 0.6)
+FIXED = {k: v for k, v in PAPER_PSMC.items() if k not in ("num_particles", "horizon", "alpha", "ess_threshold")}
+SWEEP_NOTE = ("Power-SMC sweep: grid points psmc-a<alpha>-N<N>-P<P>-k<kappa> (other fields Table A1: "
+              f"{', '.join(f'{k}={v}' for k, v in sorted(FIXED.items()))}) vs decoding T=0.6")
+DEFAULT_EPISODES = 16
+
+
+def _num(x: float) -> str:
+    return f"{float(x):g}"
+
+
+def grid_name(alpha: float, particles: int, horizon: int, kappa: float) -> str:
+    return f"psmc-a{_num(alpha)}-N{int(particles)}-P{int(horizon)}-k{_num(kappa)}"
+
+
+def grid_methods(alphas: Sequence[float], particles: Sequence[int], horizons: Sequence[int],
+                 kappas: Sequence[float]) -> tuple[MethodSpec, ...]:
+    """The grid's Power-SMC methods, ordered by (P, N, kappa, alpha): consecutive methods share a shape.
+    alpha and kappa are stored as Python floats (traced leaves of one dtype: no retrace between them)."""
+    out = []
+    for p in horizons:
+        for n in particles:
+            for k in kappas:
+                for a in alphas:
+                    out.append(MethodSpec.power_smc(grid_name(a, n, p, k), num_particles=int(n), horizon=int(p),
+                                                    alpha=float(a), ess_threshold=float(k), **FIXED))
+    return tuple(out)
+
+
+def sweep_profile(methods: Sequence[MethodSpec], episodes: int, replan_every: int) -> Profile:
+    """A Profile holding the baseline and the grid; its name and note do not depend on the grid, so a
+    resumed sweep may add grid points."""
+    return Profile(name="sweep", episodes=episodes, methods=(BASELINE, *methods), replan_every=replan_every,
+                   note=SWEEP_NOTE)
+
+
+# -- options --------------------------------------------------------------------------------------
+
+def _float_list(option: str, low: float, high: float, low_open: bool):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+        ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
+        if not ok:
+            lo = "(" if low_open else "["
+            raise argparse.ArgumentTypeError(f"{option} must lie in {lo}{low:g}, {high:g}], got {text!r}")
+        return value
+    return parse
+
+
+def _axes():
+    from bench.toy import _axes as toy_axes
+
+    return toy_axes()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    axes = _axes()
+    settings = [s for ss in axes.values() for s in ss]
+    g = parser.add_argument_group("grid (any subset; a dimension not given holds Table A1's value)")
+    g.add_argument("--alpha", nargs="+", type=_float_list("--alpha", 0.0, 1e6, True), default=None, metavar="A",
+                   help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
+    g.add_argument("--particles", nargs="+", type=_positive_int("--particles"), default=None, metavar="N",
+                   help=f"particle counts N >= 1 (default {PAPER_PSMC['num_particles']}).")
+    g.add_argument("--horizon", nargs="+", type=_positive_int("--horizon"), default=None, metavar="P",
+                   help=f"planning horizons P in chunks (default {PAPER_PSMC['horizon']}).")
+    g.add_argument("--ess-threshold", nargs="+", type=_float_list("--ess-threshold", 0.0, 1.0, False), default=None,
+                   metavar="K", help=f"ESS thresholds kappa in [0, 1] (default {PAPER_PSMC['ess_threshold']}).")
+    parser.add_argument("--settings", nargs="+", metavar="S", default=None,
+                        help="settings: names, axis names (" + ", ".join(axes) + ") or 'all' (default: all "
+                             f"{len(settings)}).")
+    parser.add_argument("--episodes", type=_positive_int("--episodes"), default=DEFAULT_EPISODES, metavar="E",
+                        help=f"episodes per setting and grid point, indices 0..E-1 (default {DEFAULT_EPISODES}).")
+    parser.add_argument("--out", default="results/sweep-toy", metavar="DIR",
+                        help="output folder (default results/sweep-toy).")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the sweep in --out (finished episodes are kept; grid points and episodes "
+                             "may be added; a grid point whose parameters differ is refused).")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the episode keys (default 0).")
+    parser.add_argument("--replan-every", type=_positive_int("--replan-every"), default=None, metavar="R",
+                        help="chunks executed per plan (default: the smallest --horizon: one plan per P chunks).")
+    parser.add_argument("--world-model", choices=("clone", "resampled"), default="clone",
+                        help="the planners' world model (default clone: the environment itself, paper.md's setting).")
+    parser.add_argument("--bootstrap", type=_positive_int("--bootstrap"), default=2000, metavar="B",
+                        help="bootstrap resamples for the 95%% intervals (default 2000).")
+    parser.add_argument("--stop-after", type=_positive_int("--stop-after"), default=None, metavar="K",
+                        help="stop cleanly after K new episodes (continue with --resume).")
+    parser.add_argument("--report-only", action="store_true", help="run nothing: rebuild the reports from disk.")
+    parser.add_argument("--no-plot", action="store_true", help="no PNG.")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr.")
+    add_execution_options(parser)
+    add_policy_options(parser, what="toy policy", trained_where="trained there")
+    parser.set_defaults(_parser=parser)
+
+
+def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
+    """(methods, settings, replan_every) from the options; parser.error on a bad combination."""
+    alphas = args.alpha or [PAPER_PSMC["alpha"]]
+    particles = args.particles or [PAPER_PSMC["num_particles"]]
+    horizons = args.horizon or [PAPER_PSMC["horizon"]]
+    kappas = args.ess_threshold if args.ess_threshold is not None else [PAPER_PSMC["ess_threshold"]]
+    for option, values in (("--alpha", alphas), ("--particles", particles), ("--horizon", horizons),
+                           ("--ess-threshold", kappas)):
+        if len(set(values)) != len(values):
+            parser.error(f"argument {option}: repeated value in {values}")
+    replan = args.replan_every if args.replan_every is not None else min(horizons)
+    if replan > min(horizons):
+        parser.error(f"argument --replan-every: {replan} exceeds the smallest --horizon ({min(horizons)})")
+    axes = _axes()
+    settings = _expand(parser, "--settings", args.settings, [s for ss in axes.values() for s in ss], axes)
+    if not settings:
+        parser.error("argument --settings: no setting selected")
+    return grid_methods(alphas, particles, horizons, kappas), settings, replan
+
+
+# -- report ---------------------------------------------------------------------------------------
+
+def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
+    """Propagations and wall seconds per episode of one method's records (see the module doc)."""
+    plans = [int(r["num_plans"]) for r in records]
+    if spec.get("kind") == "psmc":
+        per_plan = int(spec["num_particles"]) * int(spec["horizon"])
+    else:
+        per_plan = 0
+    walls = []
+    for r in records:
+        if r.get("batch"):
+            walls.append(float(r["batch"]["wall_s"]) / int(r["batch"]["episodes"]))
+        elif r.get("wall_s") is not None:
+            walls.append(float(r["wall_s"]))
+    serial = [float(r["wall_s"]) for r in records if r.get("wall_s") is not None]
+    return {"propagations": per_plan * sum(plans) / len(plans) if plans else None,
+            "wall_s": sum(walls) / len(walls) if walls else None,
+            "latency_s": sum(serial) / len(serial) if serial else None,
+            "episodes": len(records)}
+
+
+def _est(e) -> dict | None:
+    return None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
+
+
+def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) -> list[dict]:
+    """One dict per method (baseline first): parameters, cost, absolute values and paired differences
+    (method - baseline) per split ("training" or an axis, or "ood_average")."""
+    from bench.summary import DIFFERENCE_METRICS
+
+    rows = []
+    for m in summary.methods:
+        spec = config["methods"][m]
+        row = {"method": m, "kind": spec["kind"], **{k: spec.get(k) for k in
+                                                    ("alpha", "num_particles", "horizon", "ess_threshold")},
+               **costs[m], "values": {}, "differences": {}}
+        for split in splits:
+            vals = summary.ood_average if split == "ood_average" else summary.axes.get(split, {})
+            diffs = (summary.differences["ood_average"] if split == "ood_average"
+                     else summary.differences["axes"].get(split, {}))
+            row["values"][split] = {k: _est(vals.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
+            row["differences"][split] = {k: _est(diffs.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
+        rows.append(row)
+    return rows
+
+
+def _fmt_diff(d: Mapping | None, digits: int) -> str:
+    if d is None:
+        return "—"
+    return f"{d['value']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]"
+
+
+SPLIT_LABELS = {"training": "Training", "ood_average": "OOD avg."}
+
+
+def sweep_markdown(rows: Sequence[Mapping], splits: Sequence[str], header: str) -> str:
+    from bench.names import axis_label
+
+    label = {s: SPLIT_LABELS.get(s, axis_label(s)) for s in splits}
+    cols = []
+    for s in splits:
+        cols += [f"{label[s]} S@once", f"{label[s]} ΔS@once", f"{label[s]} ΔS@end", f"{label[s]} ΔActions"]
+    lines = ["## Power-SMC sweep vs decoding (T=0.6)", "", header, "",
+             "| Method | alpha | N | P | kappa | propagations / ep | s / ep | latency s / ep | " + " | ".join(cols) + " |",
+             "|" + "---|" * (8 + len(cols))]
+
+    def num(x, pattern):
+        return "—" if x is None else pattern.format(x)
+
+    for r in rows:
+        cells = []
+        for s in splits:
+            v = r["values"][s]["success_once"]
+            cells.append(num(v and v["value"], "{:.3f}"))
+            for k, digits in (("success_once", 3), ("success_at_end", 3), ("actions", 1)):
+                cells.append("" if r["kind"] == "decode" else _fmt_diff(r["differences"][s][k], digits))
+        lines.append(f"| {r['method']} | {num(r['alpha'], '{:g}')} | {num(r['num_particles'], '{}')} | "
+                     f"{num(r['horizon'], '{}')} | {num(r['ess_threshold'], '{:g}')} | "
+                     f"{num(r['propagations'], '{:.0f}')} | {num(r['wall_s'], '{:.4f}')} | "
+                     f"{num(r['latency_s'], '{:.4f}')} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title: str = "") -> str:
+    """success_once / success_at_end / actions (rows) against propagations and wall s per episode
+    (columns); a line per (alpha, P, kappa) through its N values, a panel line style per split;
+    the baseline as a horizontal line per split. Written atomically."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bench.metrics import METRIC_LABELS
+
+    metrics = ("success_once", "success_at_end", "actions")
+    costs = (("propagations", "chunk propagations / episode"), ("wall_s", "wall s / episode"))
+    base = next((r for r in rows if r["kind"] == "decode"), None)
+    grid = [r for r in rows if r["kind"] == "psmc"]
+    lines: dict = {}
+    for r in grid:
+        lines.setdefault((r["alpha"], r["horizon"], r["ess_threshold"]), []).append(r)
+    styles = ["-", "--", ":", "-."]
+    cmap = plt.get_cmap("viridis")
+    fig, axs = plt.subplots(len(metrics), len(costs), figsize=(11, 3.4 * len(metrics)), squeeze=False)
+    for i, metric in enumerate(metrics):
+        for j, (cost, cost_label) in enumerate(costs):
+            ax = axs[i, j]
+            for si, split in enumerate(splits):
+                ls = styles[si % len(styles)]
+                for li, (key, pts) in enumerate(sorted(lines.items())):
+                    pts = sorted((p for p in pts if p[cost] is not None), key=lambda p: p[cost])
+                    ests = [p["values"][split][metric] for p in pts]
+                    if not pts or any(e is None for e in ests):
+                        continue
+                    x = [p[cost] for p in pts]
+                    y = [e["value"] for e in ests]
+                    err = [[e["value"] - e["low"] for e in ests], [e["high"] - e["value"] for e in ests]]
+                    color = cmap(li / max(len(lines) - 1, 1))
+                    lab = (f"a={key[0]:g}" + (f", P={key[1]}" if len({k[1] for k in lines}) > 1 else "")
+                           + (f", k={key[2]:g}" if len({k[2] for k in lines}) > 1 else "")
+                           + f" ({SPLIT_LABELS.get(split, split)})")
+                    ax.errorbar(x, y, yerr=err, ls=ls, marker="o", ms=3, capsize=2, color=color, label=lab)
+                if base is not None and base["values"][split][metric] is not None:
+                    ax.axhline(base["values"][split][metric]["value"], color="red", ls=ls, lw=1,
+                               label=f"baseline T=0.6 ({SPLIT_LABELS.get(split, split)})")
+            ax.set_xscale("log")
+            ax.set_xlabel(cost_label)
+            ax.set_ylabel(METRIC_LABELS[metric])
+            if metric.startswith("success"):
+                ax.set_ylim(-0.02, 1.02)
+            ax.grid(alpha=0.3)
+    axs[0, 0].legend(fontsize=6, ncol=2)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    tmp = f"{path}.tmp{os.getpid()}.png"
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+    return path
+
+
+def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = True) -> str:
+    """The benchmark report of the run (results.md, summary.json) and the sweep's own: sweep.md,
+    sweep.json and sweep.png in the run folder; returns sweep.md's text."""
+    import datetime
+
+    from bench.experiment import build_report, machine_line
+    from bench.metrics import episode_arrays
+    from bench.names import TRAINING_AXIS
+    from bench.store import write_json_atomic
+    from bench.summary import summarize
+
+    build_report(exp, store, num_resamples=num_resamples, make_plot=False)
+    cells, costs = {}, {}
+    for m in exp.methods:
+        records = []
+        for s in exp.settings:
+            rs = store.load(s, m, range(exp.episodes))
+            records += rs
+            if rs:
+                cells[(s, m)] = episode_arrays(rs)
+        costs[m] = planner_cost(store.config["methods"][m], records)
+    axes = exp.selected_axes()
+    summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples, seed=exp.seed)
+    splits = [a for a in summary.axis_settings if a == TRAINING_AXIS]
+    if any(a != TRAINING_AXIS for a in summary.axis_settings):
+        splits.append("ood_average")
+    rows = sweep_rows(summary, store.config, costs, splits)
+    counts = sorted({n for by_m in summary.counts.values() for n in by_m.values()})
+    header = (f"World `toy`, world model `{store.config['world_model']}`, replan every {store.config['replan_every']} "
+              f"chunks, seed {store.config['seed']}; settings: "
+              + "; ".join(f"{a}: {', '.join(ss)}" for a, ss in summary.axis_settings.items())
+              + f". Episodes per setting and method: {'/'.join(map(str, counts))}. "
+              "Δ = grid point minus baseline on the same episodes (common random numbers), 95% percentile "
+              f"bootstrap ({num_resamples} resamples, paired within a setting, stratified over settings); "
+              "OOD avg. is axis-balanced. Propagations / ep = plans x N x P world-model chunk steps; s / ep = "
+              "wall seconds per episode (a batch's wall clock shared among its episodes where batched, else "
+              "the episode's own); latency s / ep = the serially run episodes only. "
+              f"Machine: {machine_line()}; {datetime.date.today().isoformat()}.")
+    markdown = sweep_markdown(rows, splits, header)
+    out = store.out_dir
+    tmp = os.path.join(out, f".sweep.md.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        f.write(markdown)
+    os.replace(tmp, os.path.join(out, "sweep.md"))
+    write_json_atomic(os.path.join(out, "sweep.json"), {"splits": splits, "rows": rows,
+                                                        "axis_settings": {a: list(ss) for a, ss in
+                                                                          summary.axis_settings.items()}})
+    if make_plot and rows:
+        plot_sweep(rows, splits, os.path.join(out, "sweep.png"),
+                   title=f"Power-SMC sweep on toy ({store.config['world_model']}): 95% bootstrap intervals")
+    return markdown
+
+
+# -- main -----------------------------------------------------------------------------------------
+
+def make_experiment(parser: argparse.ArgumentParser, args: argparse.Namespace):
+    from bench.experiment import Experiment
+    from bench.options import execution_from_args
+
+    methods, settings, replan = resolve(parser, args)
+    profile = sweep_profile(methods, args.episodes, replan)
+    return Experiment(run="sweep", profile=profile, methods=profile.method_names, settings=settings,
+                      axes=_axes(), episodes=args.episodes, seed=args.seed, replan_every=replan,
+                      world_model=args.world_model, execution=execution_from_args(parser, args))
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.experiment import pytree_fingerprint, run_config, run_experiment
+    from bench.store import RunStore
+    from bench.toy import _load_policy, _world_fingerprint
+
+    parser = args._parser
+    exp = make_experiment(parser, args)
+    out = args.out
+    if args.report_only:
+        store = RunStore.open_readonly(out)
+        print(build_sweep_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+        return 0
+    from worldmodels import toy
+
+    policy = _load_policy(args)
+    worlds: dict = {}
+
+    def world_for_setting(name: str):
+        if name not in worlds:
+            worlds[name] = toy.make_world(name)
+        return worlds[name]
+
+    exp.world_for_setting = world_for_setting
+    exp.policy = policy
+    exp.world_info = {"name": "toy", "episode_steps": int(toy.EPISODE_STEPS), "chunk_len": int(toy.CHUNK_LEN),
+                      "fingerprint": _world_fingerprint(toy, list(toy.SETTINGS))}
+    exp.policy_info = {"name": f"toy_policy ({args.policy_init})", "seed": args.policy_seed,
+                       "fingerprint": pytree_fingerprint(policy)}
+    grid = len(exp.methods) - 1
+    print(f"bench sweep: {grid} grid points + baseline x {len(exp.settings)} settings x {exp.episodes} episodes "
+          f"-> {out}", file=sys.stderr)
+    with RunStore.open(out, run_config(exp), resume=args.resume) as store:
+        stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
+        markdown = build_sweep_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+    print(markdown)
+    print(f"bench sweep: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
+          f"{stats['pending']} still missing; results in {out}/sweep.md, sweep.png, results.md", file=sys.stderr)
+    return 0
+
+
+def load_rows(out: str) -> list[dict]:
+    """The rows of a finished sweep's sweep.json (for docs and comparisons)."""
+    with open(os.path.join(out, "sweep.json")) as f:
+        return json.load(f)["rows"]
