@@ -81,12 +81,24 @@ def test_unsafe_names_and_readonly_open(tmp_path):
     assert RunStore.open_readonly(out).config == CONFIG
 
 
+class Unserialisable:
+    """json.dump raises TypeError on reaching it, after writing the keys sorted before it."""
+
+
 def test_write_json_atomic_replaces_whole_file(tmp_path):
     path = str(tmp_path / "x.json")
     write_json_atomic(path, {"a": 1})
     write_json_atomic(path, {"b": [1, 2]})
     assert json.load(open(path)) == {"b": [1, 2]}
     assert os.listdir(tmp_path) == ["x.json"]
+    # a crash inside json.dump (here: a value it cannot encode, met after "c" is written) must leave
+    # the old file whole; a plain open(path, "w") + json.dump would leave it truncated or half-written
+    with pytest.raises(TypeError):
+        write_json_atomic(path, {"c": list(range(1000)), "z": Unserialisable()})
+    assert json.load(open(path)) == {"b": [1, 2]}
+    assert [n for n in os.listdir(tmp_path) if ".tmp" not in n] == ["x.json"]  # leftovers: temporaries only
+    write_json_atomic(path, {"d": 3})  # and the next write still replaces it
+    assert json.load(open(path)) == {"d": 3}
 
 
 def test_methods_are_compared_by_name_and_new_ones_added(tmp_path):
