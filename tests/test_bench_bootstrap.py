@@ -55,3 +55,46 @@ def test_methods_are_resampled_with_the_same_episodes():
     b, c, d = (summ.settings["s"][m]["actions"] for m in ("baseline", "copy", "better"))
     assert (b.low, b.high) == (c.low, c.high)
     assert d.low == pytest.approx(b.low - 5) and d.high == pytest.approx(b.high - 5)
+
+
+# -- stratification over settings (bench/summary.py draws the bootstrap indices per setting) -------
+
+def _cell(values, wall=None):
+    values = np.asarray(values, float)
+    n = values.size
+    return {"episode": np.arange(n), "success_once": values, "success_at_end": values,
+            "actions": 80.0 - 40.0 * values, "wall_s": np.ones(n) if wall is None else np.asarray(wall, float)}
+
+
+def test_episodes_are_resampled_within_their_setting():
+    # Each setting's outcomes are constant (all fail / all succeed / all fail, unequal sizes): a
+    # bootstrap that resamples within each setting reproduces every setting's mean in every
+    # replicate, so the axis (plain mean of 1/3 settings succeeding) and the OOD average have
+    # zero-width intervals. Pooling an axis's episodes (strata ignored) mixes the settings and gives
+    # width ~ 4 sqrt(p(1-p)/n) ~ 0.14 here; a count-weighted axis gives 0.6 instead of 1/3.
+    axes = {"training": ["t"], "vision": ["v1", "v2", "v3"], "semantic": ["s1"]}
+    sizes = {"t": 20, "v1": 30, "v2": 20, "v3": 50, "s1": 25}
+    value = {"t": 1.0, "v1": 0.0, "v2": 1.0, "v3": 0.0, "s1": 1.0}
+    cells = {(s, "baseline"): _cell(np.full(n, value[s])) for s, n in sizes.items()}
+    summ = summarize(cells, axes, ["baseline"], num_resamples=500)
+    vision = summ.axes["vision"]["baseline"]["success_once"]
+    assert (vision.value, vision.low, vision.high) == pytest.approx((1 / 3, 1 / 3, 1 / 3), abs=1e-12)
+    ood = summ.ood_average["baseline"]["success_once"]  # axis-balanced: (1/3 + 1) / 2
+    assert (ood.value, ood.low, ood.high) == pytest.approx((2 / 3, 2 / 3, 2 / 3), abs=1e-12)
+
+
+def test_settings_are_resampled_independently():
+    # Two settings holding identical episodes: with independent draws per setting (the settings'
+    # episodes are independent: their keys differ), the axis mean's replicates have half the
+    # variance of one setting's, so its interval is 1/sqrt(2) = 0.71 of the setting's width; the
+    # same draws for every setting (the strata's draws tied together) give a ratio of exactly 1.
+    # With 4000 replicates each percentile width has a Monte Carlo error of ~3%, so [0.62, 0.80]
+    # holds the correct ratio by > 3 errors and excludes 1.
+    outcomes = np.random.default_rng(5).binomial(1, 0.5, 60)
+    axes = {"training": ["t"], "vision": ["v1", "v2"]}
+    cells = {(s, "baseline"): _cell(outcomes) for s in ("t", "v1", "v2")}
+    summ = summarize(cells, axes, ["baseline"], num_resamples=4000)
+    one = summ.settings["v1"]["baseline"]["success_once"]
+    axis = summ.axes["vision"]["baseline"]["success_once"]
+    assert axis.value == one.value == pytest.approx(outcomes.mean())
+    assert 0.62 < (axis.high - axis.low) / (one.high - one.low) < 0.80
