@@ -14,6 +14,8 @@ NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 KEY_LINES = {
     "01_quickstart.ipynb": "executed vs imagined final state: discrete parts equal",
     "02_exactness.ipynb": "TV(target, Power-SMC) =",
+    "03_world_models.ipynb": "world model comparison:",
+    "04_results.ipynb": "summary.json reproduced from the episode files",
 }
 
 
