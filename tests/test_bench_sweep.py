@@ -1,0 +1,105 @@
+"""``python -m bench sweep`` on the real toy world with the real Power-SMC planner (an untrained chunk
+head, --policy-init random: the pipeline is checked, not the results): a small grid end to end
+(episode files, sweep.md / sweep.json / sweep.png, planner cost), resume (nothing rerun; an added grid
+point runs only its own episodes), one compiled program for the whole alpha x kappa grid
+(``chex.assert_max_traces`` on the planner; the batched episode program compiled once per shape),
+and bad input named before any work."""
+import json
+import os
+
+import chex
+import jax
+import pytest
+
+import bench.__main__ as cli
+import bench.batched as batched
+import bench.methods as methods
+from bench.sweep import grid_methods, grid_name
+
+BASE = ["sweep", "--horizon", "2", "--particles", "4", "--settings", "training", "unseen_table",
+        "--policy-init", "random", "--no-progress", "--bootstrap", "50"]
+
+
+def episode_files(out):
+    return sorted(os.path.relpath(os.path.join(r, n), out) for r, _, ns in os.walk(os.path.join(out, "episodes"))
+                  for n in ns)
+
+
+@pytest.fixture
+def counted_planner(monkeypatch):
+    """bench.methods._psmc_plan replaced by a fresh jit of the same function that fails on a 2nd trace."""
+    chex.clear_trace_counter()  # chex counts per function, across tests
+    counted = jax.jit(chex.assert_max_traces(methods._psmc_plan.__wrapped__, n=1))
+    monkeypatch.setattr(methods, "_psmc_plan", counted)
+    return counted
+
+
+def test_small_grid_end_to_end_resume_and_one_trace(tmp_path, capsys, counted_planner):
+    out = str(tmp_path / "sweep")
+    argv = BASE + ["--alpha", "1", "4", "--ess-threshold", "0.5", "1", "--episodes", "2", "--out", out]
+    assert cli.main(argv) == 0  # 2 alphas x 2 kappas: the planner traced once (chex raises otherwise)
+    md = capsys.readouterr().out
+    names = [grid_name(a, 4, 2, k) for k in (0.5, 1.0) for a in (1.0, 4.0)]
+    assert names[0] == "psmc-a1-N4-P2-k0.5"
+    files = episode_files(out)
+    assert len(files) == 2 * (1 + 4) * 2
+    for f in ("sweep.md", "sweep.json", "sweep.png", "results.md", "config.json"):
+        assert os.path.getsize(os.path.join(out, f)) > 0
+    rows = {r["method"]: r for r in json.load(open(os.path.join(out, "sweep.json")))["rows"]}
+    assert list(rows)[0] == "baseline" and set(rows) == {"baseline", *names}
+    assert rows["baseline"]["propagations"] == 0
+    # toy: 10 chunks, replan every P=2 -> 5 plans of N x P = 8 propagations
+    assert all(rows[n]["propagations"] == 5 * 4 * 2 and rows[n]["wall_s"] > 0 for n in names)
+    assert {(rows[n]["alpha"], rows[n]["ess_threshold"]) for n in names} == {(1.0, .5), (4.0, .5), (1.0, 1.), (4.0, 1.)}
+    r = rows["psmc-a4-N4-P2-k1"]
+    assert set(r["differences"]) == {"training", "ood_average"} and r["differences"]["training"]["actions"]["n"] == 2
+    assert "| psmc-a4-N4-P2-k1 | 4 | 4 | 2 | 1 |" in md and "OOD avg. ΔS@once" in md
+    rec = json.load(open(os.path.join(out, "episodes", "unseen_table", "psmc-a1-N4-P2-k0.5", "00001.json")))
+    assert rec["num_plans"] == 5 and len(rec["success"]) == 80
+    # resume: nothing rerun
+    assert cli.main(argv + ["--resume"]) == 0
+    assert "0 episodes run, 20 kept from disk" in capsys.readouterr().err
+    # an added alpha: only its own episodes run (2 settings x 2 kappas x 2 episodes), still one trace
+    assert cli.main(BASE + ["--alpha", "1", "4", "8", "--ess-threshold", "0.5", "1", "--episodes", "2", "--out", out,
+                            "--resume"]) == 0
+    assert "8 episodes run, 20 kept from disk" in capsys.readouterr().err
+    assert len(episode_files(out)) == 28
+    # without --resume the folder is refused
+    assert cli.main(argv) == 2
+    assert "pass --resume" in capsys.readouterr().err
+
+
+def test_batched_sweep_compiles_once_per_shape(tmp_path, capsys, counted_planner):
+    before = len(batched._COMPILED)
+    out = str(tmp_path / "b")
+    # no serial latency subset: the planner is traced only inside the batch program (once, chex)
+    assert cli.main(BASE + ["--alpha", "1.5", "2.5", "--ess-threshold", "0", "0.7", "--episodes", "3", "--out", out,
+                            "--settings", "training", "--batch-episodes", "2", "--latency-episodes", "0"]) == 0
+    # baseline and the psmc shape (N=4, P=2): two programs for 4 grid points x 2 batches each
+    assert len(batched._COMPILED) - before == 2
+    recs = [json.load(open(os.path.join(out, f))) for f in episode_files(out)]
+    assert len(recs) == 5 * 3 and all(r["batch"]["size"] == 2 for r in recs)
+
+
+def test_grid_floats_share_one_trace():
+    """Grid values given as ints (alpha=1) are stored as floats: the same traced leaf type as 2.5."""
+    specs = grid_methods([1, 2.5], [4], [2], [0, 1])
+    leaves = {tuple(str(jax.typeof(x)) for x in jax.tree_util.tree_leaves(s.config())) for s in specs}
+    assert len(leaves) == 1
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--alpha", "0"], "--alpha must lie in (0"),
+    (["--alpha", "nan"], "--alpha must lie in"),
+    (["--ess-threshold", "1.5"], "--ess-threshold must lie in [0, 1]"),
+    (["--particles", "0"], "--particles must be >= 1"),
+    (["--horizon", "4", "--replan-every", "5"], "--replan-every: 5 exceeds the smallest --horizon (4)"),
+    (["--alpha", "2", "2"], "--alpha: repeated value"),
+    (["--settings", "nosuch"], "--settings: unknown name 'nosuch'"),
+])
+def test_bad_input_is_named(tmp_path, capsys, args, message):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["sweep", "--policy-init", "random", "--out", str(tmp_path / "x"), *args])
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not os.path.exists(tmp_path / "x")
