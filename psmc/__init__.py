@@ -2,7 +2,8 @@
 
 Public API (API.md): ``PowerSMCConfig``, ``power_smc``, ``SMCOutput``, ``select_plan``,
 ``MHConfig``, ``mh_plan``, ``MHOutput``, ``sample_chunk``, ``ess``, ``systematic_resample``;
-``psmc.exact`` is the enumeration oracle for small tabular problems.
+``psmc.exact`` is the enumeration oracle for small tabular problems; ``psmc.sharding`` runs
+``power_smc`` with its particle axis sharded over a device mesh (multi-device planning).
 """
 from psmc import exact
 from psmc.chunk_distribution import log_power_normalizer, truncate_top_k
@@ -14,6 +15,7 @@ from psmc.resampling import multinomial_resample, stratified_resample, systemati
 from psmc.schedule import chunk_exponents
 from psmc.smc import ChunkInfo, SMCOutput, SMCState, power_smc, select_index, select_plan
 from psmc.weights import ess, log_evidence_increment, log_mean_exp, normalize
+from psmc import sharding  # noqa: E402  (after smc: it wraps power_smc)
 
 __all__ = [
     "ChunkInfo", "ChunkPolicy", "MHConfig", "MHOutput", "MHState", "PowerSMCConfig", "SMCOutput",
