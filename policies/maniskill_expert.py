@@ -5,14 +5,23 @@ qpos[0:9], qvel[9:18], is_grasped[18], tcp_pose[19:26] (p, q), goal_pos[26:29], 
 tcp_to_obj[36:39], obj_to_goal[39:42]. Action: (dx, dy, dz) in [-1, 1] (x 0.1 m end-effector
 displacement target), gripper in [-1, 1] (-1 closed, +1 open).
 
-The expert is reactive (a function of the current observation only, no memory):
-grasped -> carry the cube to the goal (slowing down near it so the arm comes to rest, which success
-requires); not grasped -> hover above the cube, descend with the gripper open, close when the
-fingertips surround it; fingers closed on nothing -> open again (re-grasp).
+The expert is reactive (a function of the current observation only, no memory) and, apart from the
+gripper, continuous in the observation, so that a learner can clone it:
+not grasped -> a funnel onto the cube: the target is above the cube centre at a height that grows
+smoothly with the xy misalignment (``hover`` above it when misaligned by ``funnel`` or more, the
+centre when within ``xy_tol``), sideways motion slowed while the tcp is below that height (rise
+before sweeping, so the cube is not pushed), close the gripper when the fingertips surround the
+cube centre; fingers closed on nothing -> rise and open again (re-grasp);
+grasped -> carry the cube to the goal, slowing down smoothly within ``settle`` of it so the arm
+comes to rest (success requires a static robot).
 
 Demonstrations (:func:`collect_demonstrations`) run the expert closed loop with DART-style Gaussian
-noise on the EXECUTED motion (labels stay the clean expert action), every step, on the training
-setting only; each step t gives one example (obs_t, clean expert actions t .. t+K-1).
+noise on the EXECUTED motion (labels stay the clean expert action) on the training setting only.
+``noise_every=1``: noise at every step; ``noise_every=P > 1``: a kick of std ``noise`` every P-th step
+(phase random per episode), clean steps in between. Each step t gives one example (obs_t, clean
+expert actions t .. t+K-1). When no kick happens at steps t .. t+K-2, those labels ARE the expert's
+chunk plan from s_t (physics and expert are deterministic: executing the labels from s_t reproduces
+the recorded states), which :func:`chunk_examples` can keep alone (``plan_only``).
 """
 from __future__ import annotations
 
@@ -28,11 +37,13 @@ QPOS, IS_GRASPED, TCP, GOAL, OBJ = slice(0, 9), 18, slice(19, 22), slice(26, 29)
 @dataclasses.dataclass(frozen=True)
 class ExpertConfig:
     gain: float = 1.0          # action = clip(gain * error / 0.1)
-    hover: float = 0.05        # approach height above the cube (m)
-    xy_tol: float = 0.008      # align within this before descending (m)
+    hover: float = 0.05        # approach height above the cube centre when misaligned (m)
+    xy_tol: float = 0.006      # xy misalignment below which the tcp descends to the cube centre (m)
+    funnel: float = 0.025      # xy misalignment from which the approach height is ``hover`` (m)
     z_tol: float = 0.008       # close the gripper when the tcp is this close to the cube centre (m)
-    settle: float = 0.02       # distance to the goal below which the expert slows (m)
-    noise: float = 0.3         # DART noise std on executed (dx, dy, dz) in action units
+    settle: float = 0.03       # distance to the goal within which the carry slows down, to half speed (m)
+    noise: float = 0.1         # DART noise std on executed (dx, dy, dz) in action units
+    noise_every: int = 1       # 1: noise at every step; P > 1: one kick every P steps (random phase)
 
 
 def expert_action(obs: jax.Array, config: ExpertConfig = ExpertConfig()) -> jax.Array:
@@ -42,22 +53,18 @@ def expert_action(obs: jax.Array, config: ExpertConfig = ExpertConfig()) -> jax.
     grasped = obs[IS_GRASPED] > 0.5
     fingers = obs[7] + obs[8]  # finger opening (m); ~0.08 open
     xy_err = jnp.linalg.norm(cube[:2] - tcp[:2])
-    above = cube + jnp.array([0.0, 0.0, config.hover])
-    aligned = xy_err < config.xy_tol
-    at_cube = aligned & (jnp.abs(tcp[2] - cube[2]) < config.z_tol)
-    missed = (~grasped) & (fingers < 0.01)  # closed on nothing: open and retry
-    # not grasped: (lift clear if low and far) -> hover above the cube -> align -> descend -> close
-    near_xy = xy_err < 0.03
-    low = tcp[2] < cube[2] + 0.5 * config.hover
-    over_cube = jnp.concatenate([cube[:2], jnp.maximum(tcp[2], cube[2])[None]])
-    lift = tcp + jnp.array([0.0, 0.0, 0.03])
-    target_free = jnp.where(aligned, cube, jnp.where(near_xy, over_cube, jnp.where(low, lift, above)))
+    # not grasped: the funnel (target height above the cube centre grows with the misalignment)
+    far = jnp.clip((xy_err - config.xy_tol) / (config.funnel - config.xy_tol), 0.0, 1.0)
+    target = jnp.concatenate([cube[:2], (cube[2] + config.hover * far)[None]])
+    below = jnp.clip((target[2] - tcp[2]) / 0.02, 0.0, 1.0)  # how far the tcp is below the funnel
+    move_free = (target - tcp) * jnp.array([1.0 - 0.7 * below, 1.0 - 0.7 * below, 1.0])
+    at_cube = (xy_err < config.xy_tol + 0.002) & (jnp.abs(tcp[2] - cube[2]) < config.z_tol)
+    missed = (~grasped) & (fingers < 0.01)  # closed on nothing: rise, open and retry
     grip_free = jnp.where(at_cube & ~missed, -1.0, 1.0)
-    # grasped: carry to the goal, gently near it
-    to_goal = goal - tcp
+    # grasped: carry to the goal, slowing down near it
     dist = jnp.linalg.norm(goal - cube)
-    carry_gain = jnp.where(dist < config.settle, 0.5, 1.0)
-    move = jnp.where(grasped, carry_gain * to_goal, target_free - tcp)
+    carry_gain = jnp.clip(dist / config.settle, 0.5, 1.0)
+    move = jnp.where(grasped, carry_gain * (goal - tcp), move_free)
     move = jnp.where(missed, jnp.array([0.0, 0.0, 0.03]), move)
     grip = jnp.where(grasped, -1.0, grip_free)
     xyz = jnp.clip(config.gain * move / 0.1, -1.0, 1.0)
@@ -67,19 +74,24 @@ def expert_action(obs: jax.Array, config: ExpertConfig = ExpertConfig()) -> jax.
 def _rollout(world1, config: ExpertConfig, steps: int):
     """jit(vmap) closed-loop expert episodes on a chunk_len=1 world: (key[E]) -> obs, clean, success."""
 
-    def episode(key):
-        k_reset, k_noise = jax.random.split(key)
-        state = world1.reset(k_reset)
+    every = int(config.noise_every)
 
-        def body(s, k):
+    def episode(key):
+        k_reset, k_noise, k_phase = jax.random.split(key, 3)
+        state = world1.reset(k_reset)
+        phase = jax.random.randint(k_phase, (), 0, every)
+
+        def body(s, xs):
+            k, t = xs
             obs = world1.observe(s)
             clean = expert_action(obs, config)
-            noisy = clean.at[:3].add(config.noise * jax.random.normal(k, (3,)))
+            kick = (t + phase) % every == 0
+            noisy = clean.at[:3].add(jnp.where(kick, config.noise, 0.0) * jax.random.normal(k, (3,)))
             noisy = jnp.clip(noisy, -1.0, 1.0)
             s2, info = world1.step(s, noisy[None], k)
-            return s2, (obs, clean, info["success"][0])
+            return s2, (obs, clean, info["success"][0], kick & (config.noise > 0))
 
-        _, out = jax.lax.scan(body, state, jax.random.split(k_noise, steps))
+        _, out = jax.lax.scan(body, state, (jax.random.split(k_noise, steps), jnp.arange(steps)))
         return out
 
     return jax.jit(jax.vmap(episode))
@@ -89,22 +101,33 @@ def collect_demonstrations(world1, key, num_episodes: int, steps: int = 80,
                            config: ExpertConfig = ExpertConfig(), batch: int = 32):
     """Closed-loop expert episodes on ``world1`` (a chunk_len=1 world of the TRAINING setting).
 
-    Returns numpy obs float32[E, T, D], clean actions float32[E, T, 4], success bool[E, T]. Batches of
-    ``batch`` episodes are one vmapped rollout (the bridge spreads each step over its workers).
+    Returns numpy obs float32[E, T, D], clean actions float32[E, T, 4], success bool[E, T] and
+    kicked bool[E, T] (noise was added to the executed action of that step). Batches of ``batch``
+    episodes are one vmapped rollout (the bridge spreads each step over its workers).
     """
     if world1.chunk_len != 1:
         raise ValueError(f"world1 must have chunk_len 1 (one expert decision per step), got {world1.chunk_len}")
+    if not isinstance(config.noise_every, int) or config.noise_every < 1:
+        raise ValueError(f"config.noise_every: expected an int >= 1, got {config.noise_every!r}")
     run = _rollout(world1, config, steps)
     keys = jax.random.split(key, num_episodes)
     outs = [run(keys[i:i + batch]) for i in range(0, num_episodes, batch)]
-    obs, act, succ = (np.concatenate([np.asarray(o[j]) for o in outs]) for j in range(3))
-    return obs, act, succ
+    obs, act, succ, kicked = (np.concatenate([np.asarray(o[j]) for o in outs]) for j in range(4))
+    return obs, act, succ, kicked
 
 
-def chunk_examples(obs: np.ndarray, actions: np.ndarray, chunk_len: int):
+def chunk_examples(obs: np.ndarray, actions: np.ndarray, chunk_len: int, kicked: np.ndarray | None = None):
     """Training examples: obs_t float32[S, D] and the next ``chunk_len`` clean actions float32[S, K, 4]
-    for every step t with a full chunk ahead (S = E * (T - K + 1))."""
+    for every step t with a full chunk ahead (S = E * (T - K + 1)).
+
+    With ``kicked`` (bool[E, T]), only the steps t whose window t .. t+K-2 has no kick are kept: their
+    labels are exactly the expert's K-step plan from obs_t (a kick at t+K-1 only moves the state
+    after the chunk)."""
     E, T = obs.shape[:2]
     idx = np.arange(T - chunk_len + 1)
     chunks = np.stack([actions[:, idx + k] for k in range(chunk_len)], axis=2)  # [E, T-K+1, K, 4]
-    return obs[:, idx].reshape(-1, obs.shape[-1]), chunks.reshape(-1, chunk_len, actions.shape[-1])
+    x = obs[:, idx]
+    if kicked is not None:
+        clean = ~np.stack([kicked[:, idx + k] for k in range(chunk_len - 1)], axis=2).any(axis=2)  # [E, T-K+1]
+        return x[clean], chunks[clean]
+    return x.reshape(-1, obs.shape[-1]), chunks.reshape(-1, chunk_len, actions.shape[-1])

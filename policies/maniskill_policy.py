@@ -31,7 +31,8 @@ from policies.bc import cross_entropy, data_hash
 from policies.cache import load_policy, save_policy
 from policies.maniskill_expert import ExpertConfig, chunk_examples, collect_demonstrations
 
-TRAINING_VERSION = "maniskill-pickcube-bc-1"
+TRAINING_VERSION = "maniskill-pickcube-bc-2"
+BOUNDS = ("minmax", "q01q99")
 DEFAULT_CACHE_DIR = ".cache/policies"
 
 
@@ -40,9 +41,11 @@ class ManiSkillTrainConfig:
     """Everything that determines the trained PickCube policy (JSON; its digest is the cache key)."""
 
     seed: int = 0
-    num_episodes: int = 192
+    num_episodes: int = 320
     episode_steps: int = 80
-    expert_noise: float = 0.1
+    expert_noise: float = 0.4    # DART kick std on the executed (dx, dy, dz), action units
+    noise_every: int = 16        # one kick every 16 steps (random phase per episode); 1 = every step
+    plan_labels: bool = True     # keep only examples whose labels are the expert's exact chunk plan
     chunk_len: int = 8
     steps: int = 4000
     batch_size: int = 256
@@ -51,13 +54,15 @@ class ManiSkillTrainConfig:
     hidden: int = 256
     slot_embed: int = 32
     num_bins: int = 256
+    bounds: str = "minmax"       # action normalisation bounds: "minmax" (every expert action) | "q01q99"
+    fine_features: bool = True   # also feed tanh(x / 0.05) of the relative positions FINE_INDEX
     env_id: str = "PickCube-v1"
     control_mode: str = "pd_ee_delta_pos"
     version: str = TRAINING_VERSION
 
     def validate(self) -> "ManiSkillTrainConfig":
         for field in ("num_episodes", "episode_steps", "chunk_len", "steps", "batch_size", "hidden",
-                      "slot_embed", "num_bins"):
+                      "slot_embed", "num_bins", "noise_every"):
             v = getattr(self, field)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{field}: expected a positive int, got {v!r}")
@@ -69,6 +74,15 @@ class ManiSkillTrainConfig:
                 raise ValueError(f"{field}: expected a finite number >= 0, got {v!r}")
         if self.learning_rate <= 0:
             raise ValueError(f"learning_rate: expected > 0, got {self.learning_rate!r}")
+        if self.plan_labels and self.noise_every < self.chunk_len and self.expert_noise > 0:
+            raise ValueError(f"plan_labels: needs noise_every ({self.noise_every}) >= chunk_len ({self.chunk_len}), "
+                             f"else no chunk window is free of noise")
+        if not isinstance(self.plan_labels, bool):
+            raise ValueError(f"plan_labels: expected a bool, got {self.plan_labels!r}")
+        if self.bounds not in BOUNDS:
+            raise ValueError(f"bounds: expected one of {BOUNDS}, got {self.bounds!r}")
+        if not isinstance(self.fine_features, bool):
+            raise ValueError(f"fine_features: expected a bool, got {self.fine_features!r}")
         return self
 
     def digest(self) -> str:
@@ -91,61 +105,72 @@ def make_dataset(config: ManiSkillTrainConfig, world1):
     Returns obs float32[S, D], chunks float32[S, K, 4], and expert statistics.
     """
     key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
-    obs, act, succ = collect_demonstrations(world1, key, config.num_episodes, config.episode_steps,
-                                            ExpertConfig(noise=config.expert_noise))
-    x, chunks = chunk_examples(obs, act, config.chunk_len)
+    obs, act, succ, kicked = collect_demonstrations(
+        world1, key, config.num_episodes, config.episode_steps,
+        ExpertConfig(noise=config.expert_noise, noise_every=config.noise_every), batch=64)
+    x, chunks = chunk_examples(obs, act, config.chunk_len, kicked if config.plan_labels else None)
     stats = {"expert_success_once": float(succ.any(1).mean()),
              "expert_success_at_end": float(succ[:, -1].mean()),
-             "num_episodes": int(obs.shape[0])}
+             "num_episodes": int(obs.shape[0]), "num_kicks": int(kicked.sum())}
     return x.astype(np.float32), chunks.astype(np.float32), stats
 
 
+FINE_INDEX = tuple(range(36, 42))  # tcp_to_obj, obj_to_goal: also fed as tanh(x / 0.05) (mm-scale offsets)
+
+
 def fold_standardisation(params: dict, mean: np.ndarray, std: np.ndarray) -> dict:
-    """Parameters that take raw observations: ``mlp.apply(folded, x) == mlp.apply(params, (x - mean) / std)``."""
-    w1 = params["w1"] / std[:, None]
-    b1 = params["b1"] - (mean / std) @ params["w1"]
-    return dict(params, w1=w1, b1=b1)
+    """Parameters that take raw observations: the first ``D = len(mean)`` input rows of ``w1`` are
+    rescaled, ``mlp.apply(folded, x, fine) == mlp.apply(params, concat((x - mean) / std, f(x)))``
+    for any extra (fine-feature) rows ``f(x)`` after them."""
+    d = mean.shape[0]
+    w1 = params["w1"]
+    b1 = params["b1"] - (mean / std) @ w1[:d]
+    return dict(params, w1=jnp.concatenate([w1[:d] / std[:, None], w1[d:]], axis=0), b1=b1)
+
+
+def action_bounds(chunks: np.ndarray, bounds: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per-dimension normalisation bounds (OpenVLA-OFT): "minmax" keeps every demonstrated action,
+    "q01q99" clips the rarest 1% at each end (and with it the expert's large corrections)."""
+    flat = chunks.reshape(-1, chunks.shape[-1])
+    if bounds == "minmax":
+        low, high = flat.min(axis=0), flat.max(axis=0)
+    else:
+        low, high = np.quantile(flat, 0.01, axis=0), np.quantile(flat, 0.99, axis=0)
+    high = np.where(high - low < 1e-6, low + 1.0, high)  # a constant dimension still gets a range
+    return low.astype(np.float32), high.astype(np.float32)
 
 
 def train(config: ManiSkillTrainConfig, obs: np.ndarray, chunks: np.ndarray):
-    """BC (per-slot cross-entropy, optax adamw, cosine schedule) -> (BinnedChunkPolicy, info)."""
+    """BC (per-slot cross-entropy, ``policies.bc`` AdamW with a cosine schedule) -> (BinnedChunkPolicy, info).
+
+    The network sees the standardised observation (and, with ``fine_features``, tanh(x / 0.05) of
+    the raw relative positions ``FINE_INDEX``); the standardisation is folded into the first layer.
+    """
+    from policies.bc import _fit
+
     config.validate()
-    flat = chunks.reshape(-1, chunks.shape[-1])
-    low = np.quantile(flat, 0.01, axis=0).astype(np.float32)
-    high = np.quantile(flat, 0.99, axis=0).astype(np.float32)
-    high = np.where(high - low < 1e-6, low + 1.0, high)  # a constant dimension still gets a range
+    low, high = action_bounds(chunks, config.bounds)
     tokens = np.asarray(actions_to_tokens(jnp.asarray(chunks), jnp.asarray(low), jnp.asarray(high), config.num_bins))
     mean = obs.mean(0)
     std = np.maximum(obs.std(0), 1e-3)
-    x = jnp.asarray((obs - mean) / std, jnp.float32)
-    t = jnp.asarray(tokens)
+    fine = FINE_INDEX if config.fine_features else ()
+    x = np.concatenate([(obs - mean) / std, np.tanh(obs[:, list(fine)] / mlp.FINE_SCALE)], axis=1).astype(np.float32)
     num = x.shape[0]
-    head = mlp.MLPConfig(obs_dim=int(obs.shape[1]), hidden=config.hidden, slot_embed=config.slot_embed,
+    head = mlp.MLPConfig(obs_dim=int(x.shape[1]), hidden=config.hidden, slot_embed=config.slot_embed,
                          chunk_len=config.chunk_len, action_dim=int(low.shape[0]), num_bins=config.num_bins)
     key = jax.random.PRNGKey(config.seed)
     params = mlp.init(jax.random.fold_in(key, 2), head)
-    opt = optax.adamw(optax.cosine_decay_schedule(config.learning_rate, config.steps),
-                      weight_decay=config.weight_decay)
-    batch = min(config.batch_size, num)
-
-    @jax.jit
-    def run(params, key):
-        def body(carry, k):
-            p, s = carry
-            idx = jax.random.randint(k, (batch,), 0, num)
-            loss, grads = jax.value_and_grad(cross_entropy)(p, x[idx], t[idx])
-            upd, s = opt.update(grads, s, p)
-            return (optax.apply_updates(p, upd), s), loss
-
-        (p, _), losses = jax.lax.scan(body, (params, opt.init(params)), jax.random.split(key, config.steps))
-        return p, losses
-
-    params, losses = run(params, jax.random.fold_in(key, 3))
+    params, losses = _fit(params, jnp.asarray(x), jnp.asarray(tokens), jnp.zeros(0, jnp.int32),
+                          jax.random.fold_in(key, 3), config.steps, min(config.batch_size, num),
+                          config.learning_rate, config.weight_decay)
     losses = np.asarray(losses)
+    probe = slice(0, min(num, 512))  # the loss of the fitted network on its own inputs (first 512 examples)
+    probe_loss = float(cross_entropy(params, jnp.asarray(x[probe]), jnp.asarray(tokens[probe])))
     params = fold_standardisation(params, jnp.asarray(mean), jnp.asarray(std))
-    policy = make_policy(params, low, high)
-    info = {"data_hash": data_hash(obs, tokens), "num_examples": int(num),
-            "initial_loss": float(losses[:10].mean()), "final_loss": float(losses[-100:].mean())}
+    policy = make_policy(params, low, high, fine)
+    info = {"data_hash": data_hash(obs, tokens), "num_examples": int(num), "action_low": low.tolist(),
+            "action_high": high.tolist(), "initial_loss": float(losses[:10].mean()),
+            "final_loss": float(losses[-100:].mean()), "probe_loss": probe_loss}
     return policy, info
 
 
