@@ -290,8 +290,8 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
             ax.set_xscale("log")
             ax.set_xlabel(cost_label)
             ax.set_ylabel(METRIC_LABELS[metric])
-            if metric.startswith("success"):
-                ax.set_ylim(-0.02, 1.02)
+            if metric.startswith("success"):  # differences are a few points: no 0..1 axis
+                ax.set_ylim(top=min(ax.get_ylim()[1], 1.01))
             ax.grid(alpha=0.3)
     axs[0, 0].legend(fontsize=6, ncol=2)
     if title:
