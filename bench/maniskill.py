@@ -25,7 +25,7 @@ from worldmodels.maniskill_perf import measure  # noqa: F401  (the perf helper's
 
 from worldmodels.maniskill_settings import AXES  # noqa: E402  (training, execution, dynamics)
 
-QUICK_EPISODES = 16
+QUICK_EPISODES = 4  # sized to ~30 min on the shared 2-core machine (docs/maniskill.md: psmc N=64 ~1 min/episode)
 QUICK_PSMC = dict(PAPER_PSMC)  # Table A1: N=64, P=10
 
 
@@ -58,7 +58,7 @@ PROFILES = {p.name: p for p in (QUICK, FULL, SMOKE)}
 
 DESCRIPTION = __doc__ + """
 Examples:
-  python -m bench maniskill --profile quick --out results/maniskill-quick            # ~15 min here
+  python -m bench maniskill --profile quick --out results/maniskill-quick            # ~30 min here
   python -m bench maniskill --profile quick --out results/maniskill-quick --resume   # after a kill
   python -m bench maniskill --profile full --methods baseline mh psmc --settings execution
   python -m bench maniskill --out results/maniskill-quick --report-only
@@ -67,7 +67,7 @@ Examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="maniskill", profiles=PROFILES, default_profile="quick", axes=AXES)
-    add_policy_options(parser, what="PickCube policy", trained_where="collected and trained there (a few minutes)")
+    add_policy_options(parser, what="PickCube policy", trained_where="collected and trained there (~20 min on 2 loaded cores)")
     parser.add_argument("--backend", choices=("pool", "local", "ray", "gpu"), default="pool",
                         help="simulator executor: pool = physx_cpu worker processes (default), local = one "
                              "physx_cpu env in this process, ray = --workers Ray actors with one physx_cpu env "
