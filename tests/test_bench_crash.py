@@ -24,8 +24,8 @@ at a moment they do not choose:
 Cost: three interpreter starts (killed run, then the resumed and the uninterrupted runs side by
 side). They share a JAX persistent compilation cache in the test's tmp folder (the same compiled
 programs: only the first process compiles; the psmc episode takes ~20 s to compile under a load
-of 10), so the test takes about 15-20 s on an idle 2-core machine and about 60-70 s under a load
-of 10. The writer test takes about a second.
+of 10), so the test takes 86-127 s measured under a load of 10-11 on 2 cores (an estimated
+15-20 s idle: it is ~35 s of CPU). The writer test takes about a second.
 """
 import json
 import os

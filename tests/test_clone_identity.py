@@ -50,7 +50,7 @@ The trained toy policy is needed for power (an untrained head never succeeds): i
 the policy cache (``.cache/policies`` of this checkout, or $PSMC_POLICY_CACHE) and the test is
 skipped if it is not there; ``python -m bench toy`` (or ``python -m policies.toy_policy``) trains
 and caches it once (about 2.5 min on 2 cores). Cost: two compilations (decoding, psmc N = 1 whole
-episodes), ~15 s idle, ~60 s under a load of 10.
+episodes), 47-92 s measured under a load of 11 (an estimated ~15 s idle).
 """
 from __future__ import annotations
 
