@@ -103,6 +103,11 @@ MUTATIONS = (
              (("jax.random.categorical(key, out.log_weights)",
                "jax.random.categorical(key, jnp.zeros_like(out.log_weights))"),), (EXACT,),
              "the executed plan is a uniformly chosen particle"),
+    Mutation("proposal at temperature 1 instead of 1 / a_m", "psmc/smc.py",
+             (("cd.tempered_logits(z, exponent, top_k))(logits)  # a_m * z",
+               "cd.tempered_logits(z, 1.0, top_k))(logits)  # a_m * z"),), ("tests/test_clone_identity.py",),
+             "the weights still correct an untempered proposal (the target is intact), but N = 1 is no longer "
+             "decoding at 1 / alpha: only the exact N = 1 plan law sees it"),
     Mutation("MH proposal terms with the wrong sign", "psmc/mh.py",
              (("suffix_sum(diff(current.log_q_beta, proposed.log_q_beta))",
                "suffix_sum(diff(proposed.log_q_beta, current.log_q_beta))"),), ("tests/test_psmc_mh.py",),
