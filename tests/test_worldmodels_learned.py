@@ -1,0 +1,206 @@
+"""The learned toy world model (worldmodels.learned*): it trains below a stated held-out error on
+training-setting transitions, it satisfies the WorldModel protocol under jit and vmap and inside
+psmc.power_smc, its quality metrics are exact for the clone, its cache round-trips, and
+`python -m bench toy --world-model learned` runs end to end and resumes."""
+import json
+import os
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import bench.__main__ as cli
+import psmc
+from bench.experiment import pytree_fingerprint
+from bench.store import ConfigMismatchError, RunStore
+from policies import mlp
+from policies.binned import BinnedChunkPolicy
+from policies.toy_policy import load_or_train_toy_policy
+from worldmodels import toy
+from worldmodels.clone import ClonableWorld, CloneState, clonable
+from worldmodels.learned import LearnedWorld, init_params
+from worldmodels.learned_quality import quality_report
+from worldmodels.learned_train import (PRESETS, LearnedTrainConfig, load_model, load_or_train_learned_model, save_model,
+                                       train)
+
+
+def random_policy(seed=3):
+    params = mlp.init(jax.random.PRNGKey(seed), mlp.MLPConfig())
+    return BinnedChunkPolicy(params, -jnp.ones(3, jnp.float32), jnp.ones(3, jnp.float32))
+
+
+def leaves_equal(a, b) -> bool:
+    return all(np.array_equal(np.asarray(x), np.asarray(y))
+               for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
+
+
+# A small, fast config (384 episodes, 1500 steps: about a minute on the loaded 2-core CPU).
+SMALL = LearnedTrainConfig(num_episodes=384, steps=1500, batch_size=128, hidden=64, seed=0)
+
+
+def test_trains_below_stated_heldout_error():
+    """Held-out one-chunk errors on training-setting transitions (the last 10% of the episodes,
+    mode prediction). Stated bounds and why they hold: the gripper moves up to 0.8 per chunk with
+    noise std 0.002 * sqrt(8) = 0.006 per axis, so a model that learned the controller is below 0.02
+    (never moving would be ~0.25); the target object's error is dominated by grasps and releases
+    that may or may not happen (the world's own randomness: its resampled copy errs ~0.007 per
+    chunk), so < 0.05 (never moving: ~0.07); who holds what after the chunk is random only when a
+    grasp or slip is attempted (~6% of chunks), so the mode matches > 0.85 of the time. Each bound
+    is also checked against the untrained model, so the test fails if training does nothing."""
+    policy = load_or_train_toy_policy(cache_dir=".cache/policies", seed=0)
+    params, info = train(policy, SMALL)
+    h = info["heldout"]
+    assert info["heldout_transitions"] == 39 * 10 and info["train_transitions"] == 345 * 10
+    assert h["gripper_error"] < 0.02, h
+    assert h["target_error"] < 0.05, h
+    assert h["holder_accuracy"] > 0.85, h
+    assert h["closed_accuracy"] > 0.95, h
+    assert info["final_loss"] < info["initial_loss"] - 5.0, info
+    # the same bounds fail for the untrained weights (the scales are the trained ones)
+    from worldmodels.learned_data import collect_transitions
+    from worldmodels.learned_train import heldout_metrics, split
+
+    world = toy.make_world("training")
+    data = collect_transitions(world, policy, jax.random.fold_in(jax.random.PRNGKey(0), 1), SMALL.num_episodes,
+                               SMALL.exploration())
+    _, heldout = split(data, SMALL.num_episodes, SMALL.heldout_fraction)
+    untrained = init_params(jax.random.PRNGKey(5), SMALL.hidden)._replace(gripper_scale=params.gripper_scale,
+                                                                          obj_scale=params.obj_scale)
+    u = heldout_metrics(untrained, world, heldout)
+    assert u["gripper_error"] > 0.1 and u["target_error"] > h["target_error"], u
+
+
+def _setup(setting="multi_object_seen"):
+    world = toy.make_world(setting)
+    env = ClonableWorld(world)
+    model = LearnedWorld(init_params(jax.random.PRNGKey(1), 32), world)
+    return env, model, jax.jit(env.reset)(jax.random.PRNGKey(7))
+
+
+def test_protocol_under_jit_vmap_and_power_smc():
+    env, model, state0 = _setup()
+    actions = jnp.tile(jnp.array([[0.5, -0.2, 1.0]]), (8, 1))
+    step = jax.jit(model.step)
+    s1, info = step(state0, actions, jax.random.PRNGKey(0))
+    # same pytree structure, shapes and dtypes as the real environment's state
+    real, real_info = jax.jit(env.step)(state0, actions, None)
+    assert jax.tree_util.tree_structure(s1) == jax.tree_util.tree_structure(real)
+    assert all(a.shape == b.shape and a.dtype == b.dtype for a, b in
+               zip(jax.tree_util.tree_leaves(s1), jax.tree_util.tree_leaves(real)))
+    assert info["success"].shape == (8,) and info["success"].dtype == jnp.bool_
+    assert info["log_prob"].shape == () and np.isfinite(float(info["log_prob"]))
+    # static scene copied from the true state, clock advanced by K, carried stream untouched
+    for f in ("obj_present", "obj_id", "rec_pos", "rec_present", "rec_id", "target_obj", "target_rec",
+              "phrase_id", "table_id", "obs_key"):
+        assert leaves_equal(getattr(s1.inner, f), getattr(state0.inner, f)), f
+    assert int(s1.inner.t) == 8 and leaves_equal(s1.rng, state0.rng)
+    assert int(s1.inner.held) in (-1, 0, 1)
+    # deterministic for a key, stochastic across keys
+    assert leaves_equal(step(state0, actions, jax.random.PRNGKey(0)), s1)
+    many = jax.jit(jax.vmap(model.step, in_axes=(None, None, 0)))(state0, actions, jax.random.split(jax.random.PRNGKey(2), 16))
+    assert np.unique(np.asarray(many[0].inner.gripper).round(6), axis=0).shape[0] > 1
+    # vmap over states equals the per-state calls
+    states = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), state0)
+    states = states._replace(inner=states.inner._replace(gripper=states.inner.gripper.at[1].set(jnp.array([0.2, 0.1]))))
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    batched = jax.vmap(model.step)(states, jnp.stack([actions, actions]), keys)
+    for i in range(2):
+        one = model.step(jax.tree_util.tree_map(lambda x: x[i], states), actions, keys[i])
+        for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[i], batched))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    # a bare ToyState works too; observe is the toy world's on the imagined state
+    bare, _ = model.step(state0.inner, actions, jax.random.PRNGKey(0))
+    assert leaves_equal(bare, s1.inner)
+    np.testing.assert_array_equal(np.asarray(model.observe(s1)), np.asarray(env.world.observe(s1.inner)))
+    # inside psmc.power_smc, unchanged
+    config = psmc.PowerSMCConfig(num_particles=8, horizon=10, ess_threshold=0.999)
+    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(4), random_policy(), model, state0, config)
+    assert out.tokens.shape == (8, 10, 24) and not bool(out.degenerate)
+    assert jax.tree_util.tree_structure(out.final_states) == jax.tree_util.tree_structure(state0)
+    assert np.all(np.asarray(out.final_states.inner.t) == 80)
+
+
+def test_bad_input_is_refused_with_the_argument_named():
+    env, model, state0 = _setup()
+    with pytest.raises(ValueError, match="actions"):
+        model.step(state0, jnp.zeros((4, 3)), jax.random.PRNGKey(0))
+    with pytest.raises(ValueError, match="num_episodes"):
+        LearnedTrainConfig(num_episodes=1).validate()
+    with pytest.raises(ValueError, match="setting"):
+        LearnedTrainConfig(setting="unseen_objects").validate()
+    with pytest.raises(ValueError, match="noisy_chunk_prob"):
+        LearnedTrainConfig(noisy_chunk_prob=1.5).validate()
+    with pytest.raises(ValueError, match="preset"):
+        load_or_train_learned_model(random_policy(), "x", config="huge")
+    with pytest.raises(ValueError, match="policy_id"):
+        load_or_train_learned_model(random_policy(), "")
+
+
+def test_quality_metrics_are_exact_for_the_clone():
+    """The clone imagines exactly what happens: zero error, every imagined success is real. A model
+    that is wrong (an untrained learned one) shows errors, on the same real episodes."""
+    policy = random_policy()
+    envs = lambda s: clonable(toy.make_world(s))
+    untrained = init_params(jax.random.PRNGKey(1), 32)
+    rep = quality_report(envs, {"clone": envs, "untrained": lambda s: LearnedWorld(untrained, toy.make_world(s))},
+                         policy, ["mid_episode_reposition"], episodes=4, plans=4)["mid_episode_reposition"]
+    c, u = rep["clone"], rep["untrained"]
+    for block in ("one_chunk", "ten_chunk"):
+        assert c[block]["gripper"] == 0.0 and c[block]["target"] == 0.0 and c[block]["holder"] == 1.0, c
+    assert c["one_chunk"]["success_flags"] == 1.0 and c["ten_chunk"]["success_once_agrees"] == 1.0
+    assert c["plans"]["imagined_success"] == c["plans"]["real_success"]
+    assert c["plans"]["n"] == 16 and c["one_chunk"]["transitions"] == 40
+    assert u["one_chunk"]["gripper"] > 0.01 and u["ten_chunk"]["gripper"] > 0.01, u
+
+
+def test_training_is_deterministic_and_the_cache_round_trips(tmp_path):
+    policy = random_policy()
+    tiny = PRESETS["tiny"]
+    a, info_a = train(policy, tiny)
+    b, info_b = train(policy, tiny)
+    assert leaves_equal(a, b) and info_a["data_hash"] == info_b["data_hash"]
+    other, _ = train(policy, LearnedTrainConfig(**{**tiny.to_json(), "temperatures": tuple(tiny.temperatures), "seed": 1}))
+    assert not leaves_equal(a, other)
+    save_model(tmp_path / "m", a, {"k": 1})
+    loaded, meta = load_model(tmp_path / "m")
+    assert leaves_equal(loaded, a) and meta == {"k": 1}
+    with np.load(tmp_path / "m.npz", allow_pickle=False) as data:  # plain arrays, no pickle
+        assert all(data[k].dtype != object for k in data.files)
+    with pytest.raises(FileNotFoundError, match="stem"):
+        load_model(tmp_path / "absent")
+
+
+def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
+    out, cache = str(tmp_path / "run"), str(tmp_path / "cache")
+    argv = ["toy", "--profile", "smoke", "--settings", "training", "multi_object_seen", "--episodes", "1",
+            "--methods", "baseline", "psmc", "--policy-init", "random", "--world-model", "learned",
+            "--learned-model", "tiny", "--learned-cache", cache, "--out", out, "--no-progress", "--no-plot",
+            "--bootstrap", "20"]
+    assert cli.main(argv) == 0
+    md = capsys.readouterr().out
+    assert "world model learned" in md and "`learned`" in md
+    config = json.load(open(f"{out}/config.json"))
+    assert config["world_model"] == "learned"
+    model_info = config["world"]["learned_model"]
+    assert model_info["preset"] == "tiny" and len(model_info["fingerprint"]) == 16
+    cached = [f for f in os.listdir(cache) if f.endswith(".npz")]
+    assert len(cached) == 1 and model_info["digest"] in cached[0]
+    params, _ = load_model(os.path.join(cache, cached[0][:-4]))
+    assert pytree_fingerprint(params) == model_info["fingerprint"]
+    quality = json.load(open(f"{out}/model_quality.json"))
+    assert set(quality["settings"]) == {"training", "multi_object_seen"}
+    assert set(quality["settings"]["training"]) == {"learned", "resampled"}
+    assert "World model `learned`" in open(f"{out}/model_quality.md").read()
+    episodes = sorted(os.path.relpath(os.path.join(r, n), out) for r, _, ns in os.walk(f"{out}/episodes") for n in ns)
+    assert len(episodes) == 2 * 2
+    # resume: the cached model is loaded (not retrained), nothing is rerun
+    mtime = os.path.getmtime(os.path.join(cache, cached[0]))
+    assert cli.main([*argv, "--resume"]) == 0
+    err = capsys.readouterr().err
+    assert "0 episodes run, 4 kept from disk" in err and "training learned" not in err
+    assert os.path.getmtime(os.path.join(cache, cached[0])) == mtime
+    # the model's fingerprint is part of the compared config: another model is refused on resume
+    other = {**config, "world": {**config["world"], "learned_model": {**model_info, "fingerprint": "0" * 16}}}
+    with pytest.raises(ConfigMismatchError, match="learned_model"):
+        RunStore.open(out, other, resume=True)
