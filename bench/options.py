@@ -30,7 +30,7 @@ WORLD_MODEL_HELP = {
     "clone": "the planner's model is the environment itself, state and random stream copied, so an executed "
              "plan unfolds as imagined (paper.md's setting)",
     "resampled": "the same simulator with its random draws redrawn from the planner's keys",
-    "learned": "a dynamics model trained from logged transitions (worldmodels/learned.py)",
+    "learned": "a dynamics model trained from logged transitions (worldmodels/learned/model.py)",
 }
 
 

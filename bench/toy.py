@@ -4,7 +4,7 @@ World: ``worldmodels.toy`` (16 settings mirroring paper.md E.1: training, 5 visi
 3 execution), made clonable (``worldmodels.clone``: its random stream lives in its state); the
 planners' world model is ``--world-model clone`` (the environment itself, paper.md's setting,
 default), ``resampled`` (the same simulator with noise redrawn from the planner's keys) or ``learned`` (a
-dynamics model trained from logged transitions, ``worldmodels/learned.py``; its quality per setting is
+dynamics model trained from logged transitions, ``worldmodels/learned/model.py``; its quality per setting is
 written to model_quality.md); policy: the BC-trained binned chunk policy of ``policies.toy_policy`` (trained on the
 training setting only, cached under --policy-cache). Methods, metrics, tables, intervals, plot and
 resume are the generic ones of ``bench.experiment``.
@@ -42,7 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                     world_models=("clone", "resampled", "learned"))
     add_policy_options(parser, what="toy policy", trained_where="trained there", backends=("jax-mlp", "torch-mlp"))
     parser.add_argument("--learned-model", choices=("default", "tiny"), default="default",
-                        help="with --world-model learned: the model's training preset (worldmodels/learned_train.py; "
+                        help="with --world-model learned: the model's training preset (worldmodels/learned/train.py; "
                              "tiny = a plumbing check), trained on the training setting if not cached.")
     parser.add_argument("--learned-cache", default=".cache/worldmodels", metavar="DIR",
                         help="where the learned world model is cached (.npz + JSON; default .cache/worldmodels).")
@@ -107,8 +107,8 @@ def main(args: argparse.Namespace) -> int:
                        "fingerprint": pytree_fingerprint(policy)}
     if args.policy != "jax-mlp":  # (jax-mlp runs keep the config they had before --policy existed)
         exp.policy_info["logits"] = args.policy
-    if args.world_model == "learned":  # plan in a model trained from data (worldmodels/learned.py)
-        from worldmodels.learned_train import planner_models
+    if args.world_model == "learned":  # plan in a model trained from data (worldmodels/learned/model.py)
+        from worldmodels.learned.train import planner_models
 
         exp.model_world_for_setting, info, params = planner_models(
             policy, exp.policy_info["fingerprint"], world_for_setting, args.learned_cache, args.learned_model, verbose=True)
@@ -117,7 +117,7 @@ def main(args: argparse.Namespace) -> int:
         stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
         if args.world_model == "learned":  # model quality per setting: model_quality.md / .json
             from worldmodels.clone import ResampledWorld, clonable
-            from worldmodels.learned_quality import write_quality_report
+            from worldmodels.learned.quality import write_quality_report
 
             write_quality_report(out, lambda s: clonable(world_for_setting(s)),
                                  {"learned": exp.model_world_for_setting,

@@ -1,4 +1,4 @@
-"""bench/perf_particles.py: Power-SMC as a ``particles`` FeynmanKac model targets what psmc targets.
+"""bench/perf/particles.py: Power-SMC as a ``particles`` FeynmanKac model targets what psmc targets.
 
 On a small tabular problem the library's weighted plans and evidence agree with psmc.exact (same
 maths), its resampling follows psmc's check schedule, and its plans are whole ancestral paths.
@@ -9,7 +9,7 @@ import jax
 import numpy as np
 
 import psmc
-from bench import perf_particles as pp
+from bench.perf import particles as pp
 from tests.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
 from tests.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
 

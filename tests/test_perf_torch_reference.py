@@ -1,4 +1,4 @@
-"""bench/torch_reference.py: the eager torch Algorithm A1 computes what psmc computes.
+"""bench/perf/torch_reference.py: the eager torch Algorithm A1 computes what psmc computes.
 
 - the toy world's transition, fed the JAX world's own noise, matches ToyWorld.step (float32 tolerance);
 - the MLP chunk head and the bin decoding match policies.mlp / policies.binned;
@@ -14,7 +14,7 @@ import pytest
 import torch
 
 import psmc
-from bench import torch_reference as tr
+from bench.perf import torch_reference as tr
 from psmc import chunk_distribution as cd
 from tests.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
 from tests.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem

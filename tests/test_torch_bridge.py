@@ -294,7 +294,9 @@ def test_readme_torch_section_runs_as_written(capsys):
 def test_perf_section_measures_the_bridge_and_renders(tmp_path):
     """bench perf's torch_bridge section on a small world (the toy world's compile is what makes
     `python -m bench perf --sections torch_bridge` slow; the code path is the same)."""
-    from bench import perf, perf_report, perf_torch_bridge
+    from bench import perf
+    from bench.perf import report as perf_report
+    from bench.perf import torch_bridge as perf_torch_bridge
 
     env = {"profile": perf.PROFILES["tiny"], "world": PointWorld(), "state0": S0,
            "policies": {"random": _small_jax_policy()}, "main_policy": "random"}

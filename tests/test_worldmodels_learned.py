@@ -20,8 +20,8 @@ from policies.toy_policy import load_or_train_toy_policy
 from worldmodels import toy
 from worldmodels.clone import ClonableWorld, CloneState, clonable
 from worldmodels.learned import LearnedWorld, init_params
-from worldmodels.learned_quality import quality_report
-from worldmodels.learned_train import (PRESETS, LearnedTrainConfig, load_model, load_or_train_learned_model, save_model,
+from worldmodels.learned.quality import quality_report
+from worldmodels.learned.train import (PRESETS, LearnedTrainConfig, load_model, load_or_train_learned_model, save_model,
                                        train)
 
 
@@ -58,8 +58,8 @@ def test_trains_below_stated_heldout_error():
     assert h["closed_accuracy"] > 0.95, h
     assert info["final_loss"] < info["initial_loss"] - 5.0, info
     # the same bounds fail for the untrained weights (the scales are the trained ones)
-    from worldmodels.learned_data import collect_transitions
-    from worldmodels.learned_train import heldout_metrics, split
+    from worldmodels.learned.data import collect_transitions
+    from worldmodels.learned.train import heldout_metrics, split
 
     world = toy.make_world("training")
     data = collect_transitions(world, policy, jax.random.fold_in(jax.random.PRNGKey(0), 1), SMALL.num_episodes,

@@ -1,9 +1,9 @@
 """Training, held-out evaluation and the on-disk cache of the learned toy world model.
 
-    from worldmodels.learned_train import load_or_train_learned_model
+    from worldmodels.learned.train import load_or_train_learned_model
     params, meta = load_or_train_learned_model(policy, policy_id="<weights fingerprint>")
 
-Data: ``worldmodels.learned_data.collect_transitions`` in the **training setting only** (the base
+Data: ``worldmodels.learned.data.collect_transitions`` in the **training setting only** (the base
 policy plus exploration noise). The last ``heldout_fraction`` of the episodes is held out. Loss
 (per transition, summed; paper.md has no learned model, this is the usual maximum likelihood of a
 stochastic dynamics model): the categorical cross-entropy of who is held after the chunk, the
@@ -36,9 +36,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from worldmodels.learned import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
+from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
-from worldmodels.learned_data import Exploration, Transitions, collect_transitions, subset
+from worldmodels.learned.data import Exploration, Transitions, collect_transitions, subset
 
 TRAINING_VERSION = "toy-learned-2"  # bump when the model, the data or the training change behaviour
 DEFAULT_CACHE_DIR = ".cache/worldmodels"

@@ -55,12 +55,12 @@ _jitted_chunk_step = jax.jit(_chunk_step)
 
 
 class TorchChunkStep:
-    """The per-chunk work in eager torch (bench.torch_reference's policy and world ports), for a
+    """The per-chunk work in eager torch (bench.perf.torch_reference's policy and world ports), for a
     particles model whose world/policy step is not JAX. States are kept as numpy arrays named by
     ``TorchToyWorld.FIELDS``; call as step(t, exponent, arrays) -> (tokens, log q, log q_beta, arrays)."""
 
     def __init__(self, jax_policy, jax_world):
-        from bench import torch_reference as tr
+        from bench.perf import torch_reference as tr
 
         self.tr = tr
         self.policy, self.world = tr.TorchMLPHead(jax_policy), tr.TorchToyWorld(jax_world)

@@ -55,8 +55,8 @@ static scene layout and appearance): ``obj_present``, ``obj_id``, ``rec_pos``, `
 world on the predicted state (the policy sees an imagined state through the setting's camera,
 corruptions included).
 
-Weights come from ``worldmodels.learned_train`` (optax, data of ``worldmodels.learned_data``);
-quality per setting from ``worldmodels.learned_quality``.
+Weights come from ``worldmodels.learned.train`` (optax, data of ``worldmodels.learned.data``);
+quality per setting from ``worldmodels.learned.quality``.
 """
 from __future__ import annotations
 
@@ -282,7 +282,7 @@ def predict(params: LearnedParams, appearance: Array, state: ToyState, actions: 
 class LearnedWorld(NamedTuple):
     """The learned toy world model for one setting (a pytree; WorldModel protocol).
 
-    params: :class:`LearnedParams` (trained by ``worldmodels.learned_train``); world: the setting's
+    params: :class:`LearnedParams` (trained by ``worldmodels.learned.train``); world: the setting's
     ``ToyWorld``, used for ``observe`` and for its object appearance table (static scene
     appearance), never for dynamics. Steps a ``CloneState(inner=ToyState, rng)`` (the benchmark's
     state; ``rng`` passes through) or a bare ``ToyState``, returning the same structure.

@@ -235,7 +235,7 @@ def write_quality_report(out_dir, env_for_setting, models_for_setting, policy, s
     for name, text in (("model_quality.json", json.dumps(doc, indent=1, sort_keys=True)),
                        ("model_quality.md", "### Planner world model quality per setting\n\n"
                         + f"{episodes} real episodes per setting (baseline decoding), 8 imagined plans per initial "
-                          "state; errors in table units; see worldmodels/learned_quality.py.\n\n"
+                          "state; errors in table units; see worldmodels/learned/quality.py.\n\n"
                         + quality_markdown(report, axes))):
         tmp = os.path.join(out_dir, f".{name}.tmp{os.getpid()}")
         with open(tmp, "w") as f:

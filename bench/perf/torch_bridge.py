@@ -2,7 +2,7 @@
 
 Same toy world, weights, particles, keys and schedule for both policies: the JAX-native binned MLP
 head (``policies.binned``) and its torch port (``policies.torch_mlp.torch_mlp_policy``) behind
-``policies.torch_bridge.TorchChunkPolicy``. Measured, interleaved, warm (bench.perf_timing):
+``policies.torch_bridge.TorchChunkPolicy``. Measured, interleaved, warm (bench.perf.timing):
 
   jax_logits      jit(vmap(policy.logits)) of N observations, JAX head
   bridge_logits   the same through the bridge (pure_callback: DLPack in, one torch forward, float32 out)
@@ -24,7 +24,7 @@ def measure(env: dict[str, Any]) -> dict:
     import torch
 
     import psmc
-    from bench import perf_timing as pt
+    from bench.perf import timing as pt
     from policies.torch_bridge import PolicyDecode, TorchChunkPolicy
     from policies.torch_mlp import TorchMLPHead
 
@@ -95,7 +95,7 @@ def _tiny_openvla(n: int):
     (None when transformers is missing)."""
     import jax
 
-    from bench import perf_timing as pt
+    from bench.perf import timing as pt
     from policies.openvla import tiny_openvla_policy
 
     try:

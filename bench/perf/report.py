@@ -25,7 +25,7 @@ def _limit_md(r: dict) -> list[str]:
     lines = [f"## 1. The propagation limit (N={r['num_particles']}, P={r['horizon']})", "",
              "`limit` = N x P policy forwards + tempered sampling with psmc's own sampler "
              "(`psmc.chunk_distribution.sample_tokens_and_log_prob`: inverse CDF, one uniform per slot) + world steps "
-             "in one jitted scan, nothing else (bench/perf_limit.py). Ratios are medians of per-round ratios. "
+             "in one jitted scan, nothing else (bench/perf/limit.py). Ratios are medians of per-round ratios. "
              "Ladder: `ladder_logprobs` = limit + psmc's log q (one logsumexp per slot, which also gives validity); "
              "`ladder_plus_weights` + weights, ESS, evidence; `ladder_plus_resampling` + systematic resampling; "
              "`psmc` adds the genealogy. References: `limit_gumbel` = the limit with `jax.random.categorical` "
@@ -73,8 +73,8 @@ def _others_md(r: dict) -> list[str]:
              "Table A1 schedule, same weights and world)", "",
              "| implementation | median ms | psmc speed-up |", "|---|---|---|",
              f"| psmc (jax.jit) | {_ms(r['times']['psmc'])} | 1 |"]
-    names = {"torch_eager": f"eager PyTorch {r['torch_version']} ({r['torch_threads']} threads), bench/torch_reference.py",
-             "particles": f"particles {r['particles_version']} FeynmanKac + jitted JAX chunk step, bench/perf_particles.py",
+    names = {"torch_eager": f"eager PyTorch {r['torch_version']} ({r['torch_threads']} threads), bench/perf/torch_reference.py",
+             "particles": f"particles {r['particles_version']} FeynmanKac + jitted JAX chunk step, bench/perf/particles.py",
              "particles_torch_step": f"particles {r['particles_version']} FeynmanKac + eager torch chunk step"}
     for k, label in names.items():
         if k not in r["speedup_of_psmc"]:

@@ -2,22 +2,22 @@
 its scaling and paper.md Appendix I measured, in one run on this machine.
 
 Sections (each written to ``perf.json`` as soon as it is done; ``report.md`` and PNG plots at the end):
-  limit       psmc.power_smc against the N x P propagations alone (bench.perf_limit), BC policy and a
+  limit       psmc.power_smc against the N x P propagations alone (bench.perf.limit), BC policy and a
               random-weight MLP of the same size; an ablation ladder and the measured proposals
   compile     cold compile time of the Table A1 configuration, split trace / lower / XLA compile, and
               the proof that new policy weights or a new alpha do not retrace (trace counter)
-  others      eager PyTorch Algorithm A1 (bench.torch_reference) and the ``particles`` library
-              (bench.perf_particles), same weights, world, N, P, alpha, schedule
+  others      eager PyTorch Algorithm A1 (bench.perf.torch_reference) and the ``particles`` library
+              (bench.perf.particles), same weights, world, N, P, alpha, schedule
   resampling  psmc.systematic_resample against blackjax.smc.resampling.systematic, N = 64 .. 10^6
   scaling     planner time and XLA memory over N (P = 10) and over P (N = 64)
   appendix_i  baseline, MH (P = B = 10, M = 64) and Power-SMC (N = 64) planner-side times over the
               baseline, against 1 + M (G + 1) / 4 and N / s_eff(N); s_eff measured
   maniskill   the ManiSkill bridge's numbers (worldmodels.maniskill_perf.measure) when it is there
   torch_bridge  the torch policy bridge (policies.torch_bridge) against the JAX-native head at N = 64:
-              per-chunk overhead inside psmc, the crossing cost, torch calls per plan (bench.perf_torch_bridge)
+              per-chunk overhead inside psmc, the crossing cost, torch calls per plan (bench.perf.torch_bridge)
 
 All times: warm (first call excluded), compile excluded, ``block_until_ready``, medians of
-interleaved repetitions (bench.perf_timing).
+interleaved repetitions (bench.perf.timing).
 """
 from __future__ import annotations
 
@@ -150,8 +150,8 @@ def section_limit(env: dict) -> dict:
     import jax.numpy as jnp
 
     import psmc
-    from bench import perf_limit as pl
-    from bench import perf_timing as pt
+    from bench.perf import limit as pl
+    from bench.perf import timing as pt
 
     prof, world, s0 = env["profile"], env["world"], env["state0"]
     n, p = 64, prof.horizon
@@ -207,7 +207,7 @@ def section_compile(env: dict) -> dict:
     import numpy as np
 
     import psmc
-    from bench import perf_timing as pt
+    from bench.perf import timing as pt
 
     prof, world, s0 = env["profile"], env["world"], env["state0"]
     n = 8 if prof.name == "tiny" else 64
@@ -257,15 +257,15 @@ def section_compile(env: dict) -> dict:
 
 
 def section_others(env: dict) -> dict:
-    """psmc against eager torch (bench.torch_reference) and the particles library, same everything."""
+    """psmc against eager torch (bench.perf.torch_reference) and the particles library, same everything."""
     import jax
     import numpy as np
     import torch
 
     import psmc
-    from bench import perf_particles as pp
-    from bench import perf_timing as pt
-    from bench import torch_reference as tr
+    from bench.perf import particles as pp
+    from bench.perf import timing as pt
+    from bench.perf import torch_reference as tr
 
     prof, world, s0 = env["profile"], env["world"], env["state0"]
     pol = env["policies"][env["main_policy"]]
@@ -307,7 +307,7 @@ def section_resampling(env: dict) -> dict:
     from blackjax.smc import resampling as bres
 
     import psmc
-    from bench import perf_timing as pt
+    from bench.perf import timing as pt
 
     prof = env["profile"]
     rows = []
@@ -339,7 +339,7 @@ def section_scaling(env: dict, limit_result: dict | None) -> dict:
     import jax
 
     import psmc
-    from bench import perf_timing as pt
+    from bench.perf import timing as pt
 
     prof, world, s0 = env["profile"], env["world"], env["state0"]
     pol = env["policies"][env["main_policy"]]
@@ -391,8 +391,8 @@ def section_appendix_i(env: dict, limit_result: dict | None) -> dict:
     import jax.numpy as jnp
 
     import psmc
-    from bench import perf_limit as pl
-    from bench import perf_timing as pt
+    from bench.perf import limit as pl
+    from bench.perf import timing as pt
 
     prof, world, s0 = env["profile"], env["world"], env["state0"]
     pol = env["policies"][env["main_policy"]]
@@ -455,7 +455,7 @@ def section_maniskill(env: dict) -> dict:
 def machine_info() -> dict:
     import jax
 
-    from bench import perf_timing as pt
+    from bench.perf import timing as pt
 
     return {"date": datetime.date.today().isoformat(), "platform": platform.platform(),
             "machine": platform.machine(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
@@ -466,7 +466,7 @@ def machine_info() -> dict:
 def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_only: bool = False,
         command: str = "", resume: bool = False) -> dict:
     """Runs the chosen sections, writing ``perf.json`` after each and the report at the end."""
-    from bench import perf_report
+    from bench.perf import report as perf_report
 
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
@@ -510,7 +510,7 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
             elif name == "appendix_i":
                 results[name] = section_appendix_i(env, results.get("limit"))
             elif name == "torch_bridge":
-                from bench import perf_torch_bridge
+                from bench.perf import torch_bridge as perf_torch_bridge
 
                 results[name] = perf_torch_bridge.measure(env)
             elif name == "maniskill":
@@ -521,7 +521,7 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
             print(f"bench perf: section {name} failed: {err}", file=sys.stderr)
         results[name]["section_seconds"] = time.perf_counter() - t0
         save()
-    results["meta"]["load_average_end"] = __import__("bench.perf_timing", fromlist=["x"]).load_average()
+    results["meta"]["load_average_end"] = __import__("bench.perf.timing", fromlist=["x"]).load_average()
     save()
     perf_report.write_report(results, out_dir)
     print(f"bench perf: wrote {out_dir / 'report.md'}, {json_path} and plots "
