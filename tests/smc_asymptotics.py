@@ -5,7 +5,7 @@ own output).
 On a tabular problem (``tests/tabular_problems.Problem``) a particle's path is
 x = (A_0, s_1, A_1, s_2, ..., A_{P-1}, s_P) from the fixed s_0; all (C S)^P paths are enumerated in
 float64 numpy. Chunk m is proposed from q_{1/a_m}(. | s_m) T(. | s_m, A_m) (top-k truncated like
-psmc), and after chunk m the population targets the stage law (README "Schedule", paper.md A.2, A.6)
+psmc), and after chunk m the population targets the stage law (docs/method.md "Schedule", paper.md A.2, A.6)
 
     pi_m(x_{0:m})  ∝  prod_{j <= m} q(A_j | s_j)^{a_{m+1}} T(s_{j+1} | s_j, A_j)^{e_{m+1}}
 

@@ -3,7 +3,7 @@ whole path, so each terminal particle's plan ``tokens[i]`` must be the chunk seq
 ``final_states[i]`` (the bit-for-bit replay through a clone is in tests/test_worldmodels_clone.py).
 
 The runs resample at every chunk (kappa = 1, the ramp still running), so every terminal particle's
-ancestry crosses several resamplings; the backward pass over ``ancestors`` (README "ESS checks and
+ancestry crosses several resamplings; the backward pass over ``ancestors`` (docs/method.md "ESS checks and
 resampling") must follow each particle's ancestor before reading its tokens.
 """
 from typing import NamedTuple
