@@ -2,11 +2,14 @@
 demonstrations (training setting only), cached on disk (.npz + JSON).
 
 Reuses ``policies.mlp`` (the head), ``policies.binned`` (the policy class and OpenVLA-OFT style
-tokenisation: 256 bins, q01/q99 action bounds) and ``policies.cache`` (the .npz + JSON cache).
-What is ManiSkill-specific lives here: the dataset (closed-loop
-demonstrations of :mod:`policies.maniskill_expert` through the bridge) and the observation
-standardisation, folded into the first layer after training so the result is a plain
-``BinnedChunkPolicy`` (``w1' = w1 / std``, ``b1' = b1 - (mean / std) @ w1``).
+tokenisation: 256 bins, per-dimension bounds, here ``minmax`` by default so the expert's large
+corrections stay representable), ``policies.bc`` (the AdamW fit) and ``policies.cache`` (the .npz +
+JSON cache). What is ManiSkill-specific lives here: the dataset (closed-loop demonstrations of
+:mod:`policies.maniskill_expert` through the bridge, DART kicks every ``noise_every`` steps, examples
+kept only where the 8 labels are the expert's exact chunk plan), fine features tanh(x / 0.05) of the
+relative positions, and the observation standardisation, folded into the first layer after training
+so the result is a plain ``BinnedChunkPolicy`` (``w1' = w1 / std``, ``b1' = b1 - (mean / std) @ w1``
+on the first D rows). Strength and cost: docs/maniskill.md.
 
 ``python -m policies.maniskill_policy`` trains (or loads) it and prints its training info.
 """
