@@ -1,6 +1,6 @@
 """``python -m bench maniskill``: the closed-loop benchmark on ManiSkill3 PickCube-v1 (real simulator).
 
-World: ``worldmodels.maniskill_settings`` (training, the execution axis of paper.md E.1: unseen
+World: ``worldmodels.maniskill.settings`` (training, the execution axis of paper.md E.1: unseen
 cube/goal positions outside the training square, randomised initial robot pose, cube moved at step
 5; and a dynamics axis: a steel cube, a slippery cube), physics-only on the CPU through the bridge's
 worker pool. The planners' world model (``--world-model``) is the simulator restored to the real
@@ -10,7 +10,7 @@ Policy: the binned MLP chunk head BC-trained on scripted-expert demonstrations o
 training setting (``policies.maniskill_policy``, cached under --policy-cache). Methods, metrics,
 tables, intervals, plot and resume are the generic ones of ``bench.experiment``.
 
-``measure`` (bridge throughput for the perf report) is re-exported from ``worldmodels.maniskill_perf``.
+``measure`` (bridge throughput for the perf report) is re-exported from ``worldmodels.maniskill.perf``.
 """
 from __future__ import annotations
 
@@ -21,9 +21,9 @@ import sys
 from bench.methods import MethodSpec
 from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
-from worldmodels.maniskill_perf import measure  # noqa: F401  (the perf helper's entry point)
+from worldmodels.maniskill.perf import measure  # noqa: F401  (the perf helper's entry point)
 
-from worldmodels.maniskill_settings import AXES  # noqa: E402  (training, execution, dynamics)
+from worldmodels.maniskill.settings import AXES  # noqa: E402  (training, execution, dynamics)
 
 QUICK_EPISODES = 4  # sized to ~30 min on the shared 2-core machine (docs/maniskill.md: psmc N=64 ~1 min/episode)
 QUICK_PSMC = dict(PAPER_PSMC)  # Table A1: N=64, P=10
@@ -71,7 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--backend", choices=("pool", "local", "ray", "gpu"), default="pool",
                         help="simulator executor: pool = physx_cpu worker processes (default), local = one "
                              "physx_cpu env in this process, ray = --workers Ray actors with one physx_cpu env "
-                             "each (worldmodels.maniskill_ray; a local Ray cluster, or the one RAY_ADDRESS names), "
+                             "each (worldmodels.maniskill.ray_actors; a local Ray cluster, or the one RAY_ADDRESS names), "
                              "gpu = one physx_cuda env with --num-envs rows (needs a GPU and the PhysX GPU library).")
     parser.add_argument("--workers", type=int, default=None, metavar="W",
                         help="worker processes of the pool backend (default: the CPU cores available).")
@@ -88,7 +88,7 @@ def random_policy(obs_dim: int, seed: int):
 
 
 def world_info() -> dict:
-    from worldmodels import maniskill_settings as ms
+    from worldmodels.maniskill import settings as ms
 
     constants = {k: getattr(ms, k) for k in ("TRAIN_HALF", "OOD_HALF", "ROBOT_INIT_NOISE", "REPOSITION_STEP",
                                              "REPOSITION_MIN_DIST", "HEAVY_CUBE_MASS", "SLIPPERY_FRICTION")}
@@ -113,7 +113,7 @@ def main(args: argparse.Namespace) -> int:
     profile, settings = exp.profile, exp.settings
 
     from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train
-    from worldmodels.maniskill_settings import CHUNK_LEN, SettingWorld, make_base_world
+    from worldmodels.maniskill.settings import CHUNK_LEN, SettingWorld, make_base_world
 
     print(f"bench maniskill: profile {profile.name}: {profile.note}", file=sys.stderr)
     base = make_base_world(backend=args.backend, num_workers=args.workers, num_envs=args.num_envs,

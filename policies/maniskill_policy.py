@@ -199,7 +199,7 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if verbose else (lambda s: None)
     own = world1 is None
     if own:
-        from worldmodels.maniskill_settings import SettingWorld, make_base_world
+        from worldmodels.maniskill.settings import SettingWorld, make_base_world
 
         world1 = SettingWorld(make_base_world(config.env_id, config.control_mode, backend="pool",
                                               num_workers=num_workers, chunk_len=1), "training")

@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("mani_skill")
 
 from worldmodels.maniskill import ManiSkillState, make_world, register_executor, ManiSkillWorld  # noqa: E402
-from worldmodels import maniskill_headless as headless  # noqa: E402
+from worldmodels.maniskill import headless as headless  # noqa: E402
 
 # ManiSkill's agent calls np.isnan on torch tensors (a NumPy 2 DeprecationWarning inside mani_skill).
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
@@ -176,7 +176,7 @@ def test_reset_and_refresh_observations_do_not_depend_on_the_env_history():
     """``is_grasped`` (obs[18]) comes from the last physics step's contacts. After the scripted expert
     grasps the cube, a reset's or a refresh's observation must still be the one of a fresh env
     (contact-free, ``SimEnv.settle_contacts``), not the stale grasp."""
-    from worldmodels.maniskill_env import EnvSpec, SimEnv, refresh_records
+    from worldmodels.maniskill.env import EnvSpec, SimEnv, refresh_records
 
     sim = SimEnv(EnvSpec(), seed=0)
     try:

@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("mani_skill")
 
-from worldmodels.maniskill_gpu import gpu_physx_available  # noqa: E402
+from worldmodels.maniskill.gpu import gpu_physx_available  # noqa: E402
 
 pytestmark = [
     pytest.mark.gpu,

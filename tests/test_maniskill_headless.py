@@ -1,4 +1,4 @@
-"""The physics-only RenderMaterial stub (worldmodels/maniskill_headless.py) is scoped: inside the
+"""The physics-only RenderMaterial stub (worldmodels/maniskill/headless.py) is scoped: inside the
 context every module of PATCHED_MODULES sees the stub, after it (normal exit, an exception inside,
 nested contexts) every one of them holds its real class again.
 
@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("sapien")
 pytest.importorskip("mani_skill")
 
-from worldmodels import maniskill_headless as headless  # noqa: E402
+from worldmodels.maniskill import headless as headless  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::UserWarning")]
 

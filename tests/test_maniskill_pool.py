@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("mani_skill")
 
 from worldmodels.maniskill import make_world  # noqa: E402
-from worldmodels.maniskill_pool import WorkerPoolError  # noqa: E402
+from worldmodels.maniskill.pool import WorkerPoolError  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 

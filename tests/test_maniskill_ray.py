@@ -1,4 +1,4 @@
-"""The ManiSkill Ray-actor executor (worldmodels.maniskill_ray) against the real simulator at the
+"""The ManiSkill Ray-actor executor (worldmodels.maniskill.ray_actors) against the real simulator at the
 smallest scale: one actor on a local Ray cluster of 1 CPU that this module starts and stops. Checked:
 a few particle steps equal the in-process executor's bit for bit (with the settings' task hook, so
 the actor imports the hook module); a SIGKILLed actor is restarted by Ray and the call gives the
@@ -16,8 +16,8 @@ import pytest
 pytest.importorskip("mani_skill")
 ray = pytest.importorskip("ray")
 
-from worldmodels.maniskill_pool import WorkerPoolError  # noqa: E402
-from worldmodels.maniskill_settings import make_base_world  # noqa: E402
+from worldmodels.maniskill.pool import WorkerPoolError  # noqa: E402
+from worldmodels.maniskill.settings import make_base_world  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 

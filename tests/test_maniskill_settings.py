@@ -10,7 +10,7 @@ import pytest
 
 pytest.importorskip("mani_skill")
 
-from worldmodels import maniskill_settings as ms  # noqa: E402
+from worldmodels.maniskill import settings as ms  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 

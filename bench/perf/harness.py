@@ -12,7 +12,7 @@ Sections (each written to ``perf.json`` as soon as it is done; ``report.md`` and
   scaling     planner time and XLA memory over N (P = 10) and over P (N = 64)
   appendix_i  baseline, MH (P = B = 10, M = 64) and Power-SMC (N = 64) planner-side times over the
               baseline, against 1 + M (G + 1) / 4 and N / s_eff(N); s_eff measured
-  maniskill   the ManiSkill bridge's numbers (worldmodels.maniskill_perf.measure) when it is there
+  maniskill   the ManiSkill bridge's numbers (worldmodels.maniskill.perf.measure) when it is there
   torch_bridge  the torch policy bridge (policies.torch_bridge) against the JAX-native head at N = 64:
               per-chunk overhead inside psmc, the crossing cost, torch calls per plan (bench.perf.torch_bridge)
 
@@ -438,11 +438,11 @@ def section_appendix_i(env: dict, limit_result: dict | None) -> dict:
 
 
 def section_maniskill(env: dict) -> dict:
-    """worldmodels.maniskill_perf.measure() when the maniskill helper's module is there."""
+    """worldmodels.maniskill.perf.measure() when the maniskill helper's module is there."""
     try:
-        from worldmodels import maniskill_perf
+        from worldmodels.maniskill import perf as maniskill_perf
     except ImportError as err:
-        return {"available": False, "reason": f"worldmodels.maniskill_perf not importable: {err}"}
+        return {"available": False, "reason": f"worldmodels.maniskill.perf not importable: {err}"}
     try:
         return {"available": True, **maniskill_perf.measure()}
     except Exception as err:  # noqa: BLE001 - report, never break the perf run

@@ -15,7 +15,7 @@ as :class:`WorkerPoolError` with the worker's traceback. No particle is ever sil
 either returns all N results or raises.
 
 All executors share one interface: ``layout``, ``step(batch, actions)``, ``refresh(batch)``,
-``reset(seed)``, ``close()`` over the boundary records of :mod:`worldmodels.maniskill_env`.
+``reset(seed)``, ``close()`` over the boundary records of :mod:`worldmodels.maniskill.env`.
 """
 from __future__ import annotations
 
@@ -28,7 +28,7 @@ import warnings
 
 import numpy as np
 
-from worldmodels.maniskill_env import EnvSpec, SimEnv, refresh_records, reset_records, slice_edit, step_records
+from worldmodels.maniskill.env import EnvSpec, SimEnv, refresh_records, reset_records, slice_edit, step_records
 
 
 class WorkerPoolError(RuntimeError):

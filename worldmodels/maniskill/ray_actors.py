@@ -1,5 +1,5 @@
 """A ManiSkill executor whose simulators are Ray actors (one physx_cpu env per actor), for simulators
-on other machines; the same interface as :mod:`worldmodels.maniskill_pool` (``layout``,
+on other machines; the same interface as :mod:`worldmodels.maniskill.pool` (``layout``,
 ``step(batch, actions, edit)``, ``refresh(batch)``, ``reset(seed)``, ``reset_many(seeds)``, ``close()``).
 
 ``make_world(backend="ray", num_workers=A)`` builds A actors. ``ray.init()`` starts a local cluster
@@ -15,7 +15,7 @@ Faults: an actor whose process dies is restarted by Ray (``max_restarts=max_retr
 and the slice it was running is sent again (``max_task_retries``): every call is a pure function of
 its inputs (the state is restored from the batch), so a retried slice gives the same answer. A
 Python exception inside an actor (a deterministic error, e.g. bad input) is not retried: it is
-re-raised as :class:`worldmodels.maniskill_pool.WorkerPoolError` with the actor's traceback, as is
+re-raised as :class:`worldmodels.maniskill.pool.WorkerPoolError` with the actor's traceback, as is
 an actor that died more than ``max_retries`` times. No particle is ever silently dropped.
 """
 from __future__ import annotations
@@ -25,8 +25,8 @@ import socket
 
 import numpy as np
 
-from worldmodels.maniskill_env import EnvSpec, SimEnv, refresh_records, reset_records, slice_edit, step_records
-from worldmodels.maniskill_pool import WorkerPoolError
+from worldmodels.maniskill.env import EnvSpec, SimEnv, refresh_records, reset_records, slice_edit, step_records
+from worldmodels.maniskill.pool import WorkerPoolError
 
 
 class SimActor:

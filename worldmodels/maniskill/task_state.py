@@ -4,7 +4,7 @@ Everything about an episode that is not in ManiSkill's physics state but decides
 in the particle's ``task`` leaf, float32[3]:
 
     task[0] = reposition_step   elapsed step just before which the cube is moved (-1: no event);
-                                the move itself is made by ``worldmodels.maniskill_settings.SettingWorld.step``
+                                the move itself is made by ``worldmodels.maniskill.settings.SettingWorld.step``
     task[1] = cube_mass         kg (ManiSkill's cube: 0.064 kg, density 1000 kg/m^3, edge 0.04 m)
     task[2] = cube_friction     static = dynamic friction coefficient of the cube's collision shape
                                 (ManiSkill's default material: 0.3)
@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worldmodels.maniskill_env import TaskHook, register_task_hook
+from worldmodels.maniskill.env import TaskHook, register_task_hook
 
 HOOK_NAME = "pickcube_episode"
 FIELDS = ("reposition_step", "cube_mass", "cube_friction")

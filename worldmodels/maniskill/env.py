@@ -19,7 +19,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from worldmodels.maniskill_headless import physics_only_render_stub
+from worldmodels.maniskill.headless import physics_only_render_stub
 
 BOUNDARY_FIELDS = ("physics", "controller", "elapsed", "task", "obs")
 
@@ -57,7 +57,7 @@ class TaskHook(NamedTuple):
 
     Used for state a task keeps in Python attributes rather than in actors (physics); e.g. a goal
     that is not a (kinematic) actor, an episode's scheduled event, or physical parameters set at run
-    time (``worldmodels.maniskill_task_state``). PickCube/PushCube keep their goal in a kinematic
+    time (``worldmodels.maniskill.task_state``). PickCube/PushCube keep their goal in a kinematic
     actor, which ``get_state`` already covers, so they need no hook for it.
     """
 

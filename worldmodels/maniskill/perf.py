@@ -1,7 +1,7 @@
 """Throughput of the ManiSkill bridge: raw simulator stepping, bridge overhead, worker-pool speed-up.
 
 ``measure(...)`` returns a JSON-able dict (the perf helper's ``python -m bench perf`` calls it);
-``python -m worldmodels.maniskill_perf`` prints it. All numbers are low-level env steps per second
+``python -m worldmodels.maniskill.perf`` prints it. All numbers are low-level env steps per second
 (one env step = ``sim_freq / control_freq`` = 5 PhysX substeps for the tabletop tasks), medians over
 interleaved repetitions, compile excluded:
 
@@ -68,8 +68,8 @@ def measure(num_particles: int = 16, chunks: int = 4, chunk_len: int = 8, repeat
     import jax
     import jax.numpy as jnp
 
-    from worldmodels.maniskill import make_world
-    from worldmodels.maniskill_env import step_records
+    from worldmodels.maniskill.world import make_world
+    from worldmodels.maniskill.env import step_records
 
     load_before = os.getloadavg()[0]
     local = make_world(env_id, control_mode, backend="local", chunk_len=chunk_len)

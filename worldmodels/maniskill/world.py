@@ -9,8 +9,8 @@ and ``info = {"success": bool[K], "reward": float32[K], "log_prob": float32[]}``
 The simulator runs on the host through ``jax.pure_callback(..., vmap_method="expand_dims")``: under
 ``jax.vmap`` over N particles (as ``psmc.power_smc`` calls it) the callback receives the whole batch,
 so one chunk of N particles is ONE host call, which the executor spreads over its worker processes
-(:class:`worldmodels.maniskill_pool.WorkerPool`) or the rows of one GPU env
-(:class:`worldmodels.maniskill_gpu.GpuExecutor`).
+(:class:`worldmodels.maniskill.pool.WorkerPool`) or the rows of one GPU env
+(:class:`worldmodels.maniskill.gpu.GpuExecutor`).
 
 Randomness: ManiSkill physics is deterministic. With ``action_noise > 0`` the world perturbs each
 low-level action by Gaussian noise xi ~ N(0, action_noise^2) drawn from ``key`` (fresh randomness per
@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from worldmodels.maniskill_env import BOUNDARY_FIELDS, EnvSpec, StateLayout
+from worldmodels.maniskill.env import BOUNDARY_FIELDS, EnvSpec, StateLayout
 
 _EXECUTORS: dict[int, Any] = {}
 _NEXT_HANDLE = itertools.count(1)
@@ -225,7 +225,7 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
     """Build a :class:`ManiSkillWorld` and its executor.
 
     backend: "local" (one physx_cpu env in this process), "pool" (``num_workers`` spawned physx_cpu
-    workers), "ray" (``num_workers`` Ray actors, default 1, one physx_cpu env each: worldmodels.maniskill_ray;
+    workers), "ray" (``num_workers`` Ray actors, default 1, one physx_cpu env each: worldmodels.maniskill.ray_actors;
     ``address=`` joins a cluster), or "gpu" (one physx_cuda env with ``num_envs`` rows; needs a GPU and the PhysX GPU library).
     Call ``world.close()`` when done (it stops worker processes).
     """
@@ -237,26 +237,26 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
                    sim_backend="physx_cuda" if backend == "gpu" else "physx_cpu",
                    task_hook=task_hook, env_kwargs=tuple(sorted((env_kwargs or {}).items())))
     if backend == "local":
-        from worldmodels.maniskill_pool import LocalExecutor
+        from worldmodels.maniskill.pool import LocalExecutor
 
         executor = LocalExecutor(spec, seed=seed)
     elif backend in ("pool", "ray"):
         if task_hook is not None:  # workers import the module that registered the hook
-            from worldmodels.maniskill_env import TASK_HOOKS
+            from worldmodels.maniskill.env import TASK_HOOKS
 
             module = TASK_HOOKS[task_hook].get.__module__
             mods = tuple(pool_kwargs.pop("hook_modules", ()))
             pool_kwargs["hook_modules"] = mods + ((module,) if module not in mods else ())
-        if backend == "ray":  # one simulator per Ray actor (worldmodels.maniskill_ray), local or on a cluster
-            from worldmodels.maniskill_ray import RayActorExecutor
+        if backend == "ray":  # one simulator per Ray actor (worldmodels.maniskill.ray_actors), local or on a cluster
+            from worldmodels.maniskill.ray_actors import RayActorExecutor
 
             executor = RayActorExecutor(spec, num_actors=num_workers or 1, **pool_kwargs)
         else:
-            from worldmodels.maniskill_pool import WorkerPool
+            from worldmodels.maniskill.pool import WorkerPool
 
             executor = WorkerPool(spec, num_workers=num_workers, **pool_kwargs)
     elif backend == "gpu":
-        from worldmodels.maniskill_gpu import GpuExecutor
+        from worldmodels.maniskill.gpu import GpuExecutor
 
         executor = GpuExecutor(spec, num_envs=num_envs, seed=seed)
     else:

@@ -2,7 +2,7 @@
 dynamics axis (physical shifts that need no rendering).
 
 ``SettingWorld`` wraps a :class:`worldmodels.maniskill.ManiSkillWorld` built with the task hook of
-:mod:`worldmodels.maniskill_task_state` (:func:`make_base_world`) and puts the shift in the world
+:mod:`worldmodels.maniskill.task_state` (:func:`make_base_world`) and puts the shift in the world
 (the policy never sees which setting it is in). Everything is jittable: resets and the mid-episode
 event go through the bridge's ``pure_callback``.
 
@@ -23,7 +23,7 @@ Settings (cube half size 0.02 m; ManiSkill's PickCube frame: table centre at the
   (friction 2.0, PhysX averages the two) the grip friction drops from 1.15 to 1.025.
 
 The episode's script lives in the particle state (``ManiSkillState.task``, see
-:mod:`worldmodels.maniskill_task_state`): the reset writes the reposition step (or -1) and the cube's
+:mod:`worldmodels.maniskill.task_state`): the reset writes the reposition step (or -1) and the cube's
 mass and friction there, so a state copied from the real episode carries the same event and the
 same physics. The reposition event fires inside ``step`` for imagined and executed rollouts alike;
 its random target (position and yaw) is drawn from the chunk's ``key`` when it fires. Under
@@ -39,8 +39,8 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from worldmodels import maniskill_task_state as task_state
-from worldmodels.maniskill import ManiSkillState, ManiSkillWorld, make_world
+from worldmodels.maniskill import task_state as task_state
+from worldmodels.maniskill.world import ManiSkillState, ManiSkillWorld, make_world
 
 SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_cube",
             "slippery_cube")

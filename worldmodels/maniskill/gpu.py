@@ -3,7 +3,7 @@
 One chunk for N particles is one batched ``set_state`` (+ controller state, elapsed steps) and K
 batched ``env.step`` calls, instead of N * K single-env steps. Host arrays enter torch through DLPack
 (``torch.from_dlpack`` on the numpy buffer, then one copy to the GPU); results leave through one copy
-to the host and ``np.from_dlpack`` (see ``worldmodels.maniskill_env._to_np``).
+to the host and ``np.from_dlpack`` (see ``worldmodels.maniskill.env._to_np``).
 
 A batch smaller than ``num_envs`` is padded by repeating its last particle (the padding rows are
 stepped and dropped); a larger one is processed in groups of ``num_envs``.
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from worldmodels.maniskill_env import EnvSpec, SimEnv
+from worldmodels.maniskill.env import EnvSpec, SimEnv
 
 
 def physx_gpu_library_path():
