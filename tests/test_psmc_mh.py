@@ -104,3 +104,16 @@ def test_mh_outputs_are_the_values_of_the_final_plan():
         s = (s + chunk[:, j] + 1) % 3
     np.testing.assert_array_equal(np.asarray(out.final_state), s)
     assert 0.0 < float(out.acceptance_rate.mean()) < 1.0
+
+
+def test_top_k_chains_never_leave_the_truncated_support():
+    # A near-flat policy (logit scale 0.3): the bin that top-k = 2 removes carries a large share of the
+    # untruncated power target (asserted below), so a proposal that ignores top-k leaves the support at
+    # once (the exact-law test's problem puts < 1e-4 of the proposal there: it cannot see that bug).
+    problem, horizon, alpha = random_problem(7, 3, 1, 3, logit_scale=0.3), 3, 2.5
+    config = psmc.MHConfig(horizon=horizon, block_size=1, num_steps=4, alpha=alpha, temperature=1.0, top_k=2)
+    inside = np.exp(exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, "policy", 2)[0]) > 0
+    untruncated = np.exp(exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, "policy", None)[0])
+    assert untruncated[~inside].sum() > 0.2  # the check has power: off-support plans are common without top-k
+    freq = plan_frequencies(problem, run_chains(problem, config).tokens)
+    assert freq[~inside].sum() == 0, "a chain left the top-k support"

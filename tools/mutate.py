@@ -32,7 +32,7 @@ import time
 from typing import NamedTuple
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-COPIED = ("psmc", "policies", "worldmodels", "bench", "tests", "pyproject.toml")
+COPIED = ("psmc", "policies", "worldmodels", "bench", "tests", "examples", "README.md", "pyproject.toml")
 LINKED = (".cache",)  # the trained toy policy (tests/test_clone_identity.py); read-only use
 
 
