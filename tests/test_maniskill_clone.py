@@ -16,7 +16,7 @@ pytest.importorskip("mani_skill")
 import psmc  # noqa: E402
 from policies.maniskill_policy import random_chunk_policy  # noqa: E402
 from worldmodels.maniskill import settings as ms  # noqa: E402
-from worldmodels.maniskill import task_state as task_state  # noqa: E402
+from worldmodels.maniskill import task_state  # noqa: E402
 from worldmodels.clone import ClonableWorld, planner_world  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]

@@ -15,7 +15,7 @@ import pytest
 pytest.importorskip("sapien")
 pytest.importorskip("mani_skill")
 
-from worldmodels.maniskill import headless as headless  # noqa: E402
+from worldmodels.maniskill import headless  # noqa: E402
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::UserWarning")]
 

@@ -39,7 +39,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
-from worldmodels.maniskill import task_state as task_state
+from worldmodels.maniskill import task_state
 from worldmodels.maniskill.world import ManiSkillState, ManiSkillWorld, make_world
 
 SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_cube",
