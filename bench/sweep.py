@@ -371,9 +371,9 @@ def make_experiment(parser: argparse.ArgumentParser, args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import pytree_fingerprint, run_config, run_experiment
+    from bench.experiment import run_config, run_experiment
     from bench.store import RunStore
-    from bench.toy import _load_policy, _world_fingerprint
+    from bench.toy import _load_policy, attach_toy_world
 
     parser = args._parser
     exp = make_experiment(parser, args)
@@ -382,22 +382,7 @@ def main(args: argparse.Namespace) -> int:
         store = RunStore.open_readonly(out)
         print(build_sweep_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
         return 0
-    from worldmodels import toy
-
-    policy = _load_policy(args)
-    worlds: dict = {}
-
-    def world_for_setting(name: str):
-        if name not in worlds:
-            worlds[name] = toy.make_world(name)
-        return worlds[name]
-
-    exp.world_for_setting = world_for_setting
-    exp.policy = policy
-    exp.world_info = {"name": "toy", "episode_steps": int(toy.EPISODE_STEPS), "chunk_len": int(toy.CHUNK_LEN),
-                      "fingerprint": _world_fingerprint(toy, list(toy.SETTINGS))}
-    exp.policy_info = {"name": f"toy_policy ({args.policy_init})", "seed": args.policy_seed,
-                       "fingerprint": pytree_fingerprint(policy)}
+    attach_toy_world(exp, _load_policy(args), args)
     grid = len(exp.methods) - 1
     print(f"bench sweep: {grid} grid points + baseline x {len(exp.settings)} settings x {exp.episodes} episodes "
           f"-> {out}", file=sys.stderr)

@@ -74,24 +74,13 @@ def _load_policy(args: argparse.Namespace):
     return load_or_train_toy_policy(cache_dir=args.policy_cache, seed=args.policy_seed, verbose=True)
 
 
-def main(args: argparse.Namespace) -> int:
-    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
-    from bench.store import RunStore
-
-    parser = args._parser
-    axes = _axes()
-    prepared = experiment_from_args(parser, args, run="toy", profiles=PROFILES, axes=axes)
-    if prepared is None:
-        return 0
-    exp, out = prepared
-
+def attach_toy_world(exp, policy, args: argparse.Namespace):
+    """Puts the toy world (one cached ``make_world`` per setting), ``policy`` and their fingerprints
+    (config.json's ``world`` / ``policy``) on ``exp``; returns ``world_for_setting``. Shared by
+    ``bench toy`` and ``bench sweep``."""
+    from bench.experiment import pytree_fingerprint
     from worldmodels import toy
 
-    policy = _load_policy(args)
-    if args.policy == "torch-mlp":  # the same head and weights in torch, through policies.torch_bridge
-        from policies.torch_mlp import torch_mlp_policy
-
-        policy = torch_mlp_policy(policy)
     worlds: dict = {}
 
     def world_for_setting(name: str):
@@ -105,6 +94,26 @@ def main(args: argparse.Namespace) -> int:
                       "fingerprint": _world_fingerprint(toy, list(toy.SETTINGS))}
     exp.policy_info = {"name": f"toy_policy ({args.policy_init})", "seed": args.policy_seed,
                        "fingerprint": pytree_fingerprint(policy)}
+    return world_for_setting
+
+
+def main(args: argparse.Namespace) -> int:
+    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.store import RunStore
+
+    parser = args._parser
+    axes = _axes()
+    prepared = experiment_from_args(parser, args, run="toy", profiles=PROFILES, axes=axes)
+    if prepared is None:
+        return 0
+    exp, out = prepared
+
+    policy = _load_policy(args)
+    if args.policy == "torch-mlp":  # the same head and weights in torch, through policies.torch_bridge
+        from policies.torch_mlp import torch_mlp_policy
+
+        policy = torch_mlp_policy(policy)
+    world_for_setting = attach_toy_world(exp, policy, args)
     if args.policy != "jax-mlp":  # (jax-mlp runs keep the config they had before --policy existed)
         exp.policy_info["logits"] = args.policy
     if args.world_model == "learned":  # plan in a model trained from data (worldmodels/learned/model.py)
