@@ -6,8 +6,10 @@ tokenisation: 256 bins, per-dimension bounds, here ``minmax`` by default so the 
 corrections stay representable), ``policies.bc`` (the AdamW fit) and ``policies.cache`` (the .npz +
 JSON cache). What is ManiSkill-specific lives here: the dataset (closed-loop demonstrations of
 :mod:`policies.maniskill_expert` through the bridge, DART kicks every ``noise_every`` steps, examples
-kept only where the 8 labels are the expert's exact chunk plan), fine features tanh(x / 0.05) of the
-relative positions, and the observation standardisation, folded into the first layer after training
+kept only where the 8 labels are the expert's exact chunk plan), DAgger rounds
+(:mod:`policies.maniskill_dagger`: the learner drives at T = 0.6, the expert's plan labels each chunk
+boundary, then a refit on everything), fine features tanh(x / 0.05) of the relative positions, and the
+observation standardisation, folded into the first layer after training
 so the result is a plain ``BinnedChunkPolicy`` (``w1' = w1 / std``, ``b1' = b1 - (mean / std) @ w1``
 on the first D rows). Strength and cost: docs/maniskill.md.
 
@@ -32,9 +34,10 @@ from policies import mlp
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
 from policies.bc import cross_entropy, data_hash
 from policies.cache import load_policy, save_policy
+from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import ExpertConfig, chunk_examples, collect_demonstrations
 
-TRAINING_VERSION = "maniskill-pickcube-bc-2"
+TRAINING_VERSION = "maniskill-pickcube-bc-3"
 BOUNDS = ("minmax", "q01q99")
 DEFAULT_CACHE_DIR = ".cache/policies"
 
@@ -50,11 +53,14 @@ class ManiSkillTrainConfig:
     noise_every: int = 16        # one kick every 16 steps (random phase per episode); 1 = every step
     plan_labels: bool = True     # keep only examples whose labels are the expert's exact chunk plan
     chunk_len: int = 8
-    steps: int = 4000
+    dagger_rounds: int = 2       # DAgger rounds after the BC fit (policies.maniskill_dagger); 0 = BC only
+    dagger_episodes: int = 320   # learner episodes per round, one expert-labelled example per chunk boundary
+    dagger_temperature: float = 0.6  # the learner samples at the benchmark's baseline temperature
+    steps: int = 8000            # AdamW steps of every fit (each round refits from scratch on all examples)
     batch_size: int = 256
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
-    hidden: int = 256
+    hidden: int = 512
     slot_embed: int = 32
     num_bins: int = 256
     bounds: str = "minmax"       # action normalisation bounds: "minmax" (every expert action) | "q01q99"
@@ -65,13 +71,15 @@ class ManiSkillTrainConfig:
 
     def validate(self) -> "ManiSkillTrainConfig":
         for field in ("num_episodes", "episode_steps", "chunk_len", "steps", "batch_size", "hidden",
-                      "slot_embed", "num_bins", "noise_every"):
+                      "slot_embed", "num_bins", "noise_every", "dagger_episodes"):
             v = getattr(self, field)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{field}: expected a positive int, got {v!r}")
         if self.episode_steps < self.chunk_len:
             raise ValueError(f"episode_steps ({self.episode_steps}) must be >= chunk_len ({self.chunk_len})")
-        for field in ("learning_rate", "weight_decay", "expert_noise"):
+        if not isinstance(self.dagger_rounds, int) or isinstance(self.dagger_rounds, bool) or self.dagger_rounds < 0:
+            raise ValueError(f"dagger_rounds: expected an int >= 0, got {self.dagger_rounds!r}")
+        for field in ("learning_rate", "weight_decay", "expert_noise", "dagger_temperature"):
             v = getattr(self, field)
             if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"{field}: expected a finite number >= 0, got {v!r}")
@@ -211,13 +219,27 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
         log(f"maniskill policy: {obs.shape[0]} examples in {t1 - t0:.0f}s; expert {stats}; training ...")
         policy, info = train(config, obs, chunks)
         t2 = time.perf_counter()
+        rounds = []
+        for r in range(config.dagger_rounds):
+            log(f"maniskill policy: DAgger round {r + 1}/{config.dagger_rounds} ({config.dagger_episodes} episodes) ...")
+            t3 = time.perf_counter()
+            key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 100 + r)
+            x, c = dagger_examples(world1, policy, key, config.dagger_episodes, config.episode_steps,
+                                   config.chunk_len, config.dagger_temperature)
+            obs, chunks = np.concatenate([obs, x]), np.concatenate([chunks, c])
+            t4 = time.perf_counter()
+            policy, info = train(config, obs, chunks)
+            t2 = time.perf_counter()
+            rounds.append({"examples": int(x.shape[0]), "rollout_seconds": round(t4 - t3, 1),
+                           "train_seconds": round(t2 - t4, 1), "final_loss": info["final_loss"]})
     finally:
         if own:
             world1.base.close()
-    meta = {"config": dataclasses.asdict(config), "expert": stats, "train": info,
-            "demo_seconds": round(t1 - t0, 1), "train_seconds": round(t2 - t1, 1)}
+    meta = {"config": dataclasses.asdict(config), "expert": stats, "train": info, "dagger": rounds,
+            "demo_seconds": round(t1 - t0, 1), "train_seconds": round(t2 - t1, 1),  # fits + DAgger rollouts
+            "total_seconds": round(t2 - t0, 1)}
     save_policy(stem, policy, meta)
-    log(f"maniskill policy: trained in {t2 - t1:.0f}s (loss {info['initial_loss']:.1f} -> "
+    log(f"maniskill policy: trained in {t2 - t1:.0f}s after the demonstrations (loss {info['initial_loss']:.1f} -> "
         f"{info['final_loss']:.1f}); cached at {stem}.npz/.json")
     return policy, meta
 

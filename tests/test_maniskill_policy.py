@@ -60,6 +60,10 @@ def test_config_validation_names_the_argument():
         ManiSkillTrainConfig(fine_features=1).validate()
     with pytest.raises(ValueError, match="hidden"):
         ManiSkillTrainConfig(hidden=0).validate()
+    with pytest.raises(ValueError, match="dagger_rounds"):
+        ManiSkillTrainConfig(dagger_rounds=-1).validate()
+    with pytest.raises(ValueError, match="dagger_temperature"):
+        ManiSkillTrainConfig(dagger_temperature=float("nan")).validate()
 
 
 @pytest.mark.parametrize("fine_features", [True, False])
