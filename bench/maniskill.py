@@ -15,7 +15,6 @@ tables, intervals, plot and resume are the generic ones of ``bench.experiment``.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import sys
 
 from bench.methods import MethodSpec
@@ -125,9 +124,8 @@ def main(args: argparse.Namespace) -> int:
             policy, meta = random_policy(base.layout.obs_dim, args.policy_seed), {"train": {"data_hash": None}}
             print("bench maniskill: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
         else:
-            world1 = SettingWorld(dataclasses.replace(base, chunk_len=1), "training")
-            policy, meta = load_or_train(args.policy_cache, ManiSkillTrainConfig(seed=args.policy_seed),
-                                         world1=world1, verbose=True)
+            # trained in its own fixed-schedule pool (reproducible data; see load_or_train)
+            policy, meta = load_or_train(args.policy_cache, ManiSkillTrainConfig(seed=args.policy_seed), verbose=True)
         worlds = {s: SettingWorld(base, s) for s in settings}
         exp.world_for_setting = worlds.__getitem__
         exp.policy = policy

@@ -65,13 +65,14 @@ class ManiSkillTrainConfig:
     num_bins: int = 256
     bounds: str = "minmax"       # action normalisation bounds: "minmax" (every expert action) | "q01q99"
     fine_features: bool = True   # also feed tanh(x / 0.05) of the relative positions FINE_INDEX
+    collect_workers: int = 2     # simulator processes for demonstrations and DAgger, one fixed slice each (below)
     env_id: str = "PickCube-v1"
     control_mode: str = "pd_ee_delta_pos"
     version: str = TRAINING_VERSION
 
     def validate(self) -> "ManiSkillTrainConfig":
         for field in ("num_episodes", "episode_steps", "chunk_len", "steps", "batch_size", "hidden",
-                      "slot_embed", "num_bins", "noise_every", "dagger_episodes"):
+                      "slot_embed", "num_bins", "noise_every", "dagger_episodes", "collect_workers"):
             v = getattr(self, field)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{field}: expected a positive int, got {v!r}")
@@ -190,11 +191,16 @@ def cache_stem(cache_dir, config: ManiSkillTrainConfig) -> Path:
 
 
 def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = ManiSkillTrainConfig(),
-                  world1=None, num_workers: int | None = None, verbose: bool = False):
+                  world1=None, verbose: bool = False):
     """The cached policy for ``config`` if present, else collect demonstrations, train and cache it.
 
-    ``world1``: a chunk_len=1 training-setting world to collect demonstrations with (built with a
-    worker pool if None). Returns (BinnedChunkPolicy, meta dict).
+    ``world1``: a chunk_len=1 training-setting world to collect with. None (what the benchmark uses):
+    a pool of ``config.collect_workers`` processes in which every batch is cut into one contiguous
+    slice per worker (``slices_per_worker=1``), so each row is simulated by the same worker after the
+    same rows every time. That fixed schedule is what makes the data a function of the seed: on the
+    CPU backend the outcome of a step at finger-cube contact also depends on what the env simulated
+    before the restore (docs/maniskill.md, "Determinism"), and the default dynamic schedule hands rows
+    to whichever worker is idle. Returns (BinnedChunkPolicy, meta dict).
     """
     config.validate()
     stem = cache_stem(cache_dir, config)
@@ -210,7 +216,8 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
         from worldmodels.maniskill.settings import SettingWorld, make_base_world
 
         world1 = SettingWorld(make_base_world(config.env_id, config.control_mode, backend="pool",
-                                              num_workers=num_workers, chunk_len=1), "training")
+                                              num_workers=config.collect_workers, slices_per_worker=1,
+                                              chunk_len=1), "training")
     try:
         t0 = time.perf_counter()
         log(f"maniskill policy: collecting {config.num_episodes} expert episodes ...")
