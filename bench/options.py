@@ -98,8 +98,9 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--ray-address", default=None, metavar="ADDR",
                        help="join an existing Ray cluster (e.g. 'auto' or 'HOST:6379'; needs --executor ray).")
     group.add_argument("--batch-episodes", type=_positive_int("--batch-episodes"), default=None, metavar="B",
-                       help="run B episodes at a time as one jitted program (pure-JAX worlds only: toy, tabular, "
-                            "learned; bench.batched). Episodes are the serial runner's; latency comes from the "
+                       help="run B episodes at a time as one jitted program (bench.batched: toy, tabular, learned; "
+                            "ManiSkill too, where --batch-mode vmap makes each chunk one simulator call for the "
+                            "whole batch). Episodes are the serial runner's; latency comes from the "
                             "serially run --latency-episodes subset, throughput from the batches.")
     group.add_argument("--batch-mode", choices=("map", "vmap"), default="map",
                        help="with --batch-episodes: map = loop over the episodes inside the program, bit for bit "
