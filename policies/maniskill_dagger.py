@@ -7,8 +7,9 @@ loop on the training setting and, at every chunk boundary ``s_t`` (the only stat
 policy is queried), labels ``s_t`` with the expert's exact ``K``-step plan from ``s_t``: the expert
 (:func:`policies.maniskill_expert.expert_action`) is rolled out ``K`` clean steps from a copy of
 ``s_t`` and its actions are the label, then the copy is dropped and the learner's own chunk is
-executed from ``s_t``. Physics and expert are deterministic, so the label is what the expert would
-do from there (the same guarantee as the plan labels of the demonstrations).
+executed from ``s_t``. The expert is deterministic and so is physics away from contact, so the label
+is what the expert would do from there (the same guarantee as the plan labels of the demonstrations;
+at the grasp a CPU step also depends on the env's history: docs/maniskill.md, "Determinism").
 
 Cost per episode: ``2 x steps`` simulator steps (the expert's look-ahead and the learner's move).
 """
