@@ -25,7 +25,8 @@ import socket
 
 import numpy as np
 
-from worldmodels.maniskill.env import EnvSpec, SimEnv, refresh_records, reset_records, slice_edit, step_records
+from worldmodels.maniskill.env import (EnvSpec, SimEnv, concat_records, refresh_records, reset_records, row_slices,
+                                       slice_edit, slice_rows, step_records)
 from worldmodels.maniskill.pool import WorkerPoolError
 
 
@@ -130,29 +131,24 @@ class RayActorExecutor:
         return self._guarded(op, lambda: list(pool.map(lambda a, p: getattr(a, op).remote(*p), payloads)))
 
     def _split(self, n: int) -> list[slice]:
-        pieces = min(max(n, 1), self.num_workers * self.slices_per_actor)
-        bounds = np.linspace(0, n, pieces + 1).round().astype(int)
-        return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
+        return row_slices(n, self.num_workers * self.slices_per_actor)
 
     def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
         """Step N particles split over the actors; results in particle order."""
         slices = self._split(actions.shape[0])
-        outs = self._run("step", [({k: v[s] for k, v in batch.items()}, actions[s], slice_edit(edit, s))
-                                  for s in slices])
-        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
+        return concat_records(self._run("step", [(slice_rows(batch, s), actions[s], slice_edit(edit, s))
+                                                 for s in slices]))
 
     def refresh(self, batch: dict) -> dict:
-        slices = self._split(batch["physics"].shape[0])
-        outs = self._run("refresh", [({k: v[s] for k, v in batch.items()},) for s in slices])
-        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
+        return concat_records(self._run("refresh", [(slice_rows(batch, s),)
+                                                    for s in self._split(batch["physics"].shape[0])]))
 
     def reset(self, seed: int) -> dict:
         return self._run("reset", [(int(seed),)])[0]
 
     def reset_many(self, seeds) -> dict:
         seeds = [int(x) for x in np.asarray(seeds).reshape(-1)]
-        outs = self._run("reset_many", [(seeds[s],) for s in self._split(len(seeds))])
-        return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
+        return concat_records(self._run("reset_many", [(seeds[s],) for s in self._split(len(seeds))]))
 
     def close(self) -> None:
         for a in self._actors:
