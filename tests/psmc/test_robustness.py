@@ -8,7 +8,7 @@ import pytest
 
 import psmc
 from psmc import exact
-from tabular_problems import histogram_tolerance
+from tests.helpers.tabular_problems import histogram_tolerance
 from worldmodels.discrete import TabularWorld
 
 

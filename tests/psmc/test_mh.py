@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 import psmc
-from mh_exact import output_law, stationary_gap
+from tests.helpers.mh_exact import output_law, stationary_gap
 from psmc import exact
 from psmc.mh import MHState, log_acceptance_ratio
-from tabular_problems import Problem, assert_tolerance_has_power, histogram_tolerance, neighbour_laws, random_problem
+from tests.helpers.tabular_problems import Problem, assert_tolerance_has_power, histogram_tolerance, neighbour_laws, random_problem
 
 CHAINS = 8000
 PROBLEM = random_problem(34, 3, 1, 3)  # neighbours of both targets > 2 tolerances away at 8000 chains

@@ -19,6 +19,7 @@ from psmc.sharding import _sharded, particle_mesh, sharded_power_smc
 from jax.sharding import NamedSharding, PartitionSpec
 from policies.tabular import TabularPolicy
 from worldmodels.discrete import TabularWorld
+from tests.helpers.paths import ROOT
 
 report = {"devices": len(jax.devices())}
 rng = np.random.default_rng(0)
@@ -83,7 +84,7 @@ print("REPORT" + json.dumps(report))
 @pytest.fixture(scope="module")
 def report():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    root = str(ROOT)
     proc = subprocess.run([sys.executable, "-c", SCRIPT], env=env, cwd=root, capture_output=True, text=True,
                           timeout=600)
     assert proc.returncode == 0, proc.stderr[-4000:]

@@ -22,7 +22,7 @@ at a moment they do not choose:
   when the folder is opened again.
 
 Cost: three interpreter starts (killed run, then the resumed and the uninterrupted runs side by
-side). They share a JAX persistent compilation cache in the test's tmp folder (the same compiled
+side). They share the suite's JAX persistent compilation cache (the same compiled
 programs: only the first process compiles; the psmc episode takes ~20 s to compile under a load
 of 10), so the test takes 86-127 s measured under a load of 10-11 on 2 cores (an estimated
 15-20 s idle: it is ~35 s of CPU). The writer test takes about a second.
@@ -38,7 +38,6 @@ import pytest
 
 from bench.store import RunStore
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SETTINGS = ("training", "unseen_position")
 METHODS = ("baseline", "psmc")
 EPISODES = 30  # 10-20 ms per episode: 1-3 s of episodes after the compilation
@@ -79,7 +78,8 @@ def _stable(raw: bytes) -> dict:
 
 
 def _env(tmp_path):
-    return {**os.environ, "JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax-cache")}
+    """The processes share a JAX persistent compilation cache: the suite's (tests/conftest.py), else one here."""
+    return {"JAX_COMPILATION_CACHE_DIR": str(tmp_path / "jax-cache"), **os.environ}
 
 
 def _spawn(cmd, log, env):
@@ -144,6 +144,7 @@ def test_sigkilled_bench_toy_resumes_without_loss_or_repeat(tmp_path):
 WRITER = r"""
 import os, sys
 from bench.store import write_json_atomic
+from tests.helpers.paths import ROOT
 path = sys.argv[1]
 i = 0
 while True:

@@ -9,7 +9,7 @@ import pytest
 import psmc
 from policies.tabular import TabularPolicy
 from psmc import exact
-from tabular_problems import histogram_tolerance
+from tests.helpers.tabular_problems import histogram_tolerance
 
 LOGITS = np.array([[[1.5, -0.5, 0.0, 0.7]], [[0.0, 2.0, 2.0, -1.0]]], np.float32)  # [S=2, J=1, B=4]
 POLICY = TabularPolicy(jnp.asarray(LOGITS))

@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 
 import psmc
 from psmc import exact
-from smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
-from tabular_problems import (assert_tolerance_has_power, future_matters_problem, histogram_tolerance,
+from tests.helpers.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
+from tests.helpers.tabular_problems import (assert_tolerance_has_power, future_matters_problem, histogram_tolerance,
                               neighbour_laws, problems, random_problem, weakest_neighbour)
 
 RUNS = 256

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from psmc import exact
-from smc_asymptotics import _Paths
+from tests.helpers.smc_asymptotics import _Paths
 
 
 def _terms(problem, length: int, alpha: float, temperature: float, target: str, top_k):

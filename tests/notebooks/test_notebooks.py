@@ -2,12 +2,14 @@
 assertions), prints its key output line, and is stored in git with its outputs stripped, opening with
 what it shows and ending with what to try next."""
 import pathlib
+import re
 
 import nbformat
 import pytest
 from nbclient import NotebookClient
+from tests.helpers.paths import NOTEBOOKS
 
-NOTEBOOK_DIR = pathlib.Path(__file__).resolve().parents[1] / "notebooks"
+NOTEBOOK_DIR = NOTEBOOKS
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 
 # notebook -> a line its run must print (the result it exists to show)
@@ -31,6 +33,9 @@ def test_notebook_is_stored_stripped_and_framed(path):
     assert code and all(c.outputs == [] and c.execution_count is None for c in code), "strip the outputs"
     assert nb.cells[0].cell_type == "markdown" and nb.cells[0].source.startswith("# ")
     assert nb.cells[-1].cell_type == "markdown" and "What to try next" in nb.cells[-1].source
+    # a cell that swallows an exception and carries on is a skip in disguise (the suite allows none)
+    swallowing = [c.source for c in code if re.search(r"^\s*except\b(?!.*:\s*raise)", c.source, flags=re.M)]
+    assert not swallowing, swallowing
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])

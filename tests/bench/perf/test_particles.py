@@ -10,8 +10,8 @@ import numpy as np
 
 import psmc
 from bench.perf import particles as pp
-from tests.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
-from tests.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
+from tests.helpers.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
+from tests.helpers.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
 
 
 def test_particles_model_targets_the_exact_power_distribution():

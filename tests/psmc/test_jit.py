@@ -7,7 +7,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc
-from tabular_problems import random_problem
+from tests.helpers.tabular_problems import random_problem
 
 PROBLEM = random_problem(1, 3, 2, 2)
 CFG = psmc.PowerSMCConfig(num_particles=16, horizon=4, alpha=2.5, ramp_chunks=2, resample_every=1)

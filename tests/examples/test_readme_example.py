@@ -2,8 +2,8 @@
 import pathlib
 import re
 import runpy
+from tests.helpers.paths import ROOT
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_readme_example_is_the_quickstart_and_runs(capsys):

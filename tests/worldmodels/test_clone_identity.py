@@ -46,16 +46,13 @@ at T = 1 instead of 1 / alpha. That bug leaves the target intact (the weights a 
 still correct it, so no psmc exact-law test fails: checked, tests/test_psmc_core_examples.py
 passes with it) and changes only the N = 1 law; the tabular test below catches it exactly.
 
-The trained toy policy is needed for power (an untrained head never succeeds): it is read from
-the policy cache (``.cache/policies`` of this checkout, or $PSMC_POLICY_CACHE) and the test is
-skipped if it is not there; ``python -m bench toy`` (or ``python -m policies.toy_policy``) trains
-and caches it once (about 2.5 min on 2 cores). Cost: two compilations (decoding, psmc N = 1 whole
+The trained toy policy is needed for power (an untrained head never succeeds): the suite's
+``toy_policy`` fixture (tests/conftest.py) trains it once per run and shares it, so the test always runs. Cost: two compilations (decoding, psmc N = 1 whole
 episodes), 47-92 s measured under a load of 11 (an estimated ~15 s idle).
 """
 from __future__ import annotations
 
 import math
-import os
 
 import numpy as np
 import pytest
@@ -71,27 +68,10 @@ from psmc import exact
 from worldmodels.clone import clonable, planner_world
 
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SETTINGS = ("training", "unseen_position")
 EPISODES = 256  # per setting
 ALPHA = 2.5
 P_MIN = 1e-3
-
-
-def _trained_policy():
-    from policies.bc import TrainConfig
-    from policies.cache import load_policy
-    from policies.toy_policy import cache_stem
-
-    cache = os.environ.get("PSMC_POLICY_CACHE", os.path.join(ROOT, ".cache", "policies"))
-    config = TrainConfig(seed=0)
-    try:
-        policy, meta = load_policy(cache_stem(cache, config))
-    except FileNotFoundError:
-        pytest.skip(f"the trained toy policy is not cached in {cache}: run `python -m bench toy` once to train it")
-    if meta.get("config") != config.to_json():
-        pytest.skip(f"the toy policy cached in {cache} has another training config")
-    return policy
 
 
 def sign_test_p(x: np.ndarray, y: np.ndarray) -> tuple[float, int, int]:
@@ -122,8 +102,8 @@ def _one_particle(alpha):
 
 
 @pytest.mark.slow
-def test_power_smc_with_one_particle_in_a_clone_is_decoding_at_one_over_alpha():
-    policy = _trained_policy()
+def test_power_smc_with_one_particle_in_a_clone_is_decoding_at_one_over_alpha(toy_policy):
+    policy = toy_policy
     decode = {t: _success_once(MethodSpec.decoding(f"T{t:g}", t), policy) for t in (1 / ALPHA, 1.0, ALPHA)}
     psmc = {a: _success_once(_one_particle(a), policy) for a in (ALPHA, 1.0)}
     results = {}
@@ -157,7 +137,7 @@ def test_one_particle_plan_law_is_decoding_at_one_over_alpha_on_a_tabular_world(
     it must exclude decoding at T = 1 and T = alpha (alpha = 2.5) or T = 0.4 (alpha = 1) and the
     power target itself. Catches a proposal at another temperature than 1 / alpha (e.g. T = 1: the
     weights still correct it for large N, so the psmc exact-law tests cannot see it; only N = 1 can)."""
-    from tabular_problems import assert_tolerance_has_power, histogram_tolerance, random_problem
+    from tests.helpers.tabular_problems import assert_tolerance_has_power, histogram_tolerance, random_problem
 
     # seed chosen by computing tolerances and neighbour distances only, never by running the sampler
     problem = random_problem(4, 3, 1, 3)

@@ -19,8 +19,8 @@ import pytest
 
 import psmc
 from psmc import exact
-from smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
-from tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
+from tests.helpers.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
+from tests.helpers.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
 
 PARTICLES, RUNS, KAPPA = 1024, 256, 0.999
 

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import psmc
-from tabular_problems import Problem, random_problem
+from tests.helpers.tabular_problems import Problem, random_problem
 
 HORIZON = 6
 

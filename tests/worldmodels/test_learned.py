@@ -16,7 +16,6 @@ from bench.experiment import pytree_fingerprint
 from bench.store import ConfigMismatchError, RunStore
 from policies import mlp
 from policies.binned import BinnedChunkPolicy
-from policies.toy_policy import load_or_train_toy_policy
 from worldmodels import toy
 from worldmodels.clone import ClonableWorld, CloneState, clonable
 from worldmodels.learned import LearnedWorld, init_params
@@ -39,7 +38,7 @@ def leaves_equal(a, b) -> bool:
 SMALL = LearnedTrainConfig(num_episodes=384, steps=1500, batch_size=128, hidden=64, seed=0)
 
 
-def test_trains_below_stated_heldout_error():
+def test_trains_below_stated_heldout_error(toy_policy):
     """Held-out one-chunk errors on training-setting transitions (the last 10% of the episodes,
     mode prediction). Stated bounds and why they hold: the gripper moves up to 0.8 per chunk with
     noise std 0.002 * sqrt(8) = 0.006 per axis, so a model that learned the controller is below 0.02
@@ -48,7 +47,7 @@ def test_trains_below_stated_heldout_error():
     chunk), so < 0.05 (never moving: ~0.07); who holds what after the chunk is random only when a
     grasp or slip is attempted (~6% of chunks), so the mode matches > 0.85 of the time. Each bound
     is also checked against the untrained model, so the test fails if training does nothing."""
-    policy = load_or_train_toy_policy(cache_dir=".cache/policies", seed=0)
+    policy = toy_policy
     params, info = train(policy, SMALL)
     h = info["heldout"]
     assert info["heldout_transitions"] == 39 * 10 and info["train_transitions"] == 345 * 10

@@ -16,8 +16,8 @@ import torch
 import psmc
 from bench.perf import torch_reference as tr
 from psmc import chunk_distribution as cd
-from tests.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
-from tests.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
+from tests.helpers.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
+from tests.helpers.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
 from worldmodels.toy import CHUNK_LEN, make_world
 
 

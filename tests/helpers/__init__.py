@@ -1,0 +1,1 @@
+"""Test helpers shared by the suite (oracles, problem builders, paths); not tests themselves."""
