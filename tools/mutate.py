@@ -1,18 +1,23 @@
-"""Mutation testing of psmc/: plant each bug of a fixed list in a copy of the project, run the tests,
-and report which tests catch it (``make mutate``; not part of ``make test``: it runs the psmc tests
-once per mutant).
+"""Mutation testing: plant each bug of a fixed list in a copy of the project, run the tests, and report
+which tests catch it (``make mutate``; not part of ``make test``: it runs tests once per mutant).
 
-Each mutant is one meaningful bug (a wrong weight, a missing reweighting, a broken genealogy, ...),
-written as exact source edits of the current psmc/. A mutant is applied to a fresh copy of psmc/ in
-a scratch folder (the working tree is never touched; the scratch folder shadows the editable install
-through PYTHONPATH), then ``pytest -x`` runs the test files most likely to catch it followed by every
-other psmc test, and stops at the first failure. A mutant counts as caught only if the failing test
-passes on the unmutated code (checked by rerunning that one test on a pristine copy), so a test that
-is broken anyway never "catches" anything. If an edit no longer matches psmc/ (the code moved on),
-the tool stops and names the mutant: update its edit, do not drop it.
+Each mutant is one meaningful, realistic one-line bug (a wrong weight, a missing reweighting, a
+broken genealogy, a table that pairs the wrong episodes, a resume that drops a file, ...), written as
+exact source edits of the current psmc/, bench/, worldmodels/ or policies/. A mutant is applied to
+a fresh copy of the project in a scratch folder (the working tree is never touched; the scratch
+folder shadows the editable install through PYTHONPATH), then ``pytest -x`` runs the tests expected
+to catch it (files or node ids) followed by every other test of the mutated package (tests/psmc/
+for psmc/, tests/bench/ for bench/, ...), and stops at the first failure. A mutant counts as caught
+only if the failing test passes on the unmutated code (checked by rerunning that one test on a
+pristine copy), so a test that is broken anyway never "catches" anything. If an edit no longer
+matches its file (the code moved on), the tool stops and names the mutant: update its edit, do not
+drop it. Every run of the tool shares one test cache (PSMC_TEST_CACHE: the toy policy is trained
+once, compiled programs are reused).
 
-Results are written as they arrive to ``--out`` (JSON; ``--resume`` keeps the mutants already
-decided for the same edits) and summarised as a table; the exit status is 1 if any mutant survived.
+Results are written as they arrive to ``--out`` (JSON). ``--resume`` keeps a decided mutant only while
+its edits, the mutated file and the tests it runs are unchanged (``digest``: their contents, with
+tests/conftest.py and tests/helpers/). The table is printed at the end; the exit status is 1 if any
+mutant survived.
 
     .venv/bin/python tools/mutate.py [--out results/mutate.json] [--only NAME ...] [--resume] [--list]
 """
@@ -32,20 +37,19 @@ import time
 from typing import NamedTuple
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-COPIED = ("psmc", "policies", "worldmodels", "bench", "tests", "examples", "README.md", "pyproject.toml")
-LINKED = (".cache",)  # the trained toy policy (tests/test_clone_identity.py); read-only use
+COPIED = ("psmc", "policies", "worldmodels", "bench", "tests", "examples", "notebooks", "README.md", "pyproject.toml")
 
 
 class Mutation(NamedTuple):
     name: str
-    path: str                 # file under psmc/
+    path: str                 # the mutated file (psmc/, bench/, worldmodels/ or policies/)
     edits: tuple              # ((original, mutated), ...): each original occurs exactly once
-    tests: tuple              # test files tried first (expected to catch it); then every psmc test
+    tests: tuple              # test files or node ids tried first (expected to catch it); then the package's tests
     why: str
 
 
-CORE = "tests/test_psmc_core_examples.py"
-EXACT = "tests/test_psmc_exact_agreement.py"
+CORE = "tests/psmc/test_core_examples.py"
+EXACT = "tests/psmc/test_exact_agreement.py"
 
 MUTATIONS = (
     Mutation("log_score not gathered at a resampling", "psmc/smc.py",
@@ -58,7 +62,7 @@ MUTATIONS = (
     Mutation("genealogy reads tokens before following the ancestor", "psmc/smc.py",
              (("        lineage = chunk_ancestors[lineage]\n        return lineage, chunk_tokens[lineage]",
                "        tokens_now = chunk_tokens[lineage]\n        return chunk_ancestors[lineage], tokens_now"),),
-             ("tests/test_psmc_genealogy.py",), "plans are spliced from the wrong lineages"),
+             ("tests/psmc/test_genealogy.py",), "plans are spliced from the wrong lineages"),
     Mutation("- log q_beta dropped from the increment", "psmc/smc.py",
              (("increment = a_now * log_q - log_q_beta + ", "increment = a_now * log_q + "),), (CORE,),
              "the weight forgets to divide by the proposal"),
@@ -92,53 +96,71 @@ MUTATIONS = (
              "the ramp moves q's exponent but not T's (stage target q^a T^a, README)"),
     Mutation("invalid rollout log-probability not dropped", "psmc/smc.py",
              (("return jnp.where(jnp.isnan(x) | (x == jnp.inf), -jnp.inf, x)", "return x"),),
-             ("tests/test_psmc_robustness.py",), "NaN / +inf in info['log_prob'] poisons or takes over the population"),
+             ("tests/psmc/test_robustness.py",), "NaN / +inf in info['log_prob'] poisons or takes over the population"),
     Mutation("ESS formula", "psmc/weights.py",
-             (("jnp.exp(2.0 * lse1 - lse2)", "jnp.exp(lse1 - lse2)"),), ("tests/test_psmc_weights_resampling.py",),
+             (("jnp.exp(2.0 * lse1 - lse2)", "jnp.exp(lse1 - lse2)"),), ("tests/psmc/test_weights_resampling.py",),
              "ESS = (sum W)^2 / sum W^2 computed in the wrong units"),
     Mutation("systematic resampling without its random offset", "psmc/resampling.py",
              (("u = (jnp.arange(num) + jax.random.uniform(key, ())) / num", "u = (jnp.arange(num) + 0.5) / num"),),
-             ("tests/test_psmc_weights_resampling.py",), "deterministic positions: offspring counts are biased"),
+             ("tests/psmc/test_weights_resampling.py",), "deterministic positions: offspring counts are biased"),
     Mutation("select_plan ignores the weights", "psmc/smc.py",
              (("jax.random.categorical(key, out.log_weights)",
                "jax.random.categorical(key, jnp.zeros_like(out.log_weights))"),), (EXACT,),
              "the executed plan is a uniformly chosen particle"),
     Mutation("proposal at temperature 1 instead of 1 / a_m", "psmc/smc.py",
              (("cd.tempered_logits(z, exponent, top_k))(logits)  # a_m * z",
-               "cd.tempered_logits(z, 1.0, top_k))(logits)  # a_m * z"),), ("tests/test_clone_identity.py",),
+               "cd.tempered_logits(z, 1.0, top_k))(logits)  # a_m * z"),), ("tests/worldmodels/test_clone_identity.py::test_one_particle_plan_law_is_decoding_at_one_over_alpha_on_a_tabular_world",),
              "the weights still correct an untempered proposal (the target is intact), but N = 1 is no longer "
              "decoding at 1 / alpha: only the exact N = 1 plan law sees it"),
     Mutation("MH proposal terms with the wrong sign", "psmc/mh.py",
              (("suffix_sum(diff(current.log_q_beta, proposed.log_q_beta))",
-               "suffix_sum(diff(proposed.log_q_beta, current.log_q_beta))"),), ("tests/test_psmc_mh.py",),
+               "suffix_sum(diff(proposed.log_q_beta, current.log_q_beta))"),), ("tests/psmc/test_mh.py",),
              "Appendix B's q_beta ratio inverted"),
     Mutation("MH top-k ignored by the proposal", "psmc/mh.py",
              (("cd.tempered_logits(clean, inverse_temperature, top_k))",
-               "cd.tempered_logits(clean, inverse_temperature, None))"),), ("tests/test_psmc_mh.py",),
+               "cd.tempered_logits(clean, inverse_temperature, None))"),), ("tests/psmc/test_mh.py",),
              "MH proposes off the top-k support"),
     Mutation("MH treats invalid logits as uniform", "psmc/mh.py",
              (("log_q = jnp.where(valid, cd.chunk_log_prob_of_logits(clean, tokens), -jnp.inf)",
-               "log_q = cd.chunk_log_prob_of_logits(clean, tokens)"),), ("tests/test_psmc_robustness.py",),
+               "log_q = cd.chunk_log_prob_of_logits(clean, tokens)"),), ("tests/psmc/test_robustness.py",),
              "a plan through NaN logits keeps positive target mass"),
     Mutation("decoding multiplies the logits by T", "psmc/decoding.py",
              (("1.0 / jnp.where(greedy, 1.0, temperature))", "jnp.where(greedy, 1.0, temperature))"),),
-             ("tests/test_psmc_decoding.py",), "softmax(z T) instead of softmax(z / T)"),
+             ("tests/psmc/test_decoding.py",), "softmax(z T) instead of softmax(z / T)"),
     Mutation("greedy decoding samples", "psmc/decoding.py",
              (("return jnp.where(greedy, argmax, sampled)", "return jnp.where(greedy, sampled, argmax)"),),
-             ("tests/test_psmc_decoding.py",), "T = 0 returns a sample, T > 0 the argmax"),
+             ("tests/psmc/test_decoding.py",), "T = 0 returns a sample, T > 0 the argmax"),
 )
 
 
+def package_tests(m: Mutation) -> list[str]:
+    """The test files of the mutated file's package (tests/psmc/ for psmc/, tests/bench/ for bench/, ...)."""
+    package = m.path.split("/")[0]
+    return sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "tests", package, "**", "test_*.py"),
+                                                               recursive=True))
+
+
+def targets(m: Mutation) -> list[str]:
+    """What ``pytest -x`` runs for a mutant: its expected tests first, then the rest of its package's tests."""
+    first = list(m.tests)
+    return first + [t for t in package_tests(m) if t not in first]
+
+
 def digest(m: Mutation) -> str:
-    return hashlib.sha256(json.dumps([m.path, m.edits]).encode()).hexdigest()[:16]
-
-
-def psmc_tests() -> list[str]:
-    return sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "tests", "test_psmc_*.py")))
+    """Key of a decided mutant for ``--resume``: its edits and the contents of the mutated file, of every test
+    file it runs and of the shared test code (conftest, helpers). A change to any of them decides it anew."""
+    files = [m.path] + sorted({t.split("::")[0] for t in targets(m)})
+    files += sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "tests", "helpers", "*.py")))
+    files.append("tests/conftest.py")
+    h = hashlib.sha256(json.dumps([m.path, m.edits]).encode())
+    for name in files:
+        with open(os.path.join(ROOT, name), "rb") as f:
+            h.update(name.encode() + b"\0" + f.read())
+    return h.hexdigest()[:16]
 
 
 def make_copy(scratch: str) -> str:
-    """A copy of the code and tests under ``scratch`` (the trained-policy cache linked, not copied)."""
+    """A copy of the code, tests and notebooks under ``scratch``."""
     dst = os.path.join(scratch, "tree")
     for name in COPIED:
         src = os.path.join(ROOT, name)
@@ -147,9 +169,6 @@ def make_copy(scratch: str) -> str:
         else:
             os.makedirs(dst, exist_ok=True)
             shutil.copy2(src, os.path.join(dst, name))
-    for name in LINKED:
-        if os.path.exists(os.path.join(ROOT, name)):
-            os.symlink(os.path.join(ROOT, name), os.path.join(dst, name))
     return dst
 
 
@@ -171,9 +190,11 @@ def restore(tree: str, m: Mutation) -> None:
     shutil.copy2(os.path.join(ROOT, m.path), os.path.join(tree, m.path))
 
 
-def pytest(tree: str, targets: list[str], timeout: float) -> tuple[int, str, float]:
-    """(exit status, output, seconds) of ``pytest -x`` on ``targets`` in the copy; status -1 on timeout."""
-    env = {**os.environ, "PYTHONPATH": tree}
+def pytest(tree: str, targets: list[str], timeout: float, cache: str) -> tuple[int, str, float]:
+    """(exit status, output, seconds) of ``pytest -x`` on ``targets`` in the copy; status -1 on timeout.
+    ``cache`` is the test cache shared by every run of this tool (the trained toy policy is trained once,
+    compiled programs are reused; a mutated program has another HLO, so another cache key)."""
+    env = {**os.environ, "PYTHONPATH": tree, "PSMC_TEST_CACHE": cache}
     cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider", *targets]
     t0 = time.time()
     try:
@@ -213,18 +234,17 @@ def main(argv=None) -> int:
         for original, _ in m.edits:
             if text.count(original) != 1:
                 raise SystemExit(f"mutation {m.name!r}: its edit no longer matches {m.path}; update tools/mutate.py")
-    all_tests = psmc_tests()
     started = time.time()
     with tempfile.TemporaryDirectory(prefix="psmc-mutate-") as scratch:
         tree = make_copy(scratch)
+        cache = os.path.join(scratch, "test-cache")
         pristine_ok: dict[str, bool] = {}
         for m in mutants:
             if m.name in results:
                 print(f"[kept] {m.name}: {results[m.name]['status']}", flush=True)
                 continue
             apply(tree, m)
-            targets = list(m.tests) + [t for t in all_tests if t not in m.tests]
-            rc, output, seconds = pytest(tree, targets, args.timeout)
+            rc, output, seconds = pytest(tree, targets(m), args.timeout, cache)
             restore(tree, m)
             failed = first_failure(output)
             if rc == -1:
@@ -233,7 +253,7 @@ def main(argv=None) -> int:
                 status = "survived"
             elif rc == 1 and failed:
                 if failed not in pristine_ok:
-                    pristine_ok[failed] = pytest(tree, [failed], args.timeout)[0] == 0
+                    pristine_ok[failed] = pytest(tree, [failed], args.timeout, cache)[0] == 0
                 status = "caught" if pristine_ok[failed] else "failing-without-mutation"
             else:
                 status = f"error (pytest exit {rc})"
