@@ -12,6 +12,7 @@
 """
 from __future__ import annotations
 
+import fcntl
 import os
 import pathlib
 import tempfile
@@ -51,7 +52,10 @@ def toy_policy(policy_cache):
     """The BC-trained toy chunk policy (seed 0, the default config), trained once per run."""
     from policies.toy_policy import load_or_train_toy_policy
 
-    return load_or_train_toy_policy(policy_cache, seed=0)
+    policy_cache.mkdir(parents=True, exist_ok=True)
+    with open(policy_cache / ".toy-policy.lock", "w") as lock:  # pytest-xdist workers: one trains, the others load
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        return load_or_train_toy_policy(policy_cache, seed=0)
 
 
 def _is_gpu(report) -> bool:

@@ -37,6 +37,7 @@ import time
 import pytest
 
 from bench.store import RunStore
+from tests.helpers.paths import ROOT
 
 SETTINGS = ("training", "unseen_position")
 METHODS = ("baseline", "psmc")
@@ -144,7 +145,6 @@ def test_sigkilled_bench_toy_resumes_without_loss_or_repeat(tmp_path):
 WRITER = r"""
 import os, sys
 from bench.store import write_json_atomic
-from tests.helpers.paths import ROOT
 path = sys.argv[1]
 i = 0
 while True:

@@ -1,9 +1,8 @@
 """The README's usage example runs as written (it is examples/quickstart.py, verbatim)."""
-import pathlib
 import re
 import runpy
-from tests.helpers.paths import ROOT
 
+from tests.helpers.paths import ROOT
 
 
 def test_readme_example_is_the_quickstart_and_runs(capsys):

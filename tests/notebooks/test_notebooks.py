@@ -7,9 +7,9 @@ import re
 import nbformat
 import pytest
 from nbclient import NotebookClient
-from tests.helpers.paths import NOTEBOOKS
 
-NOTEBOOK_DIR = NOTEBOOKS
+from tests.helpers.paths import NOTEBOOKS as NOTEBOOK_DIR
+
 NOTEBOOKS = sorted(NOTEBOOK_DIR.glob("*.ipynb"))
 
 # notebook -> a line its run must print (the result it exists to show)
@@ -39,7 +39,7 @@ def test_notebook_is_stored_stripped_and_framed(path):
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.name for p in NOTEBOOKS])
-def test_notebook_executes(path):
+def test_notebook_executes(path, toy_policy):  # toy_policy: trained once into the run's cache, which the notebooks read
     nb = nbformat.read(path, as_version=4)
     NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(path.parent)}}).execute()
     outputs = [o for cell in nb.cells if cell.cell_type == "code" for o in cell.get("outputs", [])]

@@ -24,7 +24,7 @@ from policies.binned import BinnedChunkPolicy, make_policy  # noqa: E402
 from policies.torch_bridge import PolicyDecode, TorchChunkPolicy, _to_torch  # noqa: E402
 from policies.torch_mlp import TorchMLPHead, torch_mlp_policy  # noqa: E402
 from worldmodels.discrete import TabularWorld  # noqa: E402
-from tests.helpers.paths import ROOT
+from tests.helpers.paths import ROOT  # noqa: E402
 
 
 

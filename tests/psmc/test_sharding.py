@@ -11,6 +11,8 @@ import sys
 
 import pytest
 
+from tests.helpers.paths import ROOT
+
 SCRIPT = r"""
 import json, re
 import jax, jax.numpy as jnp, numpy as np
@@ -19,7 +21,6 @@ from psmc.sharding import _sharded, particle_mesh, sharded_power_smc
 from jax.sharding import NamedSharding, PartitionSpec
 from policies.tabular import TabularPolicy
 from worldmodels.discrete import TabularWorld
-from tests.helpers.paths import ROOT
 
 report = {"devices": len(jax.devices())}
 rng = np.random.default_rng(0)
