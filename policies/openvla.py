@@ -318,7 +318,7 @@ def tiny_openvla_policy(obs_dim: int, *, q01=None, q99=None, mask=None, gripper:
 def load_openvla_oft(checkpoint: str, *, unnorm_key: str, instruction: str, device: str = "cuda",
                      dtype: Any = None, gripper: str = "binary"):
     """An OpenVLA-OFT checkpoint on disk behind the torch bridge. WRITTEN, NEVER RUN HERE (no GPU,
-    no 7B weights on this machine; ``tests/test_openvla.py::test_real_checkpoint`` is marked ``gpu``).
+    no 7B weights on this machine; ``tests/policies/test_openvla.py::test_real_checkpoint`` is marked ``gpu``).
 
     checkpoint: a local folder with the Hugging Face files (config.json with ``norm_stats``, the
         weights, the ``modeling_prismatic.py`` remote code); ``local_files_only``: nothing is downloaded.

@@ -8,6 +8,8 @@
 * One trained toy policy per run (``toy_policy``), trained on first use and shared by every test and
   notebook that needs it.
 * Nothing skips but GPU tests: a skipped test (or module) that is not marked ``gpu`` fails the run.
+* Nothing is written into the checkout: a file or folder that appears there during the run (other
+  than ``__pycache__``) fails the run (``git status --ignored``, checked on the controller).
 * Hypothesis is derandomised (fixed seeds) and has no deadline (jit compiles).
 """
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import fcntl
 import os
 import pathlib
+import subprocess
 import tempfile
 
 # Before anything imports jax: the compilation cache is configured from the environment.
@@ -29,10 +32,36 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
 
-settings.register_profile("psmc", deadline=None, derandomize=True, print_blob=True)
+settings.register_profile("psmc", deadline=None, derandomize=True, print_blob=True, database=None)  # no .hypothesis/ in the checkout
 settings.load_profile("psmc")
 
 _UNEXPECTED_SKIPS: list[str] = []
+_CHECKOUT = pathlib.Path(__file__).resolve().parents[1]
+_BEFORE: set[str] | None = None
+_IGNORED_IN_CHECKOUT = (".venv/", "__pycache__/", ".egg-info/")
+
+
+def _untracked_paths() -> set[str] | None:
+    """Untracked and ignored paths of the checkout (folders collapsed), or None outside a git checkout."""
+    try:
+        out = subprocess.run(["git", "status", "--porcelain", "--ignored", "--untracked-files=normal"], cwd=_CHECKOUT,
+                             capture_output=True, text=True, timeout=60)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    if out.returncode != 0:
+        return None
+    paths = {line[3:] for line in out.stdout.splitlines() if line[:2] in ("??", "!!")}
+    return {p for p in paths if not any(part in p for part in _IGNORED_IN_CHECKOUT)}
+
+
+def _is_controller(config) -> bool:
+    return not hasattr(config, "workerinput")  # pytest-xdist workers have workerinput
+
+
+def pytest_configure(config):
+    global _BEFORE
+    if _is_controller(config):
+        _BEFORE = _untracked_paths()
 
 
 @pytest.fixture(scope="session")
@@ -72,13 +101,26 @@ def pytest_collectreport(report):
         _UNEXPECTED_SKIPS.append(f"{report.nodeid} (module): {report.longrepr}")
 
 
-def pytest_terminal_summary(terminalreporter):
+def _written_into_checkout() -> list[str]:
+    after = _untracked_paths() if _BEFORE is not None else None
+    return sorted(after - _BEFORE) if after is not None else []
+
+
+def pytest_sessionfinish(session, exitstatus):
+    if not _is_controller(session.config):
+        return
+    session.config._psmc_written = _written_into_checkout()
+    if (_UNEXPECTED_SKIPS or session.config._psmc_written) and exitstatus in (0, 5):  # 5: all skipped, none ran
+        session.exitstatus = 1
+
+
+def pytest_terminal_summary(terminalreporter, config):
     if _UNEXPECTED_SKIPS:
         terminalreporter.section("skips outside the gpu marker (they fail the run)", red=True)
         for line in _UNEXPECTED_SKIPS:
             terminalreporter.line(line)
-
-
-def pytest_sessionfinish(session, exitstatus):
-    if _UNEXPECTED_SKIPS and exitstatus == 0:
-        session.exitstatus = 1
+    written = getattr(config, "_psmc_written", [])
+    if written:
+        terminalreporter.section("written into the checkout by the suite (it fails the run)", red=True)
+        for path in written:
+            terminalreporter.line(path)

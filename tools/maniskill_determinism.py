@@ -3,7 +3,7 @@
 A restored state (physics + controller + elapsed steps + task) does not fully determine the outcome
 of a step on the CPU backend: at finger-cube contact (the grasp) the result also depends on what the
 env simulated before the restore (found 2026-12-15; docs/maniskill.md, "Determinism"). Away from
-contact, steps are bit-exact functions of the restored state (tests/test_maniskill_bridge.py).
+contact, steps are bit-exact functions of the restored state (tests/worldmodels/maniskill/test_bridge.py).
 
 Consequences: a rollout is reproducible when every row is simulated by the same env after the same
 rows, i.e. the same calls in the same order on a schedule that assigns rows to workers by position

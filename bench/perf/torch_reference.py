@@ -35,7 +35,7 @@ def _t(x, dtype=None) -> torch.Tensor:
 # ---------------------------------------------------------------- policies
 
 # The MLP chunk head in torch lives in policies/ (the torch bridge's parity port uses it too).
-TorchChunkPolicy = TorchMLPHead  # the name this module's callers and tests/test_perf_torch_reference.py use
+TorchChunkPolicy = TorchMLPHead  # the name this module's callers and tests/bench/perf/test_torch_reference.py use
 
 
 class TorchTabularPolicy:

@@ -1,6 +1,6 @@
 """Real crashes: a ``python -m bench toy`` process and a JSON writer killed with SIGKILL.
 
-The resume tests elsewhere (tests/test_bench_runner.py, tests/test_bench_toy_e2e.py) stop a run
+The resume tests elsewhere (tests/bench/test_runner.py, tests/bench/test_toy_e2e.py) stop a run
 from inside Python, between two finished writes. Here the operating system kills real processes
 at a moment they do not choose:
 

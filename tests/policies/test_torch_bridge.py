@@ -178,7 +178,7 @@ def test_bad_arguments_are_refused_naming_the_field(kwargs, field):
 
 
 class TableLookup(torch.nn.Module):
-    """logits = table[state]: the torch twin of tests/test_psmc_robustness.py's TablePolicy."""
+    """logits = table[state]: the torch twin of tests/psmc/test_robustness.py's TablePolicy."""
 
     def __init__(self, table):
         super().__init__()
@@ -198,7 +198,7 @@ class JaxTable(NamedTuple):
         return tokens
 
 
-def _tabular_world():  # as in tests/test_psmc_robustness.py: chunk 0 from state 0 leads to state 1 or 2
+def _tabular_world():  # as in tests/psmc/test_robustness.py: chunk 0 from state 0 leads to state 1 or 2
     t = np.zeros((3, 2, 3))
     t[0, 0, 1] = t[0, 1, 2] = 1.0
     t[1, :, 1] = t[2, :, 2] = 1.0

@@ -1,6 +1,6 @@
 """The genealogy, deterministically and without ManiSkill: a tabular world whose state records its
 whole path, so each terminal particle's plan ``tokens[i]`` must be the chunk sequence recorded in
-``final_states[i]`` (the bit-for-bit replay through a clone is in tests/test_worldmodels_clone.py).
+``final_states[i]`` (the bit-for-bit replay through a clone is in tests/worldmodels/test_clone.py).
 
 The runs resample at every chunk (kappa = 1, the ramp still running), so every terminal particle's
 ancestry crosses several resamplings; the backward pass over ``ancestors`` (docs/method.md "ESS checks and

@@ -9,7 +9,7 @@ imagined boundary observation, i.e. at temperature 1 / a_m; with ``ramp_chunks =
 ``a_m = alpha`` (psmc/schedule.py). In the clone the imagined world IS the environment restored to
 the real state with its random stream (worldmodels/clone.py): executing the plan reproduces the
 imagined chunks, states and observations exactly (bit for bit:
-tests/test_worldmodels_clone.py::test_clone_executed_plan_reaches_the_imagined_final_state_bit_for_bit).
+tests/worldmodels/test_clone.py::test_clone_executed_plan_reaches_the_imagined_final_state_bit_for_bit).
 So the executed episode draws chunk m from the policy at 1 / alpha given the real observation at
 boundary m, which is closed-loop decoding at T = 1 / alpha. (With the paper's ramp R = 7 the same
 argument gives decoding at the chunk-dependent temperatures 1 / a_m instead.)
@@ -43,7 +43,7 @@ model in place of the clone (alpha = 2.5 vs T = 0.4: 11 / 86, p = 1e-15; alpha =
 at T = alpha: 92 / 90, p = 0.94, and fails the first comparison). Not caught by this success
 test, because this policy's success barely depends on T in [0.4, 1] (0.857 / 0.832): a proposal
 at T = 1 instead of 1 / alpha. That bug leaves the target intact (the weights a log q - log q_beta
-still correct it, so no psmc exact-law test fails: checked, tests/test_psmc_core_examples.py
+still correct it, so no psmc exact-law test fails: checked, tests/psmc/test_core_examples.py
 passes with it) and changes only the N = 1 law; the tabular test below catches it exactly.
 
 The trained toy policy is needed for power (an untrained head never succeeds): the suite's
