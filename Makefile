@@ -15,8 +15,13 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev,bench,perf,maniskill,torch,ray]"
 	touch $(STAMP)
 
+# Two pytest-xdist workers (one per core here; tests sharing a module fixture keep one worker), one
+# trained toy policy and one JAX compilation cache per run, outside the checkout (tests/conftest.py;
+# PSMC_TEST_CACHE=DIR keeps them in DIR across runs). Nothing skips but `gpu` tests.
+PYTEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(PY) -m pytest -q -p no:cacheprovider
+	$(PY) -m pytest -q -p no:cacheprovider -n $(PYTEST_WORKERS) --dist loadgroup
 
 bench: $(STAMP)
 	$(PY) -m bench toy --profile quick --out results/toy-quick --resume

@@ -23,6 +23,8 @@ from bench.store import RunStore  # noqa: E402
 from policies.tabular import TabularPolicy  # noqa: E402
 from worldmodels.discrete import TabularWorld  # noqa: E402
 
+pytestmark = pytest.mark.xdist_group("bench_ray")  # the module's Ray cluster: one xdist worker
+
 STEPS = 10
 PROFILE = Profile(name="tiny", episodes=8, replan_every=2, note="tiny test scale",
                   methods=(MethodSpec.decoding("baseline", 0.6),

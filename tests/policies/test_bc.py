@@ -8,18 +8,20 @@ import numpy as np
 import pytest
 
 import psmc
-from policies import bc, binned, cache, toy_policy
+from policies import bc, binned, cache
+from policies import toy_policy as toy_bc
 from policies.bc import TrainConfig
 from worldmodels.toy import OBS_DIM, make_world
 
-# A tiny configuration: trains in ~30 s here (mostly compilation); far better than uniform.
-TINY = TrainConfig(seed=0, num_episodes=256, steps=800, batch_size=128, hidden=128)
+# A micro configuration for the determinism and cache checks (a few seconds, mostly compilation); the
+# behaviour checks use the suite's trained toy policy (the default config, trained once per run).
+TINY = TrainConfig(seed=0, num_episodes=32, steps=40, batch_size=32, hidden=32, slot_embed=8)
 
 
 @pytest.fixture(scope="module")
 def tiny_cache(tmp_path_factory):
     d = tmp_path_factory.mktemp("policies")
-    policy = toy_policy.load_or_train_toy_policy(d, config=TINY)
+    policy = toy_bc.load_or_train_toy_policy(d, config=TINY)
     return d, policy
 
 
@@ -45,11 +47,11 @@ def test_bad_config_errors_name_the_field():
     with pytest.raises(ValueError, match="setting"):
         TrainConfig(setting="unseen_table").validate()
     with pytest.raises(ValueError, match="seed"):
-        toy_policy.load_or_train_toy_policy(seed="zero")
+        toy_bc.load_or_train_toy_policy(seed="zero")
 
 
-def test_policy_shapes_protocol_and_bad_inputs(tiny_cache):
-    _, policy = tiny_cache
+def test_policy_shapes_protocol_and_bad_inputs(toy_policy):
+    policy = toy_policy
     assert isinstance(policy, psmc.ChunkPolicy)
     world = make_world("training")
     obs = jax.jit(lambda w, k: w.observe(w.reset(k)))(world, jax.random.PRNGKey(0))
@@ -75,14 +77,14 @@ def test_training_is_deterministic_for_a_seed(tiny_cache):
 
 def test_cache_round_trip_npz_json_no_pickle(tiny_cache, monkeypatch):
     d, policy = tiny_cache
-    stem = toy_policy.cache_stem(d, TINY)
+    stem = toy_bc.cache_stem(d, TINY)
     meta = json.loads(stem.with_suffix(".json").read_text())
     assert meta["config"] == TINY.to_json() and len(meta["data_hash"]) == 64
     with np.load(stem.with_suffix(".npz"), allow_pickle=False) as z:  # loads without pickle
         assert "params/w1" in z.files and "action_low" in z.files
     # a second call loads instead of training
-    monkeypatch.setattr(toy_policy, "train", lambda *a, **k: pytest.fail("retrained despite a cache entry"))
-    again = toy_policy.load_or_train_toy_policy(d, config=TINY)
+    monkeypatch.setattr(toy_bc, "train", lambda *a, **k: pytest.fail("retrained despite a cache entry"))
+    again = toy_bc.load_or_train_toy_policy(d, config=TINY)
     for a, b in zip(jax.tree.leaves(policy), jax.tree.leaves(again)):
         np.testing.assert_array_equal(a, b)
     loaded, meta2 = cache.load_policy(stem)
@@ -91,25 +93,25 @@ def test_cache_round_trip_npz_json_no_pickle(tiny_cache, monkeypatch):
         cache.load_policy(d / "missing")
 
 
-def test_trained_policy_beats_uniform_in_distribution(tiny_cache):
-    _, policy = tiny_cache
+def test_trained_policy_beats_uniform_in_distribution(toy_policy):
+    policy = toy_policy
     world = make_world("training")
     key = jax.random.PRNGKey(7)
-    trained = toy_policy.summarise(toy_policy.closed_loop_success(key, policy, world, jnp.float32(0.6), jnp.zeros(64)))
-    uniform = toy_policy.summarise(
-        toy_policy.closed_loop_success(key, binned.uniform_policy(policy), world, jnp.float32(0.6), jnp.zeros(64))
+    trained = toy_bc.summarise(toy_bc.closed_loop_success(key, policy, world, jnp.float32(0.6), jnp.zeros(64)))
+    uniform = toy_bc.summarise(
+        toy_bc.closed_loop_success(key, binned.uniform_policy(policy), world, jnp.float32(0.6), jnp.zeros(64))
     )
-    # Uniform random chunks never place the object (measured 0/64). The tiny policy (800 steps on
-    # 256 episodes) measured 0.31 here (the full policy ~0.96); with 64 episodes its binomial SE is
-    # ~0.058, so the 0.15 margin sits ~2.8 SE below the measured rate while a policy that learned
-    # nothing (success ~0) fails it.
+    # Uniform random chunks never place the object (measured 0/64). The trained policy succeeds
+    # ~0.96 in the training setting (docs/toy_world.md, 128 episodes); with 64 episodes its binomial SE
+    # is ~0.025, so 0.8 sits > 6 SE below it, while a policy that learned little (the 800-step fit on
+    # 256 episodes: 0.31) or nothing (~0) fails it.
     assert uniform["success_once"] <= 0.1
-    assert trained["success_once"] >= uniform["success_once"] + 0.15
+    assert trained["success_once"] >= 0.8
     assert trained["actions"] < uniform["actions"]
 
 
-def test_power_smc_runs_on_toy_world_and_policy(tiny_cache):
-    _, policy = tiny_cache
+def test_power_smc_runs_on_toy_world_and_policy(toy_policy):
+    policy = toy_policy
     world = make_world("mid_episode_reposition")
     state = world.reset(jax.random.PRNGKey(0))
     # target="full" uses info["log_prob"] of the toy world (the bench tests cover target="policy")

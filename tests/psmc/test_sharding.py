@@ -13,6 +13,8 @@ import pytest
 
 from tests.helpers.paths import ROOT
 
+pytestmark = pytest.mark.xdist_group("sharding")  # the module's one subprocess report: one xdist worker
+
 SCRIPT = r"""
 import json, re
 import jax, jax.numpy as jnp, numpy as np

@@ -15,7 +15,7 @@ pytest.importorskip("mani_skill")
 from worldmodels.maniskill import make_world  # noqa: E402
 from worldmodels.maniskill.pool import WorkerPoolError  # noqa: E402
 
-pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = [pytest.mark.xdist_group("maniskill_pool"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 N = 6
 

@@ -19,7 +19,7 @@ ray = pytest.importorskip("ray")
 from worldmodels.maniskill.pool import WorkerPoolError  # noqa: E402
 from worldmodels.maniskill.settings import make_base_world  # noqa: E402
 
-pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = [pytest.mark.xdist_group("maniskill_ray"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 N = 3
 
