@@ -19,6 +19,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
+from worldmodels.executors import concat_records, row_slices, slice_edit, slice_rows  # noqa: F401  (shared)
 from worldmodels.maniskill.headless import physics_only_render_stub
 
 BOUNDARY_FIELDS = ("physics", "controller", "elapsed", "task", "obs")
@@ -268,31 +269,6 @@ class SimEnv:
 
     def close(self) -> None:
         self.env.close()
-
-
-def row_slices(n: int, pieces: int) -> list[slice]:
-    """Up to ``pieces`` contiguous, non-empty, nearly equal slices of ``range(n)`` (how the executors
-    cut a batch of particles over their workers)."""
-    pieces = min(max(n, 1), pieces)
-    bounds = np.linspace(0, n, pieces + 1).round().astype(int)
-    return [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:]) if b > a]
-
-
-def slice_rows(batch: dict, rows: slice) -> dict:
-    """The rows of every array of a boundary record."""
-    return {k: v[rows] for k, v in batch.items()}
-
-
-def concat_records(outs: list) -> dict:
-    """The records of consecutive slices joined back in row order."""
-    return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
-
-
-def slice_edit(edit: dict | None, rows: slice) -> dict | None:
-    """The rows of an ``edit`` (see ``SimEnv.step_chunk``)."""
-    if edit is None:
-        return None
-    return dict(edit, at=np.asarray(edit["at"])[rows], values=np.asarray(edit["values"])[rows])
 
 
 def step_records(sim: SimEnv, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
