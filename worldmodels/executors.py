@@ -92,13 +92,14 @@ class _Sharded:
     def refresh(self, batch: dict) -> dict:
         return concat_records(self._run("refresh", [(slice_rows(batch, s),) for s in self._split(batch_rows(batch))]))
 
-    def reset(self, seed: int) -> dict:
-        return self._run("reset", [(int(seed),)])[0]
+    def reset(self, seed: int, *extra) -> dict:
+        return self._run("reset", [(int(seed),) + extra])[0]
 
-    def reset_many(self, seeds) -> dict:
-        """Boundary records of the simulator's episode randomisation for each seed, split over the workers."""
+    def reset_many(self, seeds, *extra) -> dict:
+        """Boundary records of the simulator's episode randomisation for each seed, split over the
+        workers; ``extra`` (e.g. Meta-World's setting name) goes to every slice."""
         seeds = [int(x) for x in np.asarray(seeds).reshape(-1)]
-        return concat_records(self._run("reset_many", [(seeds[s],) for s in self._split(len(seeds))]))
+        return concat_records(self._run("reset_many", [(seeds[s],) + extra for s in self._split(len(seeds))]))
 
     def __enter__(self):
         return self
@@ -122,11 +123,11 @@ class LocalExecutor(_Sharded):
     def refresh(self, batch: dict) -> dict:
         return self.ops.refresh(batch)
 
-    def reset(self, seed: int) -> dict:
-        return self.ops.reset(seed)
+    def reset(self, seed: int, *extra) -> dict:
+        return self.ops.reset(seed, *extra)
 
-    def reset_many(self, seeds) -> dict:
-        return self.ops.reset_many([int(x) for x in np.asarray(seeds).reshape(-1)])
+    def reset_many(self, seeds, *extra) -> dict:
+        return self.ops.reset_many([int(x) for x in np.asarray(seeds).reshape(-1)], *extra)
 
     def close(self) -> None:
         self.ops.close()
@@ -354,11 +355,11 @@ class SimActor:
     def refresh(self, batch: dict) -> dict:
         return self.ops.refresh(batch)
 
-    def reset(self, seed: int) -> dict:
-        return self.ops.reset(seed)
+    def reset(self, seed: int, *extra) -> dict:
+        return self.ops.reset(seed, *extra)
 
-    def reset_many(self, seeds: list) -> dict:
-        return self.ops.reset_many(seeds)
+    def reset_many(self, seeds: list, *extra) -> dict:
+        return self.ops.reset_many(seeds, *extra)
 
 
 class RayActorExecutor(_Sharded):

@@ -1,0 +1,12 @@
+"""The Meta-World bridge (MuJoCo, an exact clone): any Meta-World v3 task (MT1, goal visible) behind the
+WorldModel protocol, so ``psmc.power_smc`` plans with imagined rollouts in the real simulator restored
+bit for bit (docs/metaworld.md).
+
+- ``world``: :class:`MetaWorldWorld`, :class:`MetaWorldState`, :func:`make_world` (host callbacks);
+- ``sim``: one Meta-World env, its exact state record (MuJoCo integration state, the episode's model
+  fields, Meta-World's Python-side state), restore / step / reset, and the benchmark settings;
+- executors (local / pool / ray) are the shared ones of :mod:`worldmodels.executors`.
+"""
+from worldmodels.metaworld.world import MetaWorldState, MetaWorldWorld, make_world
+
+__all__ = ["MetaWorldState", "MetaWorldWorld", "make_world"]
