@@ -101,6 +101,11 @@ class _Sharded:
         seeds = [int(x) for x in np.asarray(seeds).reshape(-1)]
         return concat_records(self._run("reset_many", [(seeds[s],) + extra for s in self._split(len(seeds))]))
 
+    def call(self, op: str, batch: dict, *extra) -> dict:
+        """A simulator-specific batch op (one of the sim's ``extra_ops``, e.g. Meta-World's
+        ``expert_plan``), rows split over the workers like ``step``; ``extra`` goes to every slice."""
+        return concat_records(self._run(op, [(slice_rows(batch, s),) + extra for s in self._split(batch_rows(batch))]))
+
     def __enter__(self):
         return self
 
@@ -129,6 +134,11 @@ class LocalExecutor(_Sharded):
     def reset_many(self, seeds, *extra) -> dict:
         return self.ops.reset_many([int(x) for x in np.asarray(seeds).reshape(-1)], *extra)
 
+    def call(self, op: str, batch: dict, *extra) -> dict:
+        if op not in getattr(self.ops, "extra_ops", ()):
+            raise ValueError(f"op: unknown simulator op {op!r}")
+        return getattr(self.ops, op)(batch, *extra)
+
     def close(self) -> None:
         self.ops.close()
 
@@ -152,7 +162,7 @@ def _worker_main(conn, factory, seed: int) -> None:
         if op == "close":
             return
         try:
-            if op not in ("step", "refresh", "reset", "reset_many"):
+            if op not in ("step", "refresh", "reset", "reset_many") + tuple(getattr(ops, "extra_ops", ())):
                 raise ValueError(f"unknown worker op {op!r}")
             conn.send(("ok", seq, getattr(ops, op)(*payload)))
         except Exception:
@@ -361,6 +371,11 @@ class SimActor:
     def reset_many(self, seeds: list, *extra) -> dict:
         return self.ops.reset_many(seeds, *extra)
 
+    def call(self, op: str, batch: dict, *extra) -> dict:
+        if op not in getattr(self.ops, "extra_ops", ()):
+            raise ValueError(f"op: unknown simulator op {op!r}")
+        return getattr(self.ops, op)(batch, *extra)
+
 
 class RayActorExecutor(_Sharded):
     """Simulators as Ray actors (see the module doc).
@@ -438,6 +453,10 @@ class RayActorExecutor(_Sharded):
 
     def _split(self, n: int) -> list[slice]:
         return row_slices(n, self.num_workers * self.slices_per_actor)
+
+    def call(self, op: str, batch: dict, *extra) -> dict:
+        return concat_records(self._run("call", [(op, slice_rows(batch, s)) + extra
+                                                 for s in self._split(batch_rows(batch))]))
 
     def close(self) -> None:
         for a in self._actors:

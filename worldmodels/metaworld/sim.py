@@ -75,6 +75,9 @@ class SimLayout(NamedTuple):
     mj_size: int
     model_fields: tuple   # Field, ... (MjModel arrays; "stat.<name>" for model.stat)
     py_attrs: tuple       # Field, ...
+    aliases: tuple        # (name, field, start, shape): attributes that are views into MjData arrays
+    #                       (Meta-World's get_body_com returns one: init_left_pad / init_right_pad track
+    #                       the live pads); not state, re-bound to the same view on restore
     size: int
     main_body: int        # the object the settings change (the body of the model's last joint)
     free_qpos: int        # qpos address of the object's free joint (-1: the task has none)
@@ -131,20 +134,32 @@ class MetaWorldSim:
         m = self.env.model
         # the restore mask: the full integration state (planted bug for the tests: warm start dropped)
         self.spec = mujoco.mjtState.mjSTATE_INTEGRATION
-        if not warm_start:
-            self.spec = self.spec & ~int(mujoco.mjtState.mjSTATE_WARMSTART)
+        self.warm_start = warm_start
         self.restore_py = restore_py  # planted bug for the tests: Python-side attributes not restored
         self._orig_rand_vec = self.env._get_state_rand_vec
-        body = int(m.jnt_bodyid[m.njnt - 1])
-        free = int(m.jnt_type[m.njnt - 1]) == int(mujoco.mjtJoint.mjJNT_FREE)
+        # the object the settings act on: the body of the first free joint (the manipulated object:
+        # pick-place's puck, basketball's ball); tasks without one: the body of the last joint (the
+        # drawer's slide, the button's)
+        frees = [j for j in range(m.njnt) if int(m.jnt_type[j]) == int(mujoco.mjtJoint.mjJNT_FREE)]
+        self._obj_joint = frees[0] if frees else m.njnt - 1
+        body = int(m.jnt_bodyid[self._obj_joint])
+        free = bool(frees)
         space = self.env._random_reset_space
         self._ring = None
         self._pristine = self._model_arrays()  # every numeric MjModel array as built: what each reset starts from
         self._pristine_stat = {n: np.array(getattr(m.stat, n), copy=True) for n in _STAT_FIELDS}
         self.main_body = body
-        self._main_geoms = np.nonzero(m.geom_bodyid == body)[0]
+        sub = [b for b in range(m.nbody) if self._below(m, b, body)]  # the object's body and those below it
+        self._main_bodies = np.array(sub, np.int64)
+        self._main_geoms = np.nonzero(np.isin(m.geom_bodyid, self._main_bodies))[0]
         self.layout = self._probe(body, free, space)
         self.env.np_random = np.random.default_rng(seed)
+
+    @staticmethod
+    def _below(m, b: int, root: int) -> bool:
+        while b > 0 and b != root:
+            b = int(m.body_parentid[b])
+        return b == root
 
     # ---- layout ---------------------------------------------------------------------------
     def _model_arrays(self) -> dict:
@@ -169,6 +184,13 @@ class MetaWorldSim:
                     self.env.step(np.array([0.1, -0.1, 0.1, 0.5], np.float32))
                 after = self._model_arrays()
                 changed |= {n for n, a in after.items() if not np.array_equal(a, before[n])}
+        # fields MuJoCo itself writes while simulating are caches of the collision code (e.g.
+        # mesh_polynormal), not episode parameters: left out (exactness holds without them: tests)
+        self._reset_env(1, "training")
+        snap = self._model_arrays()
+        for _ in range(3):
+            self.env.step(np.array([0.1, -0.1, -0.1, 0.5], np.float32))
+        changed -= {n for n, a in self._model_arrays().items() if not np.array_equal(a, snap[n])}
         self._restore_model_pristine()
         fields, start = [], 0
         for name in sorted(changed):
@@ -181,18 +203,48 @@ class MetaWorldSim:
             start += max(a.size, 1)
         mj_size = int(mj.mj_stateSize(m, self.spec))
         attrs, pos = [], mj_size + start
+        aliases = []
         for name, v in sorted(self.env.__dict__.items()):
             if name in _SKIP_ATTRS or not _is_num(v):
                 continue
+            alias = self._alias_of(v)
+            if alias is not None:
+                aliases.append((name,) + alias)
+                continue
             shape, dtype = _kind(v)
             size = int(np.prod(shape, dtype=np.int64)) if shape else 1
-            attrs.append(Field(name, shape, dtype, pos, pos + size))
-            pos += size
-        qadr = int(m.jnt_qposadr[m.njnt - 1]) if free else -1
-        vadr = int(m.jnt_dofadr[m.njnt - 1]) if free else -1
+            attrs.append(Field(name, shape, dtype, pos, pos + size + 1))  # last slot: 1.0 = the attribute is None
+            pos += size + 1
+        qadr = int(m.jnt_qposadr[self._obj_joint]) if free else -1
+        vadr = int(m.jnt_dofadr[self._obj_joint]) if free else -1
         lo, hi = np.asarray(space.low), np.asarray(space.high)
-        return SimLayout(self.task, mj_size, tuple(fields), tuple(attrs), pos, body, qadr, vadr,
+        return SimLayout(self.task, mj_size, tuple(fields), tuple(attrs), tuple(aliases), pos, body, qadr, vadr,
                          (float(lo[0]), float(lo[1])), (float(hi[0]), float(hi[1])))
+
+    def _alias_of(self, v):
+        """(MjData field, flat start, shape) if ``v`` is a view into an MjData array, else None."""
+        if not isinstance(v, np.ndarray) or v.base is None:
+            return None
+        d = self.env.data
+        lo, hi = np.lib.array_utils.byte_bounds(v)
+        for n in dir(d):
+            if n.startswith("_"):
+                continue
+            a = getattr(d, n, None)
+            if isinstance(a, np.ndarray) and a.size and a.dtype == v.dtype:
+                alo, ahi = np.lib.array_utils.byte_bounds(a)
+                if alo <= lo and hi <= ahi:
+                    start = (lo - alo) // a.itemsize
+                    if not v.flags.c_contiguous:
+                        raise RuntimeError(f"Meta-World attribute aliases a strided view of data.{n}")
+                    return n, int(start), tuple(v.shape)
+        return None
+
+    def _bind_aliases(self) -> None:
+        d, env = self.env.data, self.env
+        for name, field, start, shape in self.layout.aliases:
+            flat = getattr(d, field).reshape(-1)
+            env.__dict__[name] = flat[start:start + int(np.prod(shape, dtype=np.int64))].reshape(shape)
 
     # ---- read / restore ---------------------------------------------------------------------
     def read(self) -> np.ndarray:
@@ -206,10 +258,15 @@ class MetaWorldSim:
             out[off + f.start:off + f.stop] = np.asarray(src, np.float64).reshape(-1)
         for f in L.py_attrs:
             v = env.__dict__.get(f.name)
-            if v is None or (np.shape(v) != f.shape):
-                raise RuntimeError(f"Meta-World attribute {f.name!r} changed shape or vanished "
-                                   f"({np.shape(v)} vs {f.shape}); cannot record the state exactly")
-            out[f.start:f.stop] = np.asarray(v, np.float64).reshape(-1)
+            if v is None:
+                out[f.start:f.stop - 1] = 0.0
+                out[f.stop - 1] = 1.0
+                continue
+            if np.shape(v) != f.shape:
+                raise RuntimeError(f"Meta-World attribute {f.name!r} changed shape ({np.shape(v)} vs {f.shape}); "
+                                   "cannot record the state exactly")
+            out[f.start:f.stop - 1] = np.asarray(v, np.float64).reshape(-1)
+            out[f.stop - 1] = 0.0
         return out
 
     def restore(self, sim: np.ndarray) -> None:
@@ -229,11 +286,16 @@ class MetaWorldSim:
                     setattr(m.stat, name, float(vals[0]))
             else:
                 getattr(m, f.name)[...] = vals.reshape(f.shape).astype(f.dtype)
+        kept = None if self.warm_start else env.data.qacc_warmstart.copy()
         mj.mj_setState(m, env.data, np.ascontiguousarray(sim[:L.mj_size]), self.spec)
+        if kept is not None:  # the planted bug: the warm start is whatever this env computed last
+            env.data.qacc_warmstart[:] = kept
         if self.restore_py:
             for f in L.py_attrs:
-                vals = sim[f.start:f.stop]
-                if f.dtype == "bool":
+                vals = sim[f.start:f.stop - 1]
+                if sim[f.stop - 1] != 0.0:
+                    v = None
+                elif f.dtype == "bool":
                     v = bool(vals[0])
                 elif f.dtype == "int":
                     v = int(vals[0])
@@ -244,9 +306,11 @@ class MetaWorldSim:
                 else:
                     v = vals.reshape(f.shape).astype(f.dtype)
                 env.__dict__[f.name] = v
-        # derived quantities (positions, contacts) of the restored state; the next mj_step recomputes
-        # them anyway, this only makes reads between restore and step (tests, observe) current
-        mj.mj_forward(m, env.data)
+            self._bind_aliases()
+        # positions of the restored state (what the observation reads) without touching anything a
+        # step reads: mj_forward would also overwrite qacc_warmstart (MuJoCo 3.3), mj_kinematics does not
+        mj.mj_kinematics(m, env.data)
+        mj.mj_comPos(m, env.data)
 
     def observe(self) -> np.ndarray:
         """float32[39]: the observation of the current state without advancing the frame stack."""
@@ -302,7 +366,7 @@ class MetaWorldSim:
             d = rng.uniform([-ROBOT_INIT_XY, -ROBOT_INIT_XY, -ROBOT_INIT_Z], [ROBOT_INIT_XY, ROBOT_INIT_XY, ROBOT_INIT_Z])
             env.hand_init_pos = np.clip(env.hand_init_pos + d, env.mocap_low, env.mocap_high)
         elif setting == "heavy_object":
-            b = self.main_body
+            b = self._main_bodies
             m.body_mass[b] = self._pristine["body_mass"][b] * HEAVY_FACTOR
             m.body_inertia[b] = self._pristine["body_inertia"][b] * HEAVY_FACTOR
             self._mj.mj_setConst(m, env.data)
@@ -312,6 +376,7 @@ class MetaWorldSim:
             m.geom_priority[g] = int(m.geom_priority.max()) + 1
         obs, _ = env.reset()
         env.__dict__.pop("_get_state_rand_vec", None)
+        env._last_stable_obs = np.array(obs, np.float64)  # else the previous episode's (read only after a sim exception)
         return obs
 
     def _set_last(self, v):
@@ -414,3 +479,54 @@ def task_names() -> tuple:
     from metaworld.env_dict import ALL_V3_ENVIRONMENTS
 
     return tuple(sorted(ALL_V3_ENVIRONMENTS))
+
+
+# ---- scripted experts (metaworld.policies), run next to the simulator ------------------------------
+
+def expert_for(task: str):
+    """Meta-World's scripted expert policy of ``task`` (``metaworld.policies.ENV_POLICY_MAP``)."""
+    from metaworld.policies import ENV_POLICY_MAP
+
+    if task not in ENV_POLICY_MAP:
+        raise ValueError(f"task: no scripted expert for {task!r}")
+    return ENV_POLICY_MAP[task]()
+
+
+def expert_action(policy, obs) -> np.ndarray:
+    """float32[4]: the expert's action for obs (clipped to the action space, as the env clips)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # "Constant(s) may be too high": the env clips
+        return np.clip(policy.get_action(np.asarray(obs, np.float64)), -1.0, 1.0).astype(np.float32)
+
+
+def _expert_plan(self, batch: dict, k: int, noise: float = 0.0, seed: int = 0) -> dict:
+    """The scripted expert's next ``k`` clean actions from each state (``plan`` float32[n, k, 4]), and,
+    with ``noise`` > 0, the state after executing the plan's first action plus N(0, noise^2) noise
+    (``sim``/``script``/``obs`` of the next state, ``success`` bool[n]): one DART step of a
+    demonstration. ``seed`` seeds the noise of row i as (seed, i)."""
+    if not hasattr(self, "_expert"):
+        self._expert = expert_for(self.task)
+    n = batch["sim"].shape[0]
+    plan = np.zeros((n, k, ACT_DIM), np.float32)
+    out = dict(sim=np.asarray(batch["sim"], np.float64).copy(), script=np.asarray(batch["script"], np.float32),
+               obs=np.asarray(batch["obs"], np.float32).copy(), success=np.zeros(n, bool))
+    for i in range(n):
+        self.restore(batch["sim"][i])
+        o = np.asarray(batch["obs"][i], np.float64)
+        for j in range(k):
+            plan[i, j] = expert_action(self._expert, o)
+            o, _, _, _, _ = self.env.step(plan[i, j])
+        if noise > 0:
+            rng = np.random.default_rng([int(seed) % 2**32, i])
+            a = np.clip(plan[i, 0] + rng.normal(0.0, noise, ACT_DIM), -1.0, 1.0).astype(np.float32)
+            self.restore(batch["sim"][i])
+            o, _, _, _, info = self.env.step(a)
+            out["sim"][i], out["obs"][i], out["success"][i] = self.read(), o.astype(np.float32), bool(info["success"])
+    out["plan"] = plan
+    return out
+
+
+MetaWorldSim.expert_plan = _expert_plan
+MetaWorldSim.extra_ops = ("expert_plan",)

@@ -81,13 +81,15 @@ def _host_reset(handle, setting, seeds):
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=[],
-                   meta_fields=["handle", "layout", "setting", "chunk_len", "episode_steps"])
+                   meta_fields=["handle", "layout", "setting", "chunk_len", "episode_steps", "instruction"])
 @dataclasses.dataclass(frozen=True)
 class MetaWorldWorld:
     """WorldModel over one Meta-World v3 task and setting (see the module doc); build with :func:`make_world`.
 
     handle: executor handle; layout: :class:`worldmodels.metaworld.sim.SimLayout`; setting: the
-    reset's setting; chunk_len: K; episode_steps: the benchmark's horizon for this task (all static).
+    reset's setting; chunk_len: K; episode_steps: the benchmark's horizon for this task;
+    instruction: a tuple of floats appended to every observation (the multi-task policy's task
+    one-hot; empty: the plain 39-dim observation) (all static).
     """
 
     handle: int
@@ -95,14 +97,19 @@ class MetaWorldWorld:
     setting: str
     chunk_len: int
     episode_steps: int
+    instruction: tuple = ()
 
     @property
     def task(self) -> str:
         return self.layout.task
 
     def observe(self, state: MetaWorldState) -> jax.Array:
-        """float32[39]: Meta-World's observation at this state (goal visible)."""
-        return state.obs
+        """float32[39]: Meta-World's observation at this state (goal visible); float32[39 + I] with
+        the ``instruction`` appended when one is set."""
+        if not self.instruction:
+            return state.obs
+        ins = jnp.broadcast_to(jnp.asarray(self.instruction, jnp.float32), state.obs.shape[:-1] + (len(self.instruction),))
+        return jnp.concatenate([state.obs, ins], axis=-1)
 
     def step(self, state: MetaWorldState, actions, key) -> tuple[MetaWorldState, dict]:
         """Roll one chunk: actions float32[K, 4] -> (next state, {"success": bool[K], "reward": float32[K]}).
@@ -133,11 +140,12 @@ class MetaWorldWorld:
                                 vmap_method="expand_dims")
         return MetaWorldState(*out)
 
-    def with_setting(self, setting: str, episode_steps: int | None = None) -> "MetaWorldWorld":
-        """The same executor under another setting (and optionally another horizon)."""
+    def with_setting(self, setting: str, episode_steps: int | None = None, instruction=None) -> "MetaWorldWorld":
+        """The same executor under another setting (optionally another horizon and instruction)."""
         _check_setting(setting, self.layout)
-        return dataclasses.replace(self, setting=setting,
-                                   episode_steps=self.episode_steps if episode_steps is None else int(episode_steps))
+        return dataclasses.replace(
+            self, setting=setting, episode_steps=self.episode_steps if episode_steps is None else int(episode_steps),
+            instruction=self.instruction if instruction is None else tuple(float(x) for x in np.asarray(instruction).reshape(-1)))
 
     @property
     def executor(self):

@@ -1,0 +1,290 @@
+"""The Meta-World base policy: ONE multi-task chunk policy (the task as its instruction, a one-hot),
+the binned MLP chunk head (``policies.binned``, 256 bins), behaviour cloning from Meta-World's scripted
+experts (``metaworld.policies``) plus DAgger rounds, cached as .npz + JSON (``policies.cache``).
+
+Input: the world's observation float32[39] followed by the task one-hot float32[T] (what
+``MetaWorldWorld(instruction=...)`` observes). :class:`MetaWorldChunkPolicy` adds fixed features
+(hand-to-object, object-to-goal and hand-to-goal offsets, also fed as tanh(x / 0.05) fine features)
+and calls a plain ``BinnedChunkPolicy`` on them; the observation standardisation is folded into its
+first layer after training (``policies.maniskill_policy.fold_standardisation``).
+
+Data (training setting only, each task's MT1 training distribution):
+* demonstrations: the expert drives with DART noise N(0, ``expert_noise``^2) on every executed action;
+  every step t gives one example (obs_t, the clean expert's K-step plan from s_t), the plan computed
+  by rolling the expert K clean steps from an exact copy of s_t (the bridge restores bit for bit);
+* DAgger (Ross et al., 2011): the learner samples at T = 0.6 and drives; every chunk boundary is
+  labelled with the expert's K-step plan from there; refit on everything after each round.
+
+``python -m policies.metaworld_policy`` trains (or loads) it and prints its training info.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from policies import mlp
+from policies.bc import cross_entropy, data_hash
+from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
+from policies.cache import load_policy, save_policy
+from policies.maniskill_policy import action_bounds, fold_standardisation
+
+TRAINING_VERSION = "metaworld-mt-bc-dagger-1"
+DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
+DEFAULT_CACHE_DIR = ".cache/policies"
+OBS_DIM = 39
+FEATURE_DIM = OBS_DIM + 9  # obs, hand->object, object->goal, hand->goal
+
+
+def features(obs: jax.Array, num_tasks: int) -> jax.Array:
+    """float32[..., 48 + T] policy features of float32[..., 39 + T] (observation, task one-hot)."""
+    o, onehot = obs[..., :OBS_DIM], obs[..., OBS_DIM:OBS_DIM + num_tasks]
+    hand, obj, goal = o[..., 0:3], o[..., 4:7], o[..., 36:39]
+    return jnp.concatenate([o, obj - hand, goal - obj, goal - hand, onehot], axis=-1)
+
+
+FINE_INDEX = tuple(range(OBS_DIM, OBS_DIM + 9))  # the offsets, also as tanh(x / 0.05)
+
+
+class MetaWorldChunkPolicy(NamedTuple):
+    """A ChunkPolicy over obs float32[39 + T] (observation, task one-hot): fixed features, then the
+    binned head ``inner`` (J = K * 4 slots x 256 bins)."""
+
+    inner: BinnedChunkPolicy
+    num_tasks: int = 3
+
+    def logits(self, obs):
+        obs = jnp.asarray(obs, jnp.float32)
+        if obs.shape != (OBS_DIM + self.num_tasks,):
+            raise ValueError(f"obs: expected shape ({OBS_DIM + self.num_tasks},) (observation + task one-hot), "
+                             f"got {obs.shape}")
+        return self.inner.logits(features(obs, self.num_tasks))
+
+    def decode(self, tokens):
+        return self.inner.decode(tokens)
+
+
+jax.tree_util.register_pytree_node(
+    MetaWorldChunkPolicy, lambda p: ((p.inner,), p.num_tasks),
+    lambda n, ch: MetaWorldChunkPolicy(ch[0], n))
+
+
+def task_onehot(task: str, tasks) -> np.ndarray:
+    tasks = tuple(tasks)
+    if task not in tasks:
+        raise ValueError(f"task: {task!r} is not one of the policy's tasks {tasks}")
+    return np.eye(len(tasks), dtype=np.float32)[tasks.index(task)]
+
+
+@dataclasses.dataclass(frozen=True)
+class MetaWorldTrainConfig:
+    """Everything that determines the trained policy (JSON; its digest is the cache key)."""
+
+    tasks: tuple = DEFAULT_TASKS
+    seed: int = 0
+    demo_episodes: int = 48        # per task
+    expert_noise: float = 0.3      # DART noise std on every executed demonstration action
+    dagger_rounds: int = 2
+    dagger_episodes: int = 48      # per task and round
+    dagger_temperature: float = 0.6
+    chunk_len: int = 8
+    steps: int = 4000              # AdamW steps of every fit (each refits from scratch on all examples)
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    hidden: int = 512
+    slot_embed: int = 32
+    num_bins: int = 256
+    workers: int = 2
+    version: str = TRAINING_VERSION
+
+    def validate(self) -> "MetaWorldTrainConfig":
+        for f in ("demo_episodes", "dagger_episodes", "chunk_len", "steps", "batch_size", "hidden", "slot_embed",
+                  "num_bins", "workers"):
+            v = getattr(self, f)
+            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{f}: expected a positive int, got {v!r}")
+        if not isinstance(self.dagger_rounds, int) or self.dagger_rounds < 0:
+            raise ValueError(f"dagger_rounds: expected an int >= 0, got {self.dagger_rounds!r}")
+        if not self.tasks or len(set(self.tasks)) != len(self.tasks):
+            raise ValueError(f"tasks: expected distinct task names, got {self.tasks!r}")
+        return self
+
+    def to_json(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["tasks"] = list(self.tasks)
+        return d
+
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def random_chunk_policy(num_tasks: int, seed: int, chunk_len: int = 8, hidden: int = 64) -> MetaWorldChunkPolicy:
+    """The same head with random weights (plumbing checks), actions in [-1, 1]."""
+    cfg = mlp.MLPConfig(obs_dim=FEATURE_DIM + num_tasks, hidden=hidden, slot_embed=16, chunk_len=chunk_len,
+                        action_dim=4, num_bins=256)
+    inner = make_policy(mlp.init(jax.random.PRNGKey(seed), cfg), -jnp.ones(4), jnp.ones(4), FINE_INDEX)
+    return MetaWorldChunkPolicy(inner, num_tasks)
+
+
+# ---- data ----------------------------------------------------------------------------------------------
+
+def demonstrations(executor, task_index: int, num_tasks: int, setting_seeds, steps: int, chunk_len: int,
+                   noise: float, seed: int):
+    """DART demonstrations of one task: (x float32[S, 39 + T], plans float32[S, K, 4], success_once float)."""
+    rec = executor.reset_many(np.asarray(setting_seeds), "training")
+    onehot = np.eye(num_tasks, dtype=np.float32)[task_index]
+    xs, plans, succ = [], [], np.zeros(len(setting_seeds), bool)
+    for t in range(steps):
+        out = executor.call("expert_plan", rec, chunk_len, noise, seed * 100003 + t)
+        xs.append(np.concatenate([rec["obs"], np.tile(onehot, (len(rec["obs"]), 1))], axis=1))
+        plans.append(out["plan"])
+        succ |= out["success"]
+        rec = {k: out[k] for k in ("sim", "script", "obs")}
+    return np.concatenate(xs), np.concatenate(plans), float(succ.mean())
+
+
+def learner_rollouts(executor, policy, task_index: int, num_tasks: int, seeds, steps: int, chunk_len: int,
+                     temperature: float, key):
+    """DAgger data of one task: the learner drives; (x, expert plan labels, success_once) per chunk boundary."""
+    from psmc.decoding import sample_chunk
+
+    rec = executor.reset_many(np.asarray(seeds), "training")
+    n = len(seeds)
+    onehot = np.tile(np.eye(num_tasks, dtype=np.float32)[task_index], (n, 1))
+    sample = jax.jit(jax.vmap(lambda k, o: policy.decode(sample_chunk(k, policy, o, temperature))))
+    xs, plans, succ = [], [], np.zeros(n, bool)
+    for c in range(steps // chunk_len):
+        x = np.concatenate([rec["obs"], onehot], axis=1)
+        labels = executor.call("expert_plan", rec, chunk_len)
+        acts = np.asarray(sample(jax.random.split(jax.random.fold_in(key, c), n), jnp.asarray(x)), np.float32)
+        out = executor.step({"sim": rec["sim"], "script": rec["script"]}, acts)
+        xs.append(x)
+        plans.append(labels["plan"])
+        succ |= out["success"].any(1)
+        rec = {k: out[k] for k in ("sim", "script", "obs")}
+    return np.concatenate(xs), np.concatenate(plans), float(succ.mean())
+
+
+# ---- fit -------------------------------------------------------------------------------------------------
+
+def train(config: MetaWorldTrainConfig, x: np.ndarray, plans: np.ndarray):
+    """BC fit (per-slot cross-entropy, AdamW, cosine schedule) -> (MetaWorldChunkPolicy, info)."""
+    from policies.bc import _fit
+
+    T = len(config.tasks)
+    low, high = action_bounds(plans, "minmax")
+    tokens = np.asarray(actions_to_tokens(jnp.asarray(plans), jnp.asarray(low), jnp.asarray(high), config.num_bins))
+    f = np.asarray(features(jnp.asarray(x), T))
+    mean, std = f.mean(0), np.maximum(f.std(0), 1e-3)
+    z = np.concatenate([(f - mean) / std, np.tanh(f[:, list(FINE_INDEX)] / mlp.FINE_SCALE)], axis=1).astype(np.float32)
+    head = mlp.MLPConfig(obs_dim=int(z.shape[1]), hidden=config.hidden, slot_embed=config.slot_embed,
+                         chunk_len=config.chunk_len, action_dim=4, num_bins=config.num_bins)
+    key = jax.random.PRNGKey(config.seed)
+    params = mlp.init(jax.random.fold_in(key, 2), head)
+    params, losses = _fit(params, jnp.asarray(z), jnp.asarray(tokens), jnp.zeros(0, jnp.int32),
+                          jax.random.fold_in(key, 3), config.steps, min(config.batch_size, z.shape[0]),
+                          config.learning_rate, config.weight_decay)
+    losses = np.asarray(losses)
+    probe = slice(0, min(z.shape[0], 512))
+    probe_loss = float(cross_entropy(params, jnp.asarray(z[probe]), jnp.asarray(tokens[probe])))
+    params = fold_standardisation(params, jnp.asarray(mean), jnp.asarray(std))
+    policy = MetaWorldChunkPolicy(make_policy(params, low, high, FINE_INDEX), T)
+    info = {"data_hash": data_hash(x, tokens), "num_examples": int(z.shape[0]), "action_low": low.tolist(),
+            "action_high": high.tolist(), "initial_loss": float(losses[:10].mean()),
+            "final_loss": float(losses[-100:].mean()), "probe_loss": probe_loss}
+    return policy, info
+
+
+def cache_stem(cache_dir, config: MetaWorldTrainConfig) -> Path:
+    return Path(cache_dir) / f"metaworld_mt_{config.digest()}"
+
+
+def save(stem, policy: MetaWorldChunkPolicy, meta: dict):
+    return save_policy(stem, policy.inner, dict(meta, num_tasks=policy.num_tasks))
+
+
+def load(stem) -> tuple[MetaWorldChunkPolicy, dict]:
+    inner, meta = load_policy(stem)
+    return MetaWorldChunkPolicy(inner, int(meta["num_tasks"])), meta
+
+
+def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: MetaWorldTrainConfig = MetaWorldTrainConfig(),
+                  verbose: bool = False):
+    """The cached policy for ``config`` if present, else collect, train, cache. Returns (policy, meta).
+
+    Collection runs in a pool of ``config.workers`` processes per task with one fixed slice per
+    worker; results do not depend on the schedule anyway (restores are exact)."""
+    from worldmodels import executors
+    from worldmodels.metaworld.sim import MetaWorldSims
+    from worldmodels.metaworld.world import EPISODE_STEPS, DEFAULT_EPISODE_STEPS
+
+    config.validate()
+    stem = cache_stem(cache_dir, config)
+    try:
+        policy, meta = load(stem)
+        if meta.get("config") == config.to_json():
+            return policy, meta
+    except FileNotFoundError:
+        pass
+    log = (lambda s: print(s, file=sys.stderr, flush=True)) if verbose else (lambda s: None)
+    T, K = len(config.tasks), config.chunk_len
+    pools = {t: executors.WorkerPool(MetaWorldSims(t), num_workers=config.workers, slices_per_worker=1)
+             for t in config.tasks}
+    t0 = time.perf_counter()
+    try:
+        xs, ps, stats = [], [], {"expert_success_once": {}, "dagger_success_once": {}}
+        for i, task in enumerate(config.tasks):
+            steps = EPISODE_STEPS.get(task, DEFAULT_EPISODE_STEPS)
+            seeds = 10_000_000 + config.seed * 100_000 + i * 10_000 + np.arange(config.demo_episodes)
+            x, p, s = demonstrations(pools[task], i, T, seeds, steps, K, config.expert_noise, config.seed + i)
+            xs.append(x), ps.append(p)
+            stats["expert_success_once"][task] = s
+            log(f"metaworld policy: {task}: {x.shape[0]} demonstration examples, noisy expert success {s:.2f} "
+                f"({time.perf_counter() - t0:.0f}s)")
+        x, p = np.concatenate(xs), np.concatenate(ps)
+        t1 = time.perf_counter()
+        policy, info = train(config, x, p)
+        log(f"metaworld policy: BC fit on {x.shape[0]} examples in {time.perf_counter() - t1:.0f}s "
+            f"(loss {info['initial_loss']:.1f} -> {info['final_loss']:.1f})")
+        rounds = []
+        for r in range(config.dagger_rounds):
+            tr = time.perf_counter()
+            succ = {}
+            for i, task in enumerate(config.tasks):
+                steps = EPISODE_STEPS.get(task, DEFAULT_EPISODE_STEPS)
+                seeds = 20_000_000 + r * 1_000_000 + config.seed * 100_000 + i * 10_000 + np.arange(config.dagger_episodes)
+                key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 100 + 10 * r + i)
+                xd, pd, s = learner_rollouts(pools[task], policy, i, T, seeds, steps, K, config.dagger_temperature, key)
+                x, p = np.concatenate([x, xd]), np.concatenate([p, pd])
+                succ[task] = s
+            t4 = time.perf_counter()
+            policy, info = train(config, x, p)
+            rounds.append({"learner_success_once_before_refit": succ, "examples": int(x.shape[0]),
+                           "rollout_seconds": round(t4 - tr, 1), "train_seconds": round(time.perf_counter() - t4, 1),
+                           "final_loss": info["final_loss"]})
+            log(f"metaworld policy: DAgger round {r + 1}: learner success (T={config.dagger_temperature}) {succ}; "
+                f"refit on {x.shape[0]} examples ({time.perf_counter() - t0:.0f}s)")
+    finally:
+        for pool in pools.values():
+            pool.close()
+    total = time.perf_counter() - t0
+    meta = {"config": config.to_json(), "expert": stats, "train": info, "dagger": rounds,
+            "total_seconds": round(total, 1)}
+    save(stem, policy, meta)
+    log(f"metaworld policy: trained in {total:.0f}s; cached at {stem}.npz/.json")
+    return policy, meta
+
+
+if __name__ == "__main__":
+    _, meta = load_or_train(os.environ.get("PSMC_POLICY_CACHE", DEFAULT_CACHE_DIR), verbose=True)
+    print(json.dumps(meta, indent=1))
