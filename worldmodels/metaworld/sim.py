@@ -122,10 +122,32 @@ def make_env(task: str):
     return env
 
 
-class MetaWorldSim:
-    """One Meta-World env of ``task``; every op of the shared executors (worldmodels.executors)."""
+def _dist(obs, env) -> float:
+    return float(np.linalg.norm(obs[4:7] - env._target_pos))
 
-    def __init__(self, task: str, seed: int = 0, warm_start: bool = True, restore_py: bool = True):
+
+# Meta-World's own success criteria (reward_function_version "v2"), without the reward computation
+# they come with: the line of each task's evaluate_state/compute_reward that sets info["success"].
+# Planners read only success; tests/worldmodels/test_metaworld_bridge.py checks these flags equal
+# evaluate_state's on rollouts of every listed task.
+SUCCESS_ONLY = {
+    "pick-place-v3": lambda obs, env: float(_dist(obs, env) <= 0.07),
+    "push-v3": lambda obs, env: float(_dist(obs, env) <= env.TARGET_RADIUS),
+    "drawer-open-v3": lambda obs, env: float(_dist(obs, env) <= 0.03),
+    "button-press-topdown-v3": lambda obs, env: float(abs(env._target_pos[2] - obs[6]) <= 0.024),
+}
+
+
+class MetaWorldSim:
+    """One Meta-World env of ``task``; every op of the shared executors (worldmodels.executors).
+
+    ``rewards=False`` (what the planners use): for the tasks in :data:`SUCCESS_ONLY` the env's
+    ``evaluate_state`` is replaced by its success criterion alone (reward 0); other tasks always run
+    Meta-World's full ``evaluate_state``.
+    """
+
+    def __init__(self, task: str, seed: int = 0, warm_start: bool = True, restore_py: bool = True,
+                 rewards: bool = True):
         import mujoco
 
         self._mj = mujoco
@@ -154,6 +176,10 @@ class MetaWorldSim:
         self._main_geoms = np.nonzero(np.isin(m.geom_bodyid, self._main_bodies))[0]
         self.layout = self._probe(body, free, space)
         self.env.np_random = np.random.default_rng(seed)
+        self.rewards = rewards
+        if not rewards and task in SUCCESS_ONLY and getattr(self.env, "reward_function_version", "v2") == "v2":
+            crit, env = SUCCESS_ONLY[task], self.env
+            env.evaluate_state = lambda obs, action: (0.0, {"success": crit(obs, env)})
 
     @staticmethod
     def _below(m, b: int, root: int) -> bool:
@@ -287,7 +313,7 @@ class MetaWorldSim:
             else:
                 getattr(m, f.name)[...] = vals.reshape(f.shape).astype(f.dtype)
         kept = None if self.warm_start else env.data.qacc_warmstart.copy()
-        mj.mj_setState(m, env.data, np.ascontiguousarray(sim[:L.mj_size]), self.spec)
+        mj.mj_setState(m, env.data, np.array(sim[:L.mj_size], np.float64, copy=True), self.spec)  # (JAX buffers are read-only)
         if kept is not None:  # the planted bug: the warm start is whatever this env computed last
             env.data.qacc_warmstart[:] = kept
         if self.restore_py:
@@ -463,6 +489,7 @@ class MetaWorldSims:
     task: str
     warm_start: bool = True
     restore_py: bool = True
+    rewards: bool = True
     name: str = "Meta-World"
 
     def setup_worker(self) -> None:
@@ -471,7 +498,8 @@ class MetaWorldSims:
         os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     def build(self, seed: int) -> MetaWorldSim:
-        return MetaWorldSim(self.task, seed=seed, warm_start=self.warm_start, restore_py=self.restore_py)
+        return MetaWorldSim(self.task, seed=seed, warm_start=self.warm_start, restore_py=self.restore_py,
+                            rewards=self.rewards)
 
 
 @functools.lru_cache(maxsize=None)

@@ -170,13 +170,16 @@ def _check_setting(setting: str, layout: SimLayout) -> None:
 
 def make_world(task: str = "pick-place-v3", setting: str = "training", *, backend: str = "local",
                num_workers: int | None = None, chunk_len: int = CHUNK_LEN, seed: int = 0,
-               episode_steps: int | None = None, **executor_kwargs) -> MetaWorldWorld:
+               episode_steps: int | None = None, rewards: bool = False, **executor_kwargs) -> MetaWorldWorld:
     """A :class:`MetaWorldWorld` for any Meta-World v3 ``task`` (MT1, goal visible) and ``setting``.
 
     backend: "local" (one env in this process), "pool" (``num_workers`` spawned processes; default:
     the CPU cores), "ray" (``num_workers`` Ray actors, default 1; ``address=`` joins a cluster).
     ``executor_kwargs`` go to the executor (e.g. ``slices_per_worker``, ``step_timeout``) and to the
     simulator factory (``warm_start``, ``restore_py``: the planted bugs of the exactness tests).
+    rewards: False (default, what planners need): info["reward"] is 0 and, for the tasks of
+    ``worldmodels.metaworld.sim.SUCCESS_ONLY``, only Meta-World's success criterion is evaluated per
+    step (not its shaped reward); True: Meta-World's full ``evaluate_state`` and its reward.
     Call ``world.close()`` when done.
     """
     from worldmodels import executors
@@ -189,7 +192,7 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
     if not isinstance(chunk_len, int) or isinstance(chunk_len, bool) or chunk_len < 1:
         raise ValueError(f"chunk_len: expected an int >= 1, got {chunk_len!r}")
     factory = MetaWorldSims(task, warm_start=executor_kwargs.pop("warm_start", True),
-                            restore_py=executor_kwargs.pop("restore_py", True))
+                            restore_py=executor_kwargs.pop("restore_py", True), rewards=bool(rewards))
     if backend == "local":
         executor = executors.LocalExecutor(factory, seed=seed)
     elif backend == "pool":
