@@ -28,6 +28,8 @@ RUNS = {
                          "(16 settings, 5 methods; paper.md Tables A2-A5)", "bench helper"),
     "maniskill": ("bench.maniskill", "closed-loop benchmark on ManiSkill3 PickCube (training + execution axis)",
                   "maniskill helper"),
+    "metaworld": ("bench.metaworld", "closed-loop benchmark on Meta-World v3 tasks (MuJoCo, an exact clone; "
+                                     "training, execution and dynamics axes)", "metaworld helper"),
     "compare": ("bench.compare", "finished runs side by side (world models, replan intervals) with paired "
                                  "differences to the baseline, from their summary.json", "lead"),
     "sweep": ("bench.sweep", "Power-SMC compute-quality sweep over alpha, N, P, kappa on the toy world vs decoding "

@@ -130,7 +130,7 @@ class MetaWorldTrainConfig:
 
 def random_chunk_policy(num_tasks: int, seed: int, chunk_len: int = 8, hidden: int = 64) -> MetaWorldChunkPolicy:
     """The same head with random weights (plumbing checks), actions in [-1, 1]."""
-    cfg = mlp.MLPConfig(obs_dim=FEATURE_DIM + num_tasks, hidden=hidden, slot_embed=16, chunk_len=chunk_len,
+    cfg = mlp.MLPConfig(obs_dim=FEATURE_DIM + num_tasks + len(FINE_INDEX), hidden=hidden, slot_embed=16, chunk_len=chunk_len,
                         action_dim=4, num_bins=256)
     inner = make_policy(mlp.init(jax.random.PRNGKey(seed), cfg), -jnp.ones(4), jnp.ones(4), FINE_INDEX)
     return MetaWorldChunkPolicy(inner, num_tasks)

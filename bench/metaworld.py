@@ -1,0 +1,255 @@
+"""``python -m bench metaworld``: the closed-loop benchmark on Meta-World v3 tasks (MuJoCo, an exact clone).
+
+World: ``worldmodels.metaworld`` (MT1, goal visible), settings from physical descriptions
+(``worldmodels.metaworld.sim``: training = the MT1 training distribution; execution: unseen object and
+goal positions outside the training ranges, an unseen robot start, a mid-episode object reposition;
+dynamics: a heavy object, a slippery object), on the shared executors (a worker pool by default).
+The planners' world model (``--world-model``) is the simulator restored bit for bit to the real state
+with the episode's random stream (``clone``, default: the reposition target is the environment's) or
+with that stream redrawn from the planner's keys (``resampled``). Settings are keyed ``task/setting``.
+Policy: one multi-task chunk policy over the tasks (``policies.metaworld_policy``, the task one-hot as
+its instruction), BC from Meta-World's scripted experts + DAgger, cached under --policy-cache.
+Methods, metrics, tables, intervals, plot and resume are the generic ones of ``bench.experiment``;
+the report has the pooled tables (axes over all tasks) and one table per task.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from bench.methods import MethodSpec
+from bench.options import add_policy_options, add_run_options, experiment_from_args
+from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
+
+DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
+SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_object",
+            "slippery_object")
+AXES_OF = {"training": ["training"],
+           "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"],
+           "dynamics": ["heavy_object", "slippery_object"]}
+NO_FREE_OBJECT = ("drawer-open-v3", "button-press-topdown-v3")  # no mid-episode reposition (nothing to move)
+QUICK_EPISODES = 8
+
+
+def _decoders():
+    return (MethodSpec.decoding("baseline", 0.6), MethodSpec.decoding("lt0.4", 0.4),
+            MethodSpec.decoding("lt0.25", 0.25))
+
+
+QUICK = Profile(
+    name="quick", episodes=QUICK_EPISODES,
+    methods=_decoders() + (MethodSpec.power_smc("psmc", **PAPER_PSMC),),
+    replan_every=10,
+    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc at Table A1 "
+          f"(N={PAPER_PSMC['num_particles']}, P=10); mh only when named (serial: one simulator call per chunk of a move)"),
+    optional=(MethodSpec.mh("mh", **PAPER_MH),),
+)
+PAPER = Profile(
+    name="paper", episodes=128,
+    methods=_decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
+    replan_every=10,
+    note="paper scale: 128 episodes per setting and method, Table A1 settings (psmc N=64, P=10; mh M=64)",
+)
+SMOKE = Profile(
+    name="smoke", episodes=2,
+    methods=_decoders() + (MethodSpec.mh("mh", **dict(PAPER_MH, num_steps=2)),
+                           MethodSpec.power_smc("psmc", **dict(PAPER_PSMC, num_particles=4))),
+    replan_every=10,
+    note="smoke scale (a plumbing check, not a result): 2 episodes, psmc N=4, mh M=2",
+)
+PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}
+
+
+SEP = "."  # internal setting names are "task.setting" (run folders); summary.json keys them "task/setting"
+
+
+def axes_for(tasks) -> dict:
+    """axis -> ["task.setting", ...] over ``tasks`` (drawer-like tasks have no reposition)."""
+    return {a: [f"{t}{SEP}{s}" for t in tasks for s in ss if not (s == "mid_episode_reposition" and t in NO_FREE_OBJECT)]
+            for a, ss in AXES_OF.items()}
+
+
+def public_key(name: str) -> str:
+    """"task.setting" -> "task/setting" (the summary.json key)."""
+    return name.replace(SEP, "/", 1) if SEP in name else name
+
+
+def rekey(obj):
+    """summary.json with every internal setting name written "task/setting"."""
+    if isinstance(obj, dict):
+        return {public_key(k) if isinstance(k, str) else k: rekey(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [public_key(x) if isinstance(x, str) else rekey(x) for x in obj]
+    return obj
+
+
+DESCRIPTION = __doc__ + """
+Examples:
+  python -m bench metaworld --profile quick --out results/metaworld-quick
+  python -m bench metaworld --profile quick --out results/metaworld-quick --resume
+  python -m bench metaworld --profile paper --tasks pick-place-v3 --settings training execution --stop-after 200 --resume
+  python -m bench metaworld --profile quick --world-model resampled --settings mid_episode_reposition
+  python -m bench metaworld --out results/metaworld-quick --report-only
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_run_options(parser, run="metaworld", profiles=PROFILES, default_profile="quick", axes=axes_for(DEFAULT_TASKS))
+    add_policy_options(parser, what="Meta-World multi-task policy",
+                       trained_where="collected and trained there (~15-20 min on 2 cores)")
+    parser.add_argument("--tasks", nargs="+", metavar="T", default=None,
+                        help=f"Meta-World v3 tasks (default: {' '.join(DEFAULT_TASKS)}; the trained policy knows these). "
+                             "--settings then takes setting names (training, unseen_position, ...), axis names or "
+                             "task/setting keys.")
+    parser.add_argument("--backend", choices=("pool", "local", "ray"), default="pool",
+                        help="simulator executor (worldmodels.executors): pool = --workers processes per task "
+                             "(default), local = one env per task in this process, ray = --workers Ray actors per task.")
+    parser.add_argument("--workers", type=int, default=2, metavar="W", help="simulators per task (default 2).")
+    parser.set_defaults(_parser=parser)
+
+
+def _task_list(parser, given) -> tuple:
+    from worldmodels.metaworld.sim import task_names
+
+    if not given:
+        return DEFAULT_TASKS
+    tasks = tuple(t for g in given for t in g.replace(",", " ").split())
+    known = task_names()
+    for t in tasks:
+        if t not in known:
+            parser.error(f"argument --tasks: unknown Meta-World v3 task {t!r}")
+    return tuple(dict.fromkeys(tasks))
+
+
+def _expand_settings(args, tasks) -> None:
+    """Plain setting names and axis names apply to every task: rewrite them into task/setting keys."""
+    if not args.settings:
+        return
+    out = []
+    axes = axes_for(tasks)
+    for g in args.settings:
+        for item in g.replace(",", " ").split():
+            if item in SETTINGS:
+                out += [k for ss in axes.values() for k in ss if k.endswith(SEP + item)]
+            else:
+                out.append(item.replace("/", SEP, 1))
+    args.settings = out
+
+
+def world_info(tasks, layouts) -> dict:
+    from worldmodels.metaworld import sim as mw
+    from worldmodels.metaworld.world import CHUNK_LEN, DEFAULT_EPISODE_STEPS, EPISODE_STEPS
+
+    constants = {k: getattr(mw, k) for k in ("OOD_MARGIN", "ROBOT_INIT_XY", "ROBOT_INIT_Z", "REPOSITION_STEP",
+                                             "REPOSITION_MIN_DIST", "HEAVY_FACTOR", "SLIPPERY_FRICTION")}
+    return {"name": "metaworld", "tasks": list(tasks), "chunk_len": CHUNK_LEN,
+            "episode_steps": {t: EPISODE_STEPS.get(t, DEFAULT_EPISODE_STEPS) for t in tasks},
+            "settings": constants, "state_sizes": {t: layouts[t] for t in layouts}, "version": "metaworld-settings-1"}
+
+
+def per_task_reports(exp, store, tasks, num_resamples: int) -> tuple[str, dict]:
+    """One table per task (its settings, axes within the task) and their summary blocks."""
+    from bench.experiment import summary_to_json
+    from bench.metrics import episode_arrays
+    from bench.summary import summarize
+    from bench.tables import report_markdown
+
+    md, js = [], {}
+    for t in tasks:
+        axes = {a: tuple(s for s in ss if s.startswith(t + SEP) and s in exp.settings)
+                for a, ss in exp.axes.items()}
+        axes = {a: ss for a, ss in axes.items() if ss}
+        cells = {}
+        for ss in axes.values():
+            for s in ss:
+                for m in exp.methods:
+                    recs = store.load(s, m, range(exp.episodes))
+                    if recs:
+                        cells[(s, m)] = episode_arrays(recs)
+        if not cells:
+            continue
+        summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
+                            seed=exp.seed)
+        md.append(report_markdown(summary, f"Task `{t}` alone (its settings; the same episodes as above).",
+                                  title=f"Per task: {t}"))
+        js[t] = summary_to_json(summary, store.config.get("world_model"))
+    return "\n".join(md), js
+
+
+def main(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.store import RunStore, write_json_atomic
+
+    parser = args._parser
+    if args.workers < 1:
+        parser.error(f"argument --workers: must be >= 1, got {args.workers}")
+    tasks = _task_list(parser, args.tasks)
+    _expand_settings(args, tasks)
+    axes = axes_for(tasks)
+    prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes)
+    if prepared is None:
+        return 0
+    exp, out = prepared
+    profile = exp.profile
+    from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
+    from worldmodels.metaworld import make_world
+
+    print(f"bench metaworld: profile {profile.name}: {profile.note}", file=sys.stderr)
+    if args.policy_init == "random":
+        policy_tasks = tasks
+        policy, meta = random_chunk_policy(len(tasks), args.policy_seed), {"train": {"data_hash": None}}
+        print("bench metaworld: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
+    else:
+        config = MetaWorldTrainConfig(seed=args.policy_seed)
+        policy_tasks = tuple(config.tasks)
+        missing = [t for t in tasks if t not in policy_tasks]
+        if missing:
+            parser.error(f"argument --tasks: the trained policy knows {list(policy_tasks)}, not {missing}")
+        print(f"bench metaworld: loading (or training) the policy in {args.policy_cache} ...", file=sys.stderr)
+        policy, meta = load_or_train(args.policy_cache, config, verbose=True)
+    bases = {}
+
+    def base(task):
+        if task not in bases:
+            bases[task] = make_world(task, "training", backend=args.backend, num_workers=args.workers)
+        return bases[task]
+
+    def world_for_setting(key):
+        task, setting = key.split(SEP, 1)
+        onehot = np.eye(len(policy_tasks), dtype=np.float32)[policy_tasks.index(task)]
+        return base(task).with_setting(setting, instruction=onehot)
+
+    try:
+        exp.world_for_setting = world_for_setting
+        exp.policy = policy
+        exp.world_info = world_info(tasks, {t: None for t in tasks})
+        exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
+                           "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),
+                           "data_hash": meta["train"]["data_hash"]}
+        with RunStore.open(out, run_config(exp), resume=args.resume) as store:
+            stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
+            markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+            task_md, task_js = per_task_reports(exp, store, tasks, args.bootstrap)
+    finally:
+        for w in bases.values():
+            w.close()
+    markdown += "\n" + task_md
+    with open(os.path.join(out, "results.md"), "w") as f:
+        f.write(markdown)
+    path = os.path.join(out, "summary.json")
+    with open(path) as f:
+        summary = json.load(f)
+    summary["per_task"] = task_js
+    write_json_atomic(path, rekey(summary))
+    print(markdown)
+    print(f"bench metaworld: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
+          f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",
+          file=sys.stderr)
+    return 0
+
+
