@@ -70,17 +70,18 @@ def axes_for(tasks) -> dict:
             for a, ss in AXES_OF.items()}
 
 
-def public_key(name: str) -> str:
-    """"task.setting" -> "task/setting" (the summary.json key)."""
-    return name.replace(SEP, "/", 1) if SEP in name else name
+def public_key(name: str, tasks) -> str:
+    """"task.setting" -> "task/setting" (the summary.json key); other names (methods: "lt0.25") unchanged."""
+    task, _, setting = name.partition(SEP)
+    return f"{task}/{setting}" if task in tasks and setting in SETTINGS else name
 
 
-def rekey(obj):
+def rekey(obj, tasks):
     """summary.json with every internal setting name written "task/setting"."""
     if isinstance(obj, dict):
-        return {public_key(k) if isinstance(k, str) else k: rekey(v) for k, v in obj.items()}
+        return {public_key(k, tasks) if isinstance(k, str) else k: rekey(v, tasks) for k, v in obj.items()}
     if isinstance(obj, list):
-        return [public_key(x) if isinstance(x, str) else rekey(x) for x in obj]
+        return [public_key(x, tasks) if isinstance(x, str) else rekey(x, tasks) for x in obj]
     return obj
 
 
@@ -245,7 +246,7 @@ def main(args: argparse.Namespace) -> int:
     with open(path) as f:
         summary = json.load(f)
     summary["per_task"] = task_js
-    write_json_atomic(path, rekey(summary))
+    write_json_atomic(path, rekey(summary, tasks))
     print(markdown)
     print(f"bench metaworld: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
           f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",

@@ -64,7 +64,8 @@ PROFILES = {
                         particles_n=8, horizon=3),
 }
 
-SECTIONS = ("limit", "compile", "others", "resampling", "scaling", "appendix_i", "maniskill", "torch_bridge")
+SECTIONS = ("limit", "compile", "others", "resampling", "scaling", "appendix_i", "maniskill", "torch_bridge",
+            "metaworld")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -437,6 +438,19 @@ def section_appendix_i(env: dict, limit_result: dict | None) -> dict:
     }
 
 
+def section_metaworld(env: dict) -> dict:
+    """worldmodels.metaworld.perf.measure(): bridge steps/s against raw mj_step, one psmc plan."""
+    try:
+        from worldmodels.metaworld import perf as metaworld_perf
+    except ImportError as err:
+        return {"available": False, "reason": f"worldmodels.metaworld.perf not importable: {err}"}
+    try:
+        return {"available": True, **metaworld_perf.measure()}
+    except Exception as err:  # noqa: BLE001 - report, never break the perf run
+        return {"available": False, "reason": f"{type(err).__name__}: {err}",
+                "traceback": traceback.format_exc(limit=3)}
+
+
 def section_maniskill(env: dict) -> dict:
     """worldmodels.maniskill.perf.measure() when the maniskill helper's module is there."""
     try:
@@ -515,6 +529,9 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
                 results[name] = perf_torch_bridge.measure(env)
             elif name == "maniskill":
                 results[name] = section_maniskill(env) if profile.maniskill else {
+                    "available": False, "reason": f"skipped in the {profile.name} profile"}
+            elif name == "metaworld":
+                results[name] = section_metaworld(env) if profile.maniskill else {
                     "available": False, "reason": f"skipped in the {profile.name} profile"}
         except Exception as err:  # noqa: BLE001 - one broken section must not lose the others
             results[name] = {"error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()}

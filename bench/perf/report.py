@@ -140,6 +140,18 @@ def _maniskill_md(r: dict) -> list[str]:
     return lines + [""]
 
 
+def _metaworld_md(r: dict) -> list[str]:
+    lines = ["## 7. Meta-World bridge (MuJoCo)", ""]
+    if not r.get("available"):
+        return lines + [f"Not measured: {r.get('reason', 'unavailable')}.", ""]
+    keys = [k for k in r if k not in ("available", "section_seconds") and not isinstance(r[k], (dict, list))]
+    lines += ["| quantity | value |", "|---|---|"]
+    for k in keys:
+        v = r[k]
+        lines.append(f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |")
+    return lines + [""]
+
+
 def _torch_bridge_md(r: dict) -> list[str]:
     t = r["times"]
     rows = [("jax_logits", "JAX head: jit(vmap(logits)) of N observations"),
@@ -259,8 +271,10 @@ def write_report(results: dict, out_dir: Path) -> Path:
              "medians of interleaved repetitions.", ""]
     writers = {"limit": _limit_md, "others": _others_md, "resampling": _resampling_md, "scaling": _scaling_md,
                "compile": _compile_md, "appendix_i": _appendix_md, "maniskill": _maniskill_md,
+               "metaworld": _metaworld_md,
                "torch_bridge": _torch_bridge_md}
-    for name in ("limit", "others", "resampling", "scaling", "compile", "appendix_i", "maniskill", "torch_bridge"):
+    for name in ("limit", "others", "resampling", "scaling", "compile", "appendix_i", "maniskill", "torch_bridge",
+                 "metaworld"):
         r = results.get(name)
         if r is None:
             continue

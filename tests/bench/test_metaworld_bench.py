@@ -1,0 +1,42 @@
+"""``python -m bench metaworld`` end to end at plumbing scale (real MuJoCo, the multi-task head with
+random weights): the report and summary.json in bench toy's layout with settings keyed task/setting,
+per-task blocks, and a resumed run that reruns nothing."""
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from bench.__main__ import main
+
+pytestmark = pytest.mark.metaworld
+
+
+def _run(out, *extra):
+    return main(["metaworld", "--profile", "smoke", "--policy-init", "random", "--tasks", "pick-place-v3",
+                 "--settings", "training", "--methods", "baseline", "lt0.25", "--episodes", "1", "--backend", "local",
+                 "--out", str(out), "--no-plot", "--no-progress", "--bootstrap", "50", *extra])
+
+
+def test_smoke_run_writes_the_toy_layout_and_resumes(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert _run(out) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary["settings"]) == ["pick-place-v3/training"]
+    cell = summary["settings"]["pick-place-v3/training"]["lt0.25"]["success_once"]
+    assert set(cell) >= {"value", "low", "high", "n"} and cell["n"] == 1
+    assert summary["axis_settings"] == {"training": ["pick-place-v3/training"]}
+    assert "pick-place-v3" in summary["per_task"]
+    assert "Per task: pick-place-v3" in (out / "results.md").read_text()
+    capsys.readouterr()
+    assert _run(out, "--resume") == 0
+    assert "0 episodes run, 2 kept from disk" in capsys.readouterr().err
+
+
+def test_bad_options_are_refused_by_name(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        main(["metaworld", "--tasks", "pick-place-v2", "--out", str(tmp_path / "x")])
+    assert "argument --tasks: unknown Meta-World v3 task 'pick-place-v2'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["metaworld", "--settings", "moon", "--out", str(tmp_path / "y")])
+    assert "argument --settings: unknown name 'moon'" in capsys.readouterr().err
