@@ -138,6 +138,38 @@ def _expand_settings(args, tasks) -> None:
     args.settings = out
 
 
+_BASES: dict = {}  # (task, backend, workers) -> MetaWorldWorld, per process (the driver, or a Ray worker)
+
+
+class WorldForSetting:
+    """``exp.world_for_setting``: "task.setting" -> the task's world under that setting with the task
+    one-hot as instruction. Picklable (``--executor ray`` ships it to Ray workers, which then build
+    their own simulators); simulators are built lazily, once per process and task."""
+
+    def __init__(self, policy_tasks, backend: str, workers: int):
+        self.policy_tasks, self.backend, self.workers = tuple(policy_tasks), backend, int(workers)
+
+    def base(self, task):
+        from worldmodels.metaworld import make_world
+
+        key = (task, self.backend, self.workers)
+        if key not in _BASES:
+            _BASES[key] = make_world(task, "training", backend=self.backend, num_workers=self.workers)
+        return _BASES[key]
+
+    def __call__(self, key: str):
+        import numpy as np
+
+        task, setting = key.split(SEP, 1)
+        onehot = np.eye(len(self.policy_tasks), dtype=np.float32)[self.policy_tasks.index(task)]
+        return self.base(task).with_setting(setting, instruction=onehot)
+
+
+def close_worlds() -> None:
+    while _BASES:
+        _BASES.popitem()[1].close()
+
+
 def world_info(tasks, layouts) -> dict:
     from worldmodels.metaworld import sim as mw
     from worldmodels.metaworld.world import CHUNK_LEN, DEFAULT_EPISODE_STEPS, EPISODE_STEPS
@@ -198,7 +230,6 @@ def main(args: argparse.Namespace) -> int:
     exp, out = prepared
     profile = exp.profile
     from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
-    from worldmodels.metaworld import make_world
 
     print(f"bench metaworld: profile {profile.name}: {profile.note}", file=sys.stderr)
     if args.policy_init == "random":
@@ -213,20 +244,8 @@ def main(args: argparse.Namespace) -> int:
             parser.error(f"argument --tasks: the trained policy knows {list(policy_tasks)}, not {missing}")
         print(f"bench metaworld: loading (or training) the policy in {args.policy_cache} ...", file=sys.stderr)
         policy, meta = load_or_train(args.policy_cache, config, verbose=True)
-    bases = {}
-
-    def base(task):
-        if task not in bases:
-            bases[task] = make_world(task, "training", backend=args.backend, num_workers=args.workers)
-        return bases[task]
-
-    def world_for_setting(key):
-        task, setting = key.split(SEP, 1)
-        onehot = np.eye(len(policy_tasks), dtype=np.float32)[policy_tasks.index(task)]
-        return base(task).with_setting(setting, instruction=onehot)
-
     try:
-        exp.world_for_setting = world_for_setting
+        exp.world_for_setting = WorldForSetting(policy_tasks, args.backend, args.workers)
         exp.policy = policy
         exp.world_info = world_info(tasks, {t: None for t in tasks})
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
@@ -237,8 +256,7 @@ def main(args: argparse.Namespace) -> int:
             markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
             task_md, task_js = per_task_reports(exp, store, tasks, args.bootstrap)
     finally:
-        for w in bases.values():
-            w.close()
+        close_worlds()
     markdown += "\n" + task_md
     with open(os.path.join(out, "results.md"), "w") as f:
         f.write(markdown)

@@ -93,11 +93,11 @@ class MetaWorldTrainConfig:
     seed: int = 0
     demo_episodes: int = 48        # per task
     expert_noise: float = 0.3      # DART noise std on every executed demonstration action
-    dagger_rounds: int = 2
-    dagger_episodes: int = 48      # per task and round
+    dagger_rounds: int = 1
+    dagger_episodes: int = 32      # per task and round
     dagger_temperature: float = 0.6
     chunk_len: int = 8
-    steps: int = 4000              # AdamW steps of every fit (each refits from scratch on all examples)
+    steps: int = 3000              # AdamW steps of every fit (each refits from scratch on all examples)
     batch_size: int = 256
     learning_rate: float = 1e-3
     weight_decay: float = 1e-4
