@@ -145,7 +145,7 @@ def demonstrations(executor, task_index: int, num_tasks: int, setting_seeds, ste
     onehot = np.eye(num_tasks, dtype=np.float32)[task_index]
     xs, plans, succ = [], [], np.zeros(len(setting_seeds), bool)
     for t in range(steps):
-        out = executor.call("expert_plan", rec, chunk_len, noise, seed * 100003 + t)
+        out = executor.call("expert_plan", rec, chunk_len, noise, seed * 100003 + t, True)
         xs.append(np.concatenate([rec["obs"], np.tile(onehot, (len(rec["obs"]), 1))], axis=1))
         plans.append(out["plan"])
         succ |= out["success"]

@@ -529,11 +529,12 @@ def expert_action(policy, obs) -> np.ndarray:
         return np.clip(policy.get_action(np.asarray(obs, np.float64)), -1.0, 1.0).astype(np.float32)
 
 
-def _expert_plan(self, batch: dict, k: int, noise: float = 0.0, seed: int = 0) -> dict:
+def _expert_plan(self, batch: dict, k: int, noise: float = 0.0, seed: int = 0, advance: bool | None = None) -> dict:
     """The scripted expert's next ``k`` clean actions from each state (``plan`` float32[n, k, 4]), and,
-    with ``noise`` > 0, the state after executing the plan's first action plus N(0, noise^2) noise
-    (``sim``/``script``/``obs`` of the next state, ``success`` bool[n]): one DART step of a
-    demonstration. ``seed`` seeds the noise of row i as (seed, i)."""
+    with ``advance`` (default: ``noise > 0``), the state after executing the plan's first action plus
+    N(0, noise^2) noise (``sim``/``script``/``obs`` of the next state, ``success`` bool[n]): one DART
+    step of a demonstration. ``seed`` seeds the noise of row i as (seed, i)."""
+    advance = noise > 0 if advance is None else advance
     if not hasattr(self, "_expert"):
         self._expert = expert_for(self.task)
     n = batch["sim"].shape[0]
@@ -542,11 +543,11 @@ def _expert_plan(self, batch: dict, k: int, noise: float = 0.0, seed: int = 0) -
                obs=np.asarray(batch["obs"], np.float32).copy(), success=np.zeros(n, bool))
     for i in range(n):
         self.restore(batch["sim"][i])
-        o = np.asarray(batch["obs"][i], np.float64)
+        o = np.array(self.env._last_stable_obs, np.float64)  # the exact float64 observation of this state
         for j in range(k):
             plan[i, j] = expert_action(self._expert, o)
             o, _, _, _, _ = self.env.step(plan[i, j])
-        if noise > 0:
+        if advance:
             rng = np.random.default_rng([int(seed) % 2**32, i])
             a = np.clip(plan[i, 0] + rng.normal(0.0, noise, ACT_DIM), -1.0, 1.0).astype(np.float32)
             self.restore(batch["sim"][i])
