@@ -39,11 +39,10 @@ def _decoders():
 
 QUICK = Profile(
     name="quick", episodes=QUICK_EPISODES,
-    methods=_decoders() + (MethodSpec.power_smc("psmc", **PAPER_PSMC),),
+    methods=_decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
     replan_every=10,
-    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc at Table A1 "
-          f"(N={PAPER_PSMC['num_particles']}, P=10); mh only when named (serial: one simulator call per chunk of a move)"),
-    optional=(MethodSpec.mh("mh", **PAPER_MH),),
+    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), planners at Table A1 "
+          f"(psmc N={PAPER_PSMC['num_particles']}, P=10; mh M={PAPER_MH['num_steps']})"),
 )
 PAPER = Profile(
     name="paper", episodes=128,
