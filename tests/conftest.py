@@ -25,6 +25,7 @@ CACHE_ROOT = pathlib.Path(os.environ.get("PSMC_TEST_CACHE") or tempfile.mkdtemp(
 CACHE_ROOT.mkdir(parents=True, exist_ok=True)
 os.environ["PSMC_TEST_CACHE"] = str(CACHE_ROOT)
 os.environ["PSMC_CACHE_DIR"] = str(CACHE_ROOT)
+os.environ["HYPOTHESIS_STORAGE_DIRECTORY"] = str(CACHE_ROOT / "hypothesis")  # else .hypothesis/ in the cwd
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE_ROOT / "jax"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
@@ -85,6 +86,17 @@ def toy_policy(policy_cache):
     with open(policy_cache / ".toy-policy.lock", "w") as lock:  # pytest-xdist workers: one trains, the others load
         fcntl.flock(lock, fcntl.LOCK_EX)
         return load_or_train_toy_policy(policy_cache, seed=0)
+
+
+@pytest.fixture(scope="session")
+def ray_cluster():
+    """One local Ray cluster (2 CPUs) per test run (per xdist worker: the modules that use it share the
+    ``ray`` xdist group, so they run on one worker); shut down at the end of the run."""
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield ray
+    ray.shutdown()
 
 
 def _is_gpu(report) -> bool:

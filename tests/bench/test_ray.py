@@ -23,7 +23,7 @@ from bench.store import RunStore  # noqa: E402
 from policies.tabular import TabularPolicy  # noqa: E402
 from worldmodels.discrete import TabularWorld  # noqa: E402
 
-pytestmark = pytest.mark.xdist_group("bench_ray")  # the module's Ray cluster: one xdist worker
+pytestmark = pytest.mark.xdist_group("ray")  # the run's Ray cluster (tests/conftest.py): one xdist worker
 
 STEPS = 10
 PROFILE = Profile(name="tiny", episodes=8, replan_every=2, note="tiny test scale",
@@ -34,13 +34,11 @@ FIELDS = ("success", "num_plans", "diagnostics")
 
 
 @pytest.fixture(scope="module", autouse=True)
-def cluster():
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+def cluster(ray_cluster):
     # the worlds below are closures of this test module, which the workers cannot import: send them by value
     ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     yield
     ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
-    ray.shutdown()
 
 
 def random_world(seed=0, states=5):

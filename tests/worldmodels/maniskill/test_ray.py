@@ -19,20 +19,18 @@ ray = pytest.importorskip("ray")
 from worldmodels.maniskill.pool import WorkerPoolError  # noqa: E402
 from worldmodels.maniskill.settings import make_base_world  # noqa: E402
 
-pytestmark = [pytest.mark.xdist_group("maniskill_ray"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 N = 3
 
 
 @pytest.fixture(scope="module")
-def worlds():
-    ray.init(num_cpus=1, include_dashboard=False, log_to_driver=False)
+def worlds(ray_cluster):
     local = make_base_world(backend="local")
     remote = make_base_world(backend="ray", num_workers=1, max_retries=1)
     yield local, remote
     remote.close()
     local.close()
-    ray.shutdown()
 
 
 def _equal(a, b):
