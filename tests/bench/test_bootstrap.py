@@ -98,3 +98,13 @@ def test_settings_are_resampled_independently():
     axis = summ.axes["vision"]["baseline"]["success_once"]
     assert axis.value == one.value == pytest.approx(outcomes.mean())
     assert 0.62 < (axis.high - axis.low) / (one.high - one.low) < 0.80
+
+
+def test_percentile_interval_cuts_half_the_missing_mass_from_each_tail():
+    """On the replicates 0, 1, ..., 1000 the q-th percentile is 10 q exactly (no interpolation), so
+    the 95% interval is (25, 975) and the 90% one (50, 950) up to float rounding of the tail (2.5):
+    by hand, not by np.percentile."""
+    reps = np.arange(1001.0)
+    assert percentile_interval(reps, 0.95) == pytest.approx((25.0, 975.0), abs=1e-9)
+    assert percentile_interval(reps, 0.90) == pytest.approx((50.0, 950.0), abs=1e-9)
+    assert percentile_interval(reps[::-1].copy(), 0.5) == pytest.approx((250.0, 750.0), abs=1e-9)  # order of the replicates is irrelevant

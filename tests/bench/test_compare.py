@@ -68,3 +68,81 @@ def test_compare_refuses_a_folder_without_summary(tmp_path):
 
     with pytest.raises(SystemExit, match="summary.json not found"):
         cli.main(["compare", str(tmp_path)])
+
+
+# -- the tables on a hand-built summary.json (every number distinct, so a wrong field shows) -----
+
+def _est(value, low=None, high=None, n=10):
+    return {"value": value, "low": value if low is None else low, "high": value if high is None else high, "n": n}
+
+
+def _block(once, end, actions, latency):
+    return {"success_once": _est(once), "success_at_end": _est(end), "actions": _est(actions),
+            "latency": _est(latency)}
+
+
+def _diff(once, end, actions):
+    """Differences with intervals: success_once excludes 0 (bold), the others straddle it."""
+    return {"success_once": _est(once, once - 0.05, once + 0.05), "success_at_end": _est(end, end - 0.5, end + 0.5),
+            "actions": _est(actions, actions - 10.0, actions + 10.0)}
+
+
+def _summary():
+    return {
+        "world_model": "clone", "replan_every": 2, "profile": "quick", "methods": ["baseline", "psmc"],
+        "baseline": "baseline", "training_axis": "training", "axis_order": ["training", "vision"],
+        "axis_settings": {"training": ["training"], "vision": ["unseen_table", "dynamic_noise_weak"]},
+        "counts": {"training": {"baseline": 10, "psmc": 10}, "unseen_table": {"baseline": 10, "psmc": 8},
+                   "dynamic_noise_weak": {"baseline": 9, "psmc": 10}},
+        "axes": {"training": {"baseline": _block(0.5, 0.25, 40.0, 1.0), "psmc": _block(0.625, 0.375, 35.5, 2.5)},
+                 "vision": {"baseline": _block(0.125, 0.07, 70.0, 1.0), "psmc": _block(0.3, 0.2, 60.4, 3.5)}},
+        "ood_average": {"baseline": _block(0.125, 0.07, 70.0, 1.0), "psmc": _block(0.3, 0.2, 60.4, 3.5)},
+        "settings": {"training": {"baseline": _block(0.5, 0.25, 40.0, 1.0), "psmc": _block(0.625, 0.375, 35.5, 2.5)},
+                     "unseen_table": {"baseline": _block(0.2, 0.1, 65.0, 1.0), "psmc": _block(0.4, 0.3, 55.0, 3.0)},
+                     "dynamic_noise_weak": {"baseline": _block(0.05, 0.025, 75.0, 1.0),
+                                            "psmc": _block(0.2, 0.1, 65.5, 4.0)}},
+        "differences_to_baseline": {
+            "settings": {"training": {"psmc": _diff(0.125, 0.125, -4.5)},
+                         "unseen_table": {"psmc": _diff(0.2, 0.2, -10.0)},
+                         "dynamic_noise_weak": {"psmc": _diff(0.15, 0.075, -9.5)}},
+            "axes": {"training": {"psmc": _diff(0.125, 0.125, -4.5)}, "vision": {"psmc": _diff(0.175, 0.1375, -9.75)}},
+            "ood_average": {"psmc": _diff(0.175, 0.1375, -9.75)}},
+        "diagnostics": {"psmc": {"plans per episode": 4.0}},
+    }
+
+
+def _rows(md):
+    return [[c.strip() for c in line.strip("|").split("|")] for line in md.splitlines() if line.startswith("| ")]
+
+
+def test_compare_tables_print_the_run_values_costs_and_differences_of_a_hand_built_summary(tmp_path):
+    """Each cell against the number written into summary.json by hand: the label names the world
+    model, replan interval, profile and the episode range of the cells (8-10); the values row of a
+    split is Success@once / Success@end / Actions of that split; the cost row is the OOD-average
+    latency and plans per episode; the differences are method - baseline with their intervals, bold
+    where the interval excludes 0; the per-setting table has one row per setting in axis order."""
+    from bench.compare import differences_table, load_run, settings_table, values_table
+
+    (tmp_path / "summary.json").write_text(json.dumps(_summary()))
+    run = load_run(str(tmp_path))
+    label = "`clone`, replan every 2 (quick, 8-10 ep.)"
+    assert run["label"] == label
+    assert _rows(values_table([run]))[1:] == [
+        [label, "Training (IND)", "0.500 / 0.250 / 40.0", "0.625 / 0.375 / 35.5"],
+        ["", "Vision (OOD)", "0.125 / 0.070 / 70.0", "0.300 / 0.200 / 60.4"],
+        ["", "OOD average", "0.125 / 0.070 / 70.0", "0.300 / 0.200 / 60.4"],
+        ["", "cost: latency, plans/episode", "1.00x", "3.50x, 4 plans"],
+    ]
+    diffs = _rows(differences_table([run]))[1:]
+    assert diffs[:3] == [
+        [label, "Training (IND)", "Success@once ↑", "**+0.125** [+0.075, +0.175]"],
+        ["", "", "Success@end ↑", "+0.125 [-0.375, +0.625]"],
+        ["", "", "Actions ↓", "-4.50 [-14.50, +5.50]"],
+    ]
+    assert diffs[6] == ["", "OOD average", "Success@once ↑", "**+0.175** [+0.125, +0.225]"]
+    per_setting = _rows(settings_table(run, "actions"))[1:]
+    assert per_setting == [["Training (IND)", "40.0", "35.5", "-4.50 [-14.50, +5.50]"],
+                           ["Unseen table", "65.0", "55.0", "-10.00 [-20.00, +0.00]"],
+                           ["Dynamic noise (weak)", "75.0", "65.5", "-9.50 [-19.50, +0.50]"]]
+    assert [r[1] for r in _rows(values_table([run], splits=["ood_average"]))[1:]] == \
+        ["OOD average", "cost: latency, plans/episode"]

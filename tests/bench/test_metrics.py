@@ -106,3 +106,19 @@ def test_no_baseline_means_no_latency():
     summ = summarize(cells, {"training": ["train"]}, ["psmc"], num_resamples=20)
     assert summ.settings["train"]["psmc"]["latency"] is None
     assert summ.settings["train"]["psmc"]["actions"].value == 42.5
+
+
+def test_axis_and_ood_estimates_count_the_episodes_of_their_settings():
+    """Estimate.n (summary.json's "n") of a setting is its episodes, of an axis the sum over its
+    settings, of the OOD average the sum over the OOD axes' settings only (not the training setting):
+    sums of the constructed cell sizes by hand."""
+    sizes = {"train": 7, "v1": 3, "v2": 5, "s1": 4}
+    axes = {"training": ["train"], "vision": ["v1", "v2"], "semantic": ["s1"]}
+    cells = {(s, m): _cell([1] * n, [0] * n, [10] * n, [1.0] * n) for s, n in sizes.items()
+             for m in ("baseline", "psmc")}
+    summ = summarize(cells, axes, ["baseline", "psmc"], num_resamples=20)
+    assert summ.settings["v2"]["psmc"]["actions"].n == 5
+    assert summ.axes["vision"]["psmc"]["success_once"].n == 3 + 5
+    assert summ.axes["training"]["baseline"]["latency"].n == 7
+    assert summ.ood_average["psmc"]["actions"].n == 3 + 5 + 4
+    assert summ.differences["ood_average"]["psmc"]["actions"].n == 3 + 5 + 4

@@ -112,3 +112,23 @@ def test_methods_are_compared_by_name_and_new_ones_added(tmp_path):
     assert set(json.load(open(os.path.join(out, "config.json")))["methods"]) == {"psmc", "mh"}
     with pytest.raises(ConfigMismatchError, match=r"methods\.mh\.num_steps"):
         RunStore.open(out, {**CONFIG, "methods": {"mh": {"num_steps": 8}}}, resume=True)
+
+
+def test_a_corrupt_episode_file_is_set_aside_and_counts_as_pending(tmp_path):
+    """A truncated episode file (a disk fault, not a kill: kills leave only temporaries) is never
+    returned by ``load``, no longer counts as finished (so a resume runs it again: the pending set is
+    range(3) minus what ``finished`` reports, computed here by hand), and is kept aside as .corrupt."""
+    out = str(tmp_path / "run")
+    with RunStore.open(out, CONFIG, resume=False) as st:
+        for e in range(3):
+            st.write(rec(e))
+        path = st.episode_path("training", "psmc", 1)
+    with open(path, "w") as f:
+        f.write('{"episode": 1, "succ')
+    with RunStore.open(out, CONFIG, resume=True) as st:
+        assert [r["episode"] for r in st.load("training", "psmc")] == [0, 2]
+        assert st.finished("training", "psmc") == {0, 2}
+        assert [e for e in range(3) if e not in st.finished("training", "psmc")] == [1]
+        assert os.path.exists(path + ".corrupt") and not os.path.exists(path)
+        st.write(rec(1))  # the rerun episode is written, not refused as a repeat
+        assert [r["episode"] for r in st.load("training", "psmc")] == [0, 1, 2]

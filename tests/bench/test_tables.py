@@ -106,3 +106,20 @@ def test_missing_method_prints_dash():
     vision = a2[4:8]
     assert all(r[4] == "—" for r in vision)
     assert "vary from" in report_markdown(summ, header="")
+
+
+def test_best_is_bold_for_every_method_tied_at_the_printed_precision():
+    """Actions 40.000 (baseline) and 40.004 (psmc) both print as 40.00: both are the best (bold), the
+    third method (45.00) is not; Success@once 0.5 vs 0.5004 prints 0.500 twice: tied too."""
+    n = 10
+    cells = {}
+    for s in ("training", "unseen_table"):
+        for m, actions, once in (("baseline", 40.0, 0.5), ("lt0.4", 45.0, 0.2), ("psmc", 40.004, 0.5004)):
+            cells[(s, m)] = {"episode": np.arange(n), "success_once": np.full(n, once),
+                             "success_at_end": np.full(n, 0.1), "actions": np.full(n, actions), "wall_s": np.ones(n)}
+    summ = summarize(cells, {"training": ["training"], "vision": ["unseen_table"]}, METHODS, num_resamples=20)
+    rows = _tables(report_markdown(summ, header=""))
+    a2 = next(iter(rows.values()))[2:]
+    once, actions = a2[0], a2[2]
+    assert [c.split(" ")[0] for c in actions[2:]] == ["**40.00**", "45.00", "**40.00**"]
+    assert [c.split(" ")[0] for c in once[2:]] == ["**0.500**", "0.200", "**0.500**"]
