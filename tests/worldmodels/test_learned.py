@@ -203,3 +203,128 @@ def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     other = {**config, "world": {**config["world"], "learned_model": {**model_info, "fingerprint": "0" * 16}}}
     with pytest.raises(ConfigMismatchError, match="learned_model"):
         RunStore.open(out, other, resume=True)
+
+
+# -- the sampled futures and their log-densities (constructed model, no training) ----------------
+
+def _small_params(hidden=32, seed=1):
+    """Random weights of ``init_params``' shapes and scales drawn in NumPy (no per-op compilation),
+    with small, per-axis unequal displacement scales (so that a density in the wrong units shows) and
+    read-out biases that move the gripper by (0.5, -0.5) scaled units, make an object stay put with
+    probability ~0.8 and step k succeed with probability sigmoid(-2 + 4k / 7): far from 1/2, so that a
+    draw of the complementary event shows in the frequencies."""
+    from worldmodels.learned.model import NETS, LearnedParams
+
+    rng = np.random.default_rng(seed)
+    weights = {}
+    for name, (d_in, d_out) in NETS.items():
+        sizes = [d_in, hidden, hidden, d_out]
+        for j, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+            scale = 0.1 if j == len(sizes) - 2 else 1.0
+            weights[f"{name}/w{j}"] = jnp.asarray(scale * rng.standard_normal((a, b)) / np.sqrt(a), jnp.float32)
+            weights[f"{name}/b{j}"] = np.zeros(b, np.float32)
+    weights["global/b2"][0:2] = [0.5, -0.5]
+    weights["object/b2"][4] = 1.5
+    weights["success/b2"][:] = np.linspace(-2.0, 2.0, 8)
+    weights = {k: jnp.asarray(v) for k, v in weights.items()}
+    return LearnedParams(weights, jnp.array([0.03, 0.05], jnp.float32), jnp.array([0.02, 0.04], jnp.float32))
+
+
+@pytest.fixture(scope="module")
+def sampled_chunks():
+    """4000 chunks sampled from an untrained model with displacement scales 0.02-0.05, from a
+    constructed two-object state away from the table's edges (gripper (0.1, -0.2), objects at (0.3,
+    0.2) and (-0.4, 0.1)): no sampled position is clipped, so every sample has a density. Also the
+    distributions' parameters from the model's nets (stage_one; stage_two and the success logits on
+    each realised holder and move)."""
+    from worldmodels.learned.model import predict, stage_one, stage_two, success_logits
+
+    app = toy.make_world("multi_object_seen").obj_appearance
+    i32, f32 = jnp.int32, jnp.float32
+    state = toy.ToyState(
+        gripper=jnp.array([0.1, -0.2], f32), closed=jnp.bool_(False), held=i32(-1),
+        obj_pos=jnp.array([[0.3, 0.2], [-0.4, 0.1]], f32), obj_present=jnp.array([True, True]),
+        obj_id=jnp.array([2, 5], i32), rec_pos=jnp.array([[0.5, -0.5], [0.0, 0.0]], f32),
+        rec_present=jnp.array([True, False]), rec_id=jnp.array([0, 0], i32), target_obj=i32(0), target_rec=i32(0),
+        phrase_id=i32(0), table_id=i32(0), t=i32(0), obs_key=jnp.array([1, 2], jnp.uint32))
+    params = _small_params()
+    actions = jnp.tile(jnp.array([[0.4, -0.3, 1.0]], jnp.float32), (8, 1))
+
+    @jax.jit
+    def run(keys):
+        new, info = jax.vmap(lambda k: predict(params, app, state, actions, k))(keys)
+        one = stage_one(params, app, state, actions)
+        moves = (new.gripper - state.gripper) / params.gripper_scale
+        two = jax.vmap(lambda h, mv: stage_two(params, app, state, actions, h, mv))(new.held, moves)
+        succ = jax.vmap(lambda h, o: success_logits(params, state, actions, h, o))(new.held, new.obj_pos)
+        return new, info, one, two, succ
+
+    new, info, one, two, succ = jax.tree_util.tree_map(np.asarray, run(jax.random.split(jax.random.PRNGKey(0), 4000)))
+    state, params = jax.tree_util.tree_map(np.asarray, (state, params))
+    assert np.all(np.abs(new.gripper) < 0.99) and np.all(np.abs(new.obj_pos[:, state.obj_present]) < 0.99)
+    return state, params, new, info, one, two, succ
+
+
+def _normal_logpdf(x, mean, std):
+    return np.sum(-0.5 * ((x - mean) / std) ** 2 - np.log(std) - 0.5 * np.log(2 * np.pi), axis=-1)
+
+
+def test_log_prob_of_a_sampled_chunk_is_the_density_of_the_realised_sample(sampled_chunks):
+    """info["log_prob"] of each sampled chunk against an independent NumPy density of what the sample
+    realised, read off the next state (not off the model's noise): log softmax of the holder logits
+    at the realised holder; N(gripper displacement; scale * mean, scale * std); per present object
+    slot: held after the chunk -> N(position; gripper after + scale * mean, scale * std); position
+    unchanged -> log sigmoid(stay logit); moved -> log sigmoid(-stay logit) + N(position; old position
+    + scale * mean, scale * std). The parameters come from the model's nets on the realised holder
+    and move: the test checks the density, not the nets. The samples cover every branch."""
+    state, params, new, info, one, two, succ = sampled_chunks
+    logits = one.holder_logits.astype(np.float64)
+    finite = np.isfinite(logits)
+    log_softmax = np.where(finite, logits - np.log(np.sum(np.exp(logits[finite]))), -np.inf)
+    g_std = params.gripper_scale * np.exp(one.gripper_log_std)
+    expected = log_softmax[new.held + 1] + _normal_logpdf(new.gripper - state.gripper,
+                                                          params.gripper_scale * one.gripper_mean, g_std)
+    o_mean, o_std = params.obj_scale * two.obj_mean, params.obj_scale * np.exp(two.obj_log_std)
+    stay = two.stay_logit.astype(np.float64)
+    counts = {"held": 0, "stayed": 0, "moved": 0}
+    for k in np.flatnonzero(state.obj_present):
+        held = new.held == k
+        stayed = ~held & np.all(new.obj_pos[:, k] == state.obj_pos[k], axis=-1)
+        moved = ~held & ~stayed
+        expected = expected + np.where(held, _normal_logpdf(new.obj_pos[:, k], new.gripper + o_mean[:, k], o_std[:, k]), 0.0)
+        expected = expected + np.where(stayed, -np.log1p(np.exp(-stay[:, k])), 0.0)
+        expected = expected + np.where(moved, -np.log1p(np.exp(stay[:, k])) + _normal_logpdf(
+            new.obj_pos[:, k], state.obj_pos[k] + o_mean[:, k], o_std[:, k]), 0.0)
+        for name, flag in (("held", held), ("stayed", stayed), ("moved", moved)):
+            counts[name] += int(flag.sum())
+    assert min(counts.values()) > 50 and state.obj_present.sum() == 2, counts
+    np.testing.assert_allclose(info["log_prob"], expected, rtol=1e-4, atol=2e-3)
+
+
+def test_sampled_futures_follow_the_model_distributions(sampled_chunks):
+    """Over the 4000 sampled chunks: the holder's frequencies are softmax(holder logits); a slot not
+    held after the chunk stays put with probability E[sigmoid(stay logit)] (the logit depends on the
+    sampled holder and move: averaged over the samples); the gripper's mean displacement is scale *
+    mean; the success frequency of steps 0 and 7 is E[sigmoid(success logit)]. Each within 4 standard
+    errors of the 4000 samples (Bernoulli, or Gaussian with the model's own std)."""
+    state, params, new, info, one, two, succ = sampled_chunks
+    n = new.held.shape[0]
+    logits = one.holder_logits.astype(np.float64)
+    p_holder = np.exp(logits - np.max(logits))
+    p_holder /= p_holder.sum()
+    for h in (-1, 0, 1):
+        p = p_holder[h + 1]
+        assert abs(np.mean(new.held == h) - p) <= 4 * np.sqrt(p * (1 - p) / n), (h, p)
+    d = new.gripper - state.gripper
+    std = params.gripper_scale * np.exp(one.gripper_log_std)
+    assert np.all(np.abs(d.mean(0) - params.gripper_scale * one.gripper_mean) <= 4 * std / np.sqrt(n))
+    p_stay = 1.0 / (1.0 + np.exp(-two.stay_logit.astype(np.float64)))
+    stayed = np.all(new.obj_pos == state.obj_pos[None], axis=-1)
+    for k in range(2):
+        free = new.held != k
+        p = p_stay[free, k]
+        assert abs(stayed[free, k].mean() - p.mean()) <= 4 * np.sqrt(np.sum(p * (1 - p))) / free.sum(), k
+    p_success = 1.0 / (1.0 + np.exp(-succ.astype(np.float64)))
+    for k in (0, 7):
+        p = p_success[:, k]
+        assert abs(info["success"][:, k].mean() - p.mean()) <= 4 * np.sqrt(np.sum(p * (1 - p))) / n + 1e-12, k
