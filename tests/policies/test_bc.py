@@ -37,6 +37,37 @@ def test_tokens_actions_round_trip():
     np.testing.assert_array_equal(binned.actions_to_tokens(jnp.full((1, 8, 3), 9.0), low, high, 256), 255)
 
 
+def test_tokens_and_actions_of_any_leading_rank_follow_the_slot_order_by_hand():
+    """Slot j = k * d + i holds step k, dimension i; token b decodes to the bin centre
+    -1 + (b + 1/2) 2 / B un-normalised per dimension. Checked against a NumPy loop over the slots
+    for one chunk [K, d] / [J] and for a [2, 3] batch of chunks, with unequal bounds per dimension
+    (a transposed slot order or a batch flattened to one axis gives other numbers or shapes)."""
+    low, high = np.array([-1.0, -0.5, 0.0], np.float32), np.array([1.0, 0.5, 2.0], np.float32)
+    rng = np.random.default_rng(3)
+    tokens = rng.integers(0, 256, (2, 3, 24))
+    decode = jax.jit(binned.tokens_to_actions, static_argnums=3)
+    encode = jax.jit(binned.actions_to_tokens, static_argnums=3)
+    expected = np.zeros((2, 3, 8, 3))
+    for k in range(8):
+        for i in range(3):
+            centre = -1.0 + (tokens[..., k * 3 + i] + 0.5) * 2.0 / 256
+            expected[..., k, i] = (centre + 1.0) / 2.0 * (high[i] - low[i]) + low[i]
+    actions = np.asarray(decode(tokens, low, high, 256))
+    assert actions.shape == (2, 3, 8, 3)
+    np.testing.assert_allclose(actions, expected, atol=1e-6)
+    one = np.asarray(decode(tokens[1, 2], low, high, 256))
+    np.testing.assert_allclose(one, expected[1, 2], atol=1e-6)
+    # encoding: the bin holding the normalised value, slot by slot, for a batch and for one chunk
+    raw = rng.uniform(low - 0.2, high + 0.2, (2, 3, 8, 3)).astype(np.float32)
+    by_hand = np.zeros((2, 3, 24), np.int64)
+    for k in range(8):
+        for i in range(3):
+            v = np.clip(2.0 * (raw[..., k, i] - low[i]) / (high[i] - low[i]) - 1.0, -1.0, 1.0)
+            by_hand[..., k * 3 + i] = np.clip(np.floor((v + 1.0) / 2.0 * 256), 0, 255)
+    np.testing.assert_array_equal(np.asarray(encode(raw, low, high, 256)), by_hand)
+    np.testing.assert_array_equal(np.asarray(encode(raw[0, 1], low, high, 256)), by_hand[0, 1])
+
+
 def test_bad_config_errors_name_the_field():
     with pytest.raises(ValueError, match="steps"):
         TrainConfig(steps=0).validate()

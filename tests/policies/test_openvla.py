@@ -108,6 +108,28 @@ def test_action_logits_reads_the_position_before_each_action_token_and_the_actio
         ov.action_logits(lm, first_action_position=30, vocab_size=vocab)  # 29 + 56 > 80
 
 
+@pytest.mark.parametrize("bidirectional", [True, False])
+def test_tiny_openvla_reads_the_rows_before_the_last_56_positions_of_its_sequence(bidirectional):
+    """The sequence the tiny model feeds its language model ends with the 56 action placeholders
+    ([<BOS>] + patches + prompt + 56 actions, whatever the sizes), and token t + 1 is predicted at row
+    t: so the policy's logits must be the LM output rows S - 57 .. S - 2 (S: the sequence length seen
+    by the LM, captured by a forward hook) at the last 256 text ids. Counted from the captured output,
+    not from the module's first_action_position."""
+    model = ov.tiny_openvla(14, num_patches=3, prompt_len=5, seed=4, bidirectional=bidirectional)
+    seen = []
+    handle = model.language_model.register_forward_hook(lambda mod, args, out: seen.append(out.logits.detach()))
+    try:
+        obs = torch.linspace(-1.0, 1.0, 2 * 14).reshape(2, 14)
+        with torch.inference_mode():
+            z = model(obs)
+    finally:
+        handle.remove()
+    (full,) = seen
+    s = full.shape[1]
+    assert s == 1 + 3 + 5 + 56
+    np.testing.assert_array_equal(z.numpy(), full[:, s - 57:s - 1, model.vocab_size - 256:model.vocab_size].numpy())
+
+
 class ReachWorld(NamedTuple):
     """float[7] state; one chunk adds 0.05 x the 8 actions; obs = (state, target - state)."""
 

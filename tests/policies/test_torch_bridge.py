@@ -342,3 +342,67 @@ def test_bench_toy_policy_torch_mlp_runs_the_same_episodes_as_jax_mlp(tmp_path, 
         runs[backend + "-config"] = json.loads((out / "config.json").read_text())["policy"]
     assert len(runs["jax-mlp"]) == 2 and runs["jax-mlp"] == runs["torch-mlp"]
     assert runs["torch-mlp-config"]["logits"] == "torch-mlp" and "logits" not in runs["jax-mlp-config"]
+
+
+# -- observations of any rank (and pytrees of them) -----------------------------------------------
+
+RNG = np.random.default_rng(4)
+W_IMAGE = RNG.standard_normal((3, 4, 2, 2, 5)).astype(np.float32)  # obs image [3, 4, 2] -> logits [J=2, B=5]
+W_STATE = RNG.standard_normal((7, 2, 5)).astype(np.float32)        # obs state [7]
+
+
+class ImageHead(torch.nn.Module):
+    """logits[n, j, b] = sum_{h,w,c} image[n, h, w, c] W[h, w, c, j, b] (+ state[n] @ V for a dict
+    observation); records the shape of every image batch it receives."""
+
+    def __init__(self):
+        super().__init__()
+        self.w = torch.nn.Parameter(torch.from_numpy(W_IMAGE), requires_grad=False)
+        self.v = torch.nn.Parameter(torch.from_numpy(W_STATE), requires_grad=False)
+        self.shapes = []
+
+    def forward(self, obs):
+        image = obs["image"] if isinstance(obs, dict) else obs
+        self.shapes.append(tuple(image.shape))
+        z = torch.einsum("nhwc,hwcjb->njb", image, self.w)
+        return z + torch.einsum("ns,sjb->njb", obs["state"], self.v) if isinstance(obs, dict) else z
+
+
+def _reference(image, state=None):
+    """The logits of one observation in NumPy, written from the head's definition."""
+    z = np.einsum("hwc,hwcjb->jb", image, W_IMAGE)
+    return z if state is None else z + np.einsum("s,sjb->jb", state, W_STATE)
+
+
+def test_observations_of_rank_three_keep_their_layout_and_batch_order():
+    """An image observation float[3, 4, 2], alone (eager), under jit(vmap) over 6 and under two nested
+    vmaps [2, 3]: the module gets the batch as one tensor [n, 3, 4, 2] (the image not flattened, the
+    particles in row-major order) and each particle's logits equal the NumPy reference of its own
+    observation (a transposed or mis-flattened image or batch gives other numbers)."""
+    head = ImageHead()
+    pol = TorchChunkPolicy(head, slots=2, bins=5, decode=lambda t: t)
+    images = np.asarray(jax.random.normal(jax.random.key(0), (2, 3, 3, 4, 2)), np.float32)
+    np.testing.assert_allclose(np.asarray(pol.logits(jnp.asarray(images[0, 0]))), _reference(images[0, 0]),
+                               rtol=1e-5, atol=1e-5)
+    flat = jax.jit(jax.vmap(pol.logits))(jnp.asarray(images.reshape(6, 3, 4, 2)))
+    nested = jax.jit(jax.vmap(jax.vmap(pol.logits)))(jnp.asarray(images))
+    assert head.shapes == [(1, 3, 4, 2), (6, 3, 4, 2), (6, 3, 4, 2)]
+    assert flat.shape == (6, 2, 5) and nested.shape == (2, 3, 2, 5)
+    for a in range(2):
+        for b in range(3):
+            ref = _reference(images[a, b])
+            np.testing.assert_allclose(np.asarray(nested[a, b]), ref, rtol=1e-5, atol=1e-5)
+            np.testing.assert_allclose(np.asarray(flat[3 * a + b]), ref, rtol=1e-5, atol=1e-5)
+
+
+def test_a_pytree_observation_of_mixed_ranks_reaches_the_module_leaf_by_leaf():
+    """A dict observation {"image": float[3, 4, 2], "state": float[7]} under vmap over 4: each leaf
+    keeps its own rank ([4, 3, 4, 2] and [4, 7]) and the logits equal the NumPy reference."""
+    head = ImageHead()
+    pol = TorchChunkPolicy(head, slots=2, bins=5, decode=lambda t: t)
+    images = np.asarray(jax.random.normal(jax.random.key(1), (4, 3, 4, 2)), np.float32)
+    states = np.asarray(jax.random.normal(jax.random.key(2), (4, 7)), np.float32)
+    z = jax.jit(jax.vmap(pol.logits))({"image": jnp.asarray(images), "state": jnp.asarray(states)})
+    assert head.shapes == [(4, 3, 4, 2)]
+    for i in range(4):
+        np.testing.assert_allclose(np.asarray(z[i]), _reference(images[i], states[i]), rtol=1e-5, atol=1e-5)
