@@ -338,7 +338,9 @@ def pytest(tree: str, targets: list[str], timeout: float, cache: str) -> tuple[i
     ``cache`` is the test cache shared by every run of this tool (the trained toy policy is trained once,
     compiled programs are reused; a mutated program has another HLO, so another cache key)."""
     env = {**os.environ, "PYTHONPATH": tree, "PSMC_TEST_CACHE": cache}
-    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider", *targets]
+    # --keep-duplicates: a node id of a file that is also listed whole (its package's tests) stays where it
+    # is; without it pytest merges the two and runs the node id in the file's (alphabetical) place
+    cmd = [sys.executable, "-m", "pytest", "-x", "-q", "-rfE", "-p", "no:cacheprovider", "--keep-duplicates", *targets]
     t0 = time.time()
     try:
         res = subprocess.run(cmd, cwd=tree, env=env, capture_output=True, text=True, timeout=timeout)
