@@ -103,3 +103,19 @@ def test_bad_input_is_named(tmp_path, capsys, args, message):
     assert exc.value.code == 2
     assert message in capsys.readouterr().err
     assert not os.path.exists(tmp_path / "x")
+
+
+def test_planner_cost_is_propagations_and_seconds_per_episode_by_hand():
+    """A psmc grid point N = 16, P = 5 over three episodes of 2, 3 and 4 plans: 16 x 5 x mean(2, 3, 4)
+    = 240 propagations per episode; seconds per episode average a serial episode's own wall clock
+    (1.5 s) with a batched episode's share of its batch (8 s over 4 episodes = 2 s, twice): (1.5 + 2 +
+    2) / 3; latency only from the serial episode. Decoding makes no propagations."""
+    from bench.sweep import planner_cost
+
+    batch = {"wall_s": 8.0, "episodes": 4, "size": 8, "mode": "map"}
+    records = [{"num_plans": 2, "wall_s": 1.5}, {"num_plans": 3, "wall_s": None, "batch": batch},
+               {"num_plans": 4, "wall_s": None, "batch": batch}]
+    cost = planner_cost({"kind": "psmc", "num_particles": 16, "horizon": 5}, records)
+    assert cost == {"propagations": pytest.approx(240.0), "wall_s": pytest.approx(5.5 / 3),
+                    "latency_s": pytest.approx(1.5), "episodes": 3}
+    assert planner_cost({"kind": "decode"}, records[:1])["propagations"] == 0

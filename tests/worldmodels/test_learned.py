@@ -328,3 +328,46 @@ def test_sampled_futures_follow_the_model_distributions(sampled_chunks):
     for k in (0, 7):
         p = p_success[:, k]
         assert abs(info["success"][:, k].mean() - p.mean()) <= 4 * np.sqrt(np.sum(p * (1 - p))) / n + 1e-12, k
+
+
+def test_setting_averaged_quality_pools_real_given_imagined_over_the_plans():
+    """Two settings: 2 imagined successes of which 2 real (1.0) and 6 imagined of which none real
+    (0.0): pooled over the 8 imagined-success plans P(real | imagined) = 2 / 8 = 0.25 (the mean of
+    the two ratios, 0.5, would weigh a setting by its count of settings, not of plans); the other
+    entries are plain means of the settings' values, by hand."""
+    from worldmodels.learned.quality import _mean
+
+    def q(g, i, r, n_img, rgi):
+        return {"one_chunk": {"gripper": g, "target": 2 * g, "holder": 0.5, "success_flags": 0.75},
+                "ten_chunk": {"gripper": 3 * g, "target": g, "holder": 0.25, "success_once_agrees": 1.0},
+                "plans": {"imagined_success": i, "real_success": r, "n_imagined_success": n_img,
+                          "real_given_imagined": rgi}}
+
+    avg = _mean([q(0.1, 0.25, 0.5, 2, 1.0), q(0.3, 0.75, 0.0, 6, 0.0)])
+    assert avg["plans"]["real_given_imagined"] == pytest.approx(0.25)
+    assert avg["plans"]["imagined_success"] == pytest.approx(0.5) and avg["plans"]["real_success"] == pytest.approx(0.25)
+    assert avg["one_chunk"]["gripper"] == pytest.approx(0.2) and avg["ten_chunk"]["gripper"] == pytest.approx(0.6)
+    assert avg["one_chunk"]["target"] == pytest.approx(0.4)
+    assert _mean([q(0.1, 0.0, 0.0, 0, None)])["plans"]["real_given_imagined"] is None
+
+
+def test_one_chunk_errors_are_read_at_the_instructed_target_slot():
+    """quality's per-transition errors on two constructed states that differ in the gripper by (0.3,
+    0.4) (error 0.5), in object slot 1 by (0.6, 0.8) (1.0) and not in slot 0: with target_obj = 1
+    the target error is 1.0, with target_obj = 0 it is 0; the holder match is 1 iff held agrees."""
+    from worldmodels.learned.quality import _errors
+
+    def state(gripper, obj1, held, target):
+        return toy.ToyState(
+            gripper=jnp.array(gripper, jnp.float32), closed=jnp.bool_(False), held=jnp.int32(held),
+            obj_pos=jnp.array([[0.1, 0.1], obj1], jnp.float32), obj_present=jnp.array([True, True]),
+            obj_id=jnp.array([0, 1], jnp.int32), rec_pos=jnp.zeros((2, 2), jnp.float32),
+            rec_present=jnp.array([True, False]), rec_id=jnp.zeros(2, jnp.int32), target_obj=jnp.int32(target),
+            target_rec=jnp.int32(0), phrase_id=jnp.int32(0), table_id=jnp.int32(0), t=jnp.int32(0),
+            obs_key=jnp.zeros(2, jnp.uint32))
+
+    for target, want in ((1, 1.0), (0, 0.0)):
+        e = _errors(state([0.0, 0.0], [0.2, -0.3], -1, target), state([0.3, 0.4], [0.8, 0.5], 0, target))
+        assert float(e["gripper"]) == pytest.approx(0.5) and float(e["target"]) == pytest.approx(want, abs=1e-6)
+        assert float(e["holder"]) == 0.0
+    assert float(_errors(state([0, 0], [0, 0], 1, 0), state([0, 0], [0, 0], 1, 0))["holder"]) == 1.0
