@@ -37,7 +37,8 @@ import time
 from typing import NamedTuple
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-COPIED = ("psmc", "policies", "worldmodels", "bench", "tests", "examples", "notebooks", "README.md", "pyproject.toml")
+COPIED = ("psmc", "policies", "worldmodels", "bench", "tests", "tools", "examples", "notebooks", "README.md",
+          "pyproject.toml")
 
 
 class Mutation(NamedTuple):
@@ -202,7 +203,20 @@ MUTATIONS = (
     Mutation("metrics: actions exclude the first successful step", "bench/metrics.py",
              (('"actions": int(hits[0] + 1) if hits.size else horizon', '"actions": int(hits[0]) if hits.size else horizon'),),
              ("tests/bench/test_metrics.py",), "off by one: a first success at step t counts t actions"),
+    Mutation("sweep: propagations per plan count the particles only", "bench/sweep.py",
+             (('per_plan = int(spec["num_particles"]) * int(spec["horizon"])', 'per_plan = int(spec["num_particles"])'),),
+             ("tests/bench/test_sweep.py::test_planner_cost_is_propagations_and_seconds_per_episode_by_hand",),
+             "the sweep's cost axis is P times too small"),
     # -- worldmodels/ ------------------------------------------------------------------------------
+    Mutation("quality: P(real | imagined) averaged over settings", "worldmodels/learned/quality.py",
+             (('"real_given_imagined": both / n_img if n_img else None},',
+               '"real_given_imagined": avg("plans", "real_given_imagined") if n_img else None},'),),
+             ("tests/worldmodels/test_learned.py::test_setting_averaged_quality_pools_real_given_imagined_over_the_plans",),
+             "a setting with 2 imagined successes weighs as much as one with 6"),
+    Mutation("quality: target error read at object slot 0", "worldmodels/learned/quality.py",
+             (("inner.target_obj[..., None, None]", "jnp.zeros_like(inner.target_obj)[..., None, None]"),),
+             ("tests/worldmodels/test_learned.py::test_one_chunk_errors_are_read_at_the_instructed_target_slot",),
+             "multi-object settings report the error of the wrong object"),
     Mutation("learned: holder log-probability read one slot off", "worldmodels/learned/model.py",
              (("jax.nn.log_softmax(one.holder_logits)[holder_index]", "jax.nn.log_softmax(one.holder_logits)[holder]"),),
              (LEARNED_DENSITY,), "log_prob of 'nobody holds' is read at the last object slot"),
