@@ -251,8 +251,8 @@ MUTATIONS = (
              "log_prob of a noise the simulator never saw"),
     Mutation("maniskill world: unbatched leaves not broadcast to the batch", "worldmodels/maniskill/world.py",
              (("flat.append(np.broadcast_to(a, bshape + core).reshape((n,) + core))", "flat.append(a.reshape((-1,) + core))"),),
-             (f"{HOST}::test_unbatched_actions_are_broadcast_to_every_particle",),
-             "one chunk shared by all particles reaches the host once, not once per particle"),
+             (f"{HOST}::test_unbatched_leaves_are_broadcast_to_every_particle",),
+             "a state shared by all particles (unbatched leaves) reaches the host once, not once per particle"),
     # -- policies/ ---------------------------------------------------------------------------------
     Mutation("torch bridge: batch shape read from the front of the observation", "policies/torch_bridge.py",
              (("batch_shape = tuple(first.shape[:first.ndim - core_ndims[0]])", "batch_shape = tuple(first.shape[:core_ndims[0]])"),),

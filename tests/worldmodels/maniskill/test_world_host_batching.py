@@ -73,15 +73,22 @@ def test_nested_vmap_is_one_host_call_in_row_major_order_with_results_routed_bac
     assert np.asarray(nxt.elapsed).tolist() == [[K] * 3] * 2
 
 
-def test_unbatched_actions_are_broadcast_to_every_particle(recorded):
-    """vmap over 4 states with ONE chunk of actions (in_axes None) and no noise: the host call gets the
-    chunk once per particle (4 rows, each equal to the chunk)."""
+def test_unbatched_leaves_are_broadcast_to_every_particle(recorded):
+    """vmap over 4 keys from ONE state with ONE chunk of actions (in_axes None: how a plan's first
+    chunk starts from the shared true state) and no noise: the host call gets the state and the chunk
+    once per particle (4 equal rows each), and every particle's next physics is the state's physics +
+    the chunk's sum."""
     rec, handle = recorded
     world = ManiSkillWorld(handle, LAYOUT, K, 0.0)
     chunk = jnp.asarray([[0.5, -0.25], [0.0, 1.0], [-1.0, 0.75]], jnp.float32)
-    _, info = jax.jit(jax.vmap(world.step, in_axes=(0, None, 0)))(_states((4,)), chunk, jax.random.split(jax.random.key(1), 4))
+    state = _states(())
+    nxt, info = jax.jit(jax.vmap(world.step, in_axes=(None, None, 0)))(state, chunk, jax.random.split(jax.random.key(1), 4))
     (call,) = rec.calls
     np.testing.assert_array_equal(call["actions"], np.broadcast_to(np.asarray(chunk), (4, K, A)))
+    np.testing.assert_array_equal(call["physics"], np.broadcast_to(np.asarray(state.physics), (4, 3)))
+    np.testing.assert_array_equal(call["elapsed"], np.zeros(4))
+    np.testing.assert_allclose(np.asarray(nxt.physics), np.asarray(state.physics)[None] + float(np.sum(chunk)) * np.ones((4, 1)),
+                               rtol=1e-6, atol=1e-6)
     np.testing.assert_array_equal(np.asarray(info["log_prob"]), np.zeros(4))  # no noise: log_prob is 0
 
 
