@@ -352,8 +352,9 @@ W_STATE = RNG.standard_normal((7, 2, 5)).astype(np.float32)        # obs state [
 
 
 class ImageHead(torch.nn.Module):
-    """logits[n, j, b] = sum_{h,w,c} image[n, h, w, c] W[h, w, c, j, b] (+ state[n] @ V for a dict
-    observation); records the shape of every image batch it receives."""
+    """logits[n, j, b] = sum_{h,w,c} image[n, h, w, c] W[h, w, c, j, b] (+ arm[n] @ V for a dict
+    observation {"arm", "image"}: the vector leaf comes first in the pytree's order); records the shape
+    of every image batch it receives."""
 
     def __init__(self):
         super().__init__()
@@ -365,7 +366,7 @@ class ImageHead(torch.nn.Module):
         image = obs["image"] if isinstance(obs, dict) else obs
         self.shapes.append(tuple(image.shape))
         z = torch.einsum("nhwc,hwcjb->njb", image, self.w)
-        return z + torch.einsum("ns,sjb->njb", obs["state"], self.v) if isinstance(obs, dict) else z
+        return z + torch.einsum("ns,sjb->njb", obs["arm"], self.v) if isinstance(obs, dict) else z
 
 
 def _reference(image, state=None):
@@ -396,13 +397,14 @@ def test_observations_of_rank_three_keep_their_layout_and_batch_order():
 
 
 def test_a_pytree_observation_of_mixed_ranks_reaches_the_module_leaf_by_leaf():
-    """A dict observation {"image": float[3, 4, 2], "state": float[7]} under vmap over 4: each leaf
-    keeps its own rank ([4, 3, 4, 2] and [4, 7]) and the logits equal the NumPy reference."""
+    """A dict observation {"arm": float[7], "image": float[3, 4, 2]} under vmap over 4: each leaf keeps
+    its own rank ([4, 7] and [4, 3, 4, 2]; the rank-1 leaf first, so that a rank taken from the first
+    leaf cuts the image's batch wrongly) and the logits equal the NumPy reference."""
     head = ImageHead()
     pol = TorchChunkPolicy(head, slots=2, bins=5, decode=lambda t: t)
     images = np.asarray(jax.random.normal(jax.random.key(1), (4, 3, 4, 2)), np.float32)
     states = np.asarray(jax.random.normal(jax.random.key(2), (4, 7)), np.float32)
-    z = jax.jit(jax.vmap(pol.logits))({"image": jnp.asarray(images), "state": jnp.asarray(states)})
+    z = jax.jit(jax.vmap(pol.logits))({"arm": jnp.asarray(states), "image": jnp.asarray(images)})
     assert head.shapes == [(4, 3, 4, 2)]
     for i in range(4):
         np.testing.assert_allclose(np.asarray(z[i]), _reference(images[i], states[i]), rtol=1e-5, atol=1e-5)
