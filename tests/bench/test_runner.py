@@ -154,7 +154,7 @@ def test_resume_after_a_crash_loses_nothing_and_repeats_nothing(full_run, tmp_pa
     sessions = {r["session"] for r in final.values()}
     assert len(sessions) == 3
     # each episode's outcome does not depend on where the run was interrupted
-    assert all(final[k]["success"] == reference[k]["success"] for k in reference)
+    assert all(final[k]["success"] == first[k]["success"] for k in first)
     # nothing left to do: a further resume runs nothing
     assert run_all(exp, out, resume=True)["written"] == 0
 
@@ -182,3 +182,43 @@ def test_method_order_is_a_reproducible_permutation_with_varied_predecessors():
     counts = {m: before.count(m) for m in methods if m != "baseline"}
     # ~50 each of 199 (baseline after itself only across episodes); each at least 25 (> 4 sd below 50)
     assert min(counts.values()) >= 25, counts
+
+
+def test_resume_runs_exactly_the_missing_episodes_of_a_cell_with_holes(tmp_path):
+    """A cell whose finished episodes are not a prefix ({0, 2, 4} of 5: what units finishing out of
+    order, or a corrupt file set aside, leave): a resume runs exactly {1, 3} (range(5) minus what is
+    on disk, by hand), keeps the files of 0, 2 and 4 (same session), and episodes 1 and 3 get the
+    outcome of an uninterrupted run (their own keys, not those of the n-th pending slot)."""
+    exp = make_experiment(episodes=5, methods=("baseline",), settings=("training",))
+    out = tmp_path / "holes"
+    run_all(exp, out)
+    first = records(str(out))  # the uninterrupted run, before the holes are made
+    folder = os.path.join(out, "episodes", "training", "baseline")
+    for e in (1, 3):
+        os.remove(os.path.join(folder, f"{e:05d}.json"))
+    stats = run_all(exp, out, resume=True)
+    assert (stats["written"], stats["skipped"]) == (2, 3)
+    final = records(str(out))
+    assert sorted(k[2] for k in final) == [0, 1, 2, 3, 4]
+    assert [e for e in range(5) if final[("training", "baseline", e)]["session"] != first[("training", "baseline", 0)]["session"]] == [1, 3]
+    assert all(final[k]["success"] == first[k]["success"] for k in first)
+
+
+def test_run_episode_replans_at_the_interval_and_averages_the_diagnostics():
+    """A stand-in planner (no compilation) returning 3-chunk plans of chunk 0 and diagnostics d = its
+    call count: with replan_every = 2 over 10 chunks it is called at chunks 0, 2, 4, 6, 8 (seen by the
+    plan key it receives: keys.plan[m] of those m) and the diagnostics are the mean over the 5 plans,
+    (0 + 1 + 2 + 3 + 4) / 5 = 2, by hand. Chunk 0 from state 0 leads to the absorbing failure state 1:
+    no success flag, and every plan after the first starts from state 1."""
+    world, policy = future_matters_world()
+    keys = episode_keys(0, "training", 0, STEPS)
+    calls = []
+
+    def planner(key, policy, world, state):
+        calls.append((np.asarray(key), int(state)))
+        return np.zeros((3, 1), np.int32), {"ess_min_frac": float(len(calls) - 1)}
+
+    out = run_episode(planner, world, policy, keys, replan_every=2, episode_steps=STEPS)
+    assert out["num_plans"] == 5 and out["diagnostics"] == {"ess_min_frac": pytest.approx(2.0)}
+    assert [k.tolist() for k, _ in calls] == [keys.plan[m].tolist() for m in (0, 2, 4, 6, 8)]
+    assert [s for _, s in calls] == [0, 1, 1, 1, 1] and out["success"] == [0] * STEPS
