@@ -222,3 +222,23 @@ def test_run_episode_replans_at_the_interval_and_averages_the_diagnostics():
     assert out["num_plans"] == 5 and out["diagnostics"] == {"ess_min_frac": pytest.approx(2.0)}
     assert [k.tolist() for k, _ in calls] == [keys.plan[m].tolist() for m in (0, 2, 4, 6, 8)]
     assert [s for _, s in calls] == [0, 1, 1, 1, 1] and out["success"] == [0] * STEPS
+
+
+def test_report_header_states_scale_methods_and_chunks_by_hand():
+    """The paragraph above every table, on a hand-written config: 81 low-level steps in chunks of 8
+    are ceil(81 / 8) = 11 chunks; each method's parameters as configured; 3 sessions are named as a
+    resumed run; the bootstrap's resample count and the replanning interval as given."""
+    from bench.experiment import report_header
+
+    config = {"run": "toy", "profile": "quick", "profile_note": "a note", "seed": 3, "replan_every": 2,
+              "world_model": "clone",
+              "methods": {"baseline": {"kind": "decode", "temperature": 0.6},
+                          "psmc": {"kind": "psmc", "num_particles": 64, "horizon": 10, "alpha": 2.5,
+                                   "ess_threshold": 0.5, "ramp_chunks": 7, "resample_every": 2, "target": "policy"}}}
+    header = report_header(config, ["baseline", "psmc"], 2000, 3, 81, 8)
+    assert "episode horizon 81 low-level steps (11 chunks of 8)" in header
+    assert "baseline: T=0.6; psmc: N=64, P=10, alpha=2.5, kappa=0.5, 7 ramp chunks, ESS check every 2, " \
+           "target=policy." in header
+    assert "replan every 2 chunks" in header and "(2000 resamples" in header
+    assert "these results come from 3 processes (resumed)" in header
+    assert "(10 chunks of 8)" in report_header(config, ["psmc"], 50, 1, 80, 8)
