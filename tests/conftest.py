@@ -99,6 +99,20 @@ def ray_cluster():
     ray.shutdown()
 
 
+# The longest modules (measured: docs/testing.md) start first, so that the two xdist workers finish together
+# instead of one working through them alone at the end.
+HEAVY_FIRST = ("worldmodels/test_learned.py", "notebooks/test_notebooks.py", "psmc/test_exact_agreement.py",
+               "bench/test_crash.py", "worldmodels/test_clone_identity.py")
+
+
+def pytest_collection_modifyitems(config, items):
+    def rank(item):
+        path = item.nodeid.split("::")[0]
+        return next((i for i, heavy in enumerate(HEAVY_FIRST) if path.endswith(heavy)), len(HEAVY_FIRST))
+
+    items.sort(key=rank)  # stable: the order within a module and among the rest is kept
+
+
 def _is_gpu(report) -> bool:
     return "gpu" in getattr(report, "keywords", {})
 

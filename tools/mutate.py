@@ -308,6 +308,52 @@ MUTATIONS = (
              "a higher bin decodes to a higher action value (OpenVLA: lower)"),
 )
 
+# The bugs docs/testing.md listed as "planted by hand" before this tool reached outside psmc/: now
+# re-planted on every run of the tool.
+TOY = "tests/worldmodels/test_toy_world.py"
+PLANTED_BY_HAND = (
+    Mutation("toy world: grasp log-probability without its distance term", "worldmodels/toy.py",
+             (("jnp.where(got, log_p, jnp.log1p(-jnp.exp(log_p)))",
+               "jnp.where(got, jnp.log(self.grasp_p_max), jnp.log1p(-jnp.exp(log_p)))"),),
+             (f"{TOY}::test_grasp_log_prob_is_the_bernoulli_of_the_realised_outcome",),
+             "a successful grasp's log-probability ignores the gripper-object distance"),
+    Mutation("toy world: slip outcomes' log-probabilities swapped", "worldmodels/toy.py",
+             (("jnp.where(slip, jnp.log(p_slip), jnp.log1p(-p_slip))",
+               "jnp.where(slip, jnp.log1p(-p_slip), jnp.log(p_slip))"),),
+             (f"{TOY}::test_slip_log_prob_is_the_bernoulli_of_the_realised_outcome",),
+             "a slip is scored as a hold and a hold as a slip"),
+    Mutation("toy world: reposition density dropped", "worldmodels/toy.py",
+             (("lp = jnp.where(do_rep, -jnp.log(4.0 * OBJ_HALF[0] * OBJ_HALF[1]), 0.0)",
+               "lp = jnp.where(do_rep, 0.0, 0.0)"),),
+             (f"{TOY}::test_reposition_log_prob_is_the_uniform_density_once",),
+             "the uniform density of the mid-episode reposition target is missing from log_prob"),
+    Mutation("toy world: motion density without log sigma", "worldmodels/toy.py",
+             (("- 0.5 * jnp.log(2 * jnp.pi) - jnp.log(self.sigma_motion))", "- 0.5 * jnp.log(2 * jnp.pi))"),),
+             (f"{TOY}::test_motion_log_prob_is_gaussian_density_of_realised_noise",),
+             "the Gaussian motion density forgets its -log sigma"),
+    Mutation("store: a plain write instead of the atomic one", "bench/store.py",
+             (('tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")', "tmp = path"),),
+             ("tests/bench/test_store.py::test_write_json_atomic_replaces_whole_file",),
+             "a crash inside json.dump leaves a truncated episode or config file"),
+    Mutation("summary: the same bootstrap draws for every setting", "bench/summary.py",
+             (("rng = np.random.default_rng(_setting_seed(seed, setting))",
+               'rng = np.random.default_rng(_setting_seed(seed, "all"))'),),
+             ("tests/bench/test_bootstrap.py::test_settings_are_resampled_independently",),
+             "the strata are tied: axis and OOD intervals come out too wide or too narrow"),
+    Mutation("resume: episode keys offset by the first pending index", "bench/experiment.py",
+             (("        keys = episode_keys(exp.seed, setting, e, chunks)",
+               "        keys = episode_keys(exp.seed, setting, e - min(i for m in exp.methods for i in pending.get(m, ())),"
+               " chunks)"),),
+             ("tests/bench/test_runner.py::test_resume_after_a_crash_loses_nothing_and_repeats_nothing",),
+             "a resumed run gives its missing episodes another episode's keys (common random numbers broken)"),
+    Mutation("clone: the resampled world model in place of the clone", "worldmodels/clone.py",
+             (('    if world_model == "clone":\n        return env\n',
+               '    if world_model == "clone":\n        return ResampledWorld(env.world)\n'),),
+             ("tests/worldmodels/test_clone.py", "tests/worldmodels/test_clone_identity.py"),
+             "the planner imagines fresh noise where the paper's setting is an exact clone"),
+)
+MUTATIONS = MUTATIONS + PLANTED_BY_HAND
+
 
 def package_tests(m: Mutation) -> list[str]:
     """The test files of the mutated file's package (tests/psmc/ for psmc/, tests/bench/ for bench/, ...)."""

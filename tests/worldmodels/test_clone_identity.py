@@ -35,7 +35,7 @@ episodes per setting, trained policy, loaded machine): decoding at 0.4 / 1.0 / 2
 0.961 / 0.945 and 0.730 / 0.680; the resampled world model with N = 1 (an open-loop plan imagined
 under other noise): 0.812 and 0.609.
 
-Result here (512 episode pairs): N = 1 alpha = 2.5 vs decoding T = 0.4: n_10 / n_01 = 16 / 22,
+Result at 512 episode pairs (256 per setting, the earlier size): N = 1 alpha = 2.5 vs decoding T = 0.4: n_10 / n_01 = 16 / 22,
 p = 0.42 (success 0.846 / 0.857); alpha = 1 vs T = 1: 29 / 39, p = 0.27 (0.813 / 0.832); the power
 check, alpha = 2.5 vs T = 2.5: 204 / 10, p = 4e-48. Caught (planted in a copy): the resampled world
 model in place of the clone (alpha = 2.5 vs T = 0.4: 11 / 86, p = 1e-15; alpha = 1 vs T = 1:
@@ -69,7 +69,7 @@ from worldmodels.clone import clonable, planner_world
 
 
 SETTINGS = ("training", "unseen_position")
-EPISODES = 256  # per setting
+EPISODES = 128  # per setting (256 pairs): the power case stays at p ~ 1e-20 (below), the identity cases are exact tests
 ALPHA = 2.5
 P_MIN = 1e-3
 
