@@ -209,13 +209,27 @@ def per_task_reports(exp, store, tasks, num_resamples: int) -> tuple[str, dict]:
     return "\n".join(md), js
 
 
-def main(args: argparse.Namespace) -> int:
+def _finish_report(exp, store, out, tasks, markdown: str, num_resamples: int, per_task=None) -> str:
+    """Adds the per-task tables to results.md and summary.json and keys summary.json "task/setting"."""
     import json
 
-    import numpy as np
+    from bench.store import write_json_atomic
 
+    task_md, task_js = per_task if per_task is not None else per_task_reports(exp, store, tasks, num_resamples)
+    markdown += "\n" + task_md
+    with open(os.path.join(out, "results.md"), "w") as f:
+        f.write(markdown)
+    path = os.path.join(out, "summary.json")
+    with open(path) as f:
+        summary = json.load(f)
+    summary["per_task"] = task_js
+    write_json_atomic(path, rekey(summary, tasks))
+    return markdown
+
+
+def main(args: argparse.Namespace) -> int:
     from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
-    from bench.store import RunStore, write_json_atomic
+    from bench.store import RunStore
 
     parser = args._parser
     if args.workers < 1:
@@ -223,10 +237,17 @@ def main(args: argparse.Namespace) -> int:
     tasks = _task_list(parser, args.tasks)
     _expand_settings(args, tasks)
     axes = axes_for(tasks)
-    prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes)
-    if prepared is None:
+    report_only, args.report_only = args.report_only, False
+    exp, out = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes)
+    if report_only:  # the report of the episodes on disk (pooled, per task, task/setting keys); nothing runs
+        store = RunStore.open_readonly(out)
+        exp.profile = PROFILES.get(store.config.get("profile"), exp.profile)
+        if args.episodes is None:
+            found = [max(store.finished(s, m), default=-1) + 1 for s in exp.settings for m in exp.methods]
+            exp.episodes = max(found + [1])
+        markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+        print(_finish_report(exp, store, out, tasks, markdown, args.bootstrap))
         return 0
-    exp, out = prepared
     profile = exp.profile
     from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
 
@@ -256,14 +277,7 @@ def main(args: argparse.Namespace) -> int:
             task_md, task_js = per_task_reports(exp, store, tasks, args.bootstrap)
     finally:
         close_worlds()
-    markdown += "\n" + task_md
-    with open(os.path.join(out, "results.md"), "w") as f:
-        f.write(markdown)
-    path = os.path.join(out, "summary.json")
-    with open(path) as f:
-        summary = json.load(f)
-    summary["per_task"] = task_js
-    write_json_atomic(path, rekey(summary, tasks))
+    markdown = _finish_report(exp, store, out, tasks, markdown, args.bootstrap, (task_md, task_js))
     print(markdown)
     print(f"bench metaworld: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
           f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",
