@@ -11,8 +11,7 @@ STAMP  := $(VENV)/.installed-stamp
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q torch==2.13.0
-	$(PY) -m pip install -q -e ".[dev,bench,perf,maniskill,torch,ray,metaworld]"
+	$(PY) -m pip install -q torch==2.13.0 -e ".[dev,bench,perf,maniskill,torch,ray,metaworld]"
 	touch $(STAMP)
 
 # Two pytest-xdist workers (one per core here; tests sharing a module fixture keep one worker), one

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from policies import metaworld_policy as mp
-from worldmodels.metaworld.testing import shared_world
+from tests.helpers.metaworld_sims import shared_world
 
 pytestmark = pytest.mark.metaworld
 

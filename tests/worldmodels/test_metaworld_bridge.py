@@ -9,7 +9,7 @@ import pytest
 
 from worldmodels.metaworld import make_world
 from worldmodels.metaworld.sim import SUCCESS_ONLY, expert_action, expert_for
-from worldmodels.metaworld.testing import shared_sim, shared_world
+from tests.helpers.metaworld_sims import shared_sim, shared_world
 
 pytestmark = pytest.mark.metaworld
 

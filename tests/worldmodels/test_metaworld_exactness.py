@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from worldmodels.metaworld.testing import expert_trajectory, replay_mismatches, shared_sim, shared_world
+from tests.helpers.metaworld_sims import expert_trajectory, replay_mismatches, shared_sim, shared_world
 from worldmodels.metaworld.world import MetaWorldState, bits_to_sim, sim_to_bits
 
 pytestmark = pytest.mark.metaworld

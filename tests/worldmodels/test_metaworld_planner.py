@@ -13,7 +13,7 @@ import pytest
 import psmc
 from policies.metaworld_policy import random_chunk_policy
 from worldmodels.clone import ClonableWorld
-from worldmodels.metaworld.testing import shared_world
+from tests.helpers.metaworld_sims import shared_world
 
 pytestmark = pytest.mark.metaworld
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from worldmodels.metaworld import sim as mw
-from worldmodels.metaworld.testing import shared_sim, shared_world
+from tests.helpers.metaworld_sims import shared_sim, shared_world
 from worldmodels.metaworld.world import bits_to_sim
 
 pytestmark = pytest.mark.metaworld
