@@ -100,19 +100,15 @@ def ray_cluster():
 
 
 # The longest modules (measured: docs/testing.md) start first, so that the two xdist workers finish together
-# instead of one working through them alone at the end; within them, the tests that need the trained toy
-# policy come last, and the notebooks (which all need it) only after other long modules, so that one worker
-# trains the policy while the other keeps running tests instead of waiting on the training's lock.
-HEAVY_FIRST = ("worldmodels/test_learned.py", "psmc/test_exact_agreement.py", "bench/test_crash.py",
-               "policies/test_torch_bridge.py", "worldmodels/test_toy_world.py", "notebooks/test_notebooks.py",
-               "worldmodels/test_clone_identity.py")
+# instead of one working through them alone at the end.
+HEAVY_FIRST = ("worldmodels/test_learned.py", "notebooks/test_notebooks.py", "psmc/test_exact_agreement.py",
+               "bench/test_crash.py", "worldmodels/test_clone_identity.py")
 
 
 def pytest_collection_modifyitems(config, items):
     def rank(item):
         path = item.nodeid.split("::")[0]
-        heavy = next((i for i, name in enumerate(HEAVY_FIRST) if path.endswith(name)), len(HEAVY_FIRST))
-        return heavy, heavy < len(HEAVY_FIRST) and "toy_policy" in getattr(item, "fixturenames", ())
+        return next((i for i, heavy in enumerate(HEAVY_FIRST) if path.endswith(heavy)), len(HEAVY_FIRST))
 
     items.sort(key=rank)  # stable: the order within a module and among the rest is kept
 
