@@ -113,14 +113,8 @@ class _Sharded:
         self.close()
 
 
-class LocalExecutor(_Sharded):
-    """One simulator in the calling process (the single-process reference)."""
-
-    def __init__(self, factory, seed: int = 0):
-        self.factory = factory
-        self.ops = factory.build(seed)
-        self.layout = self.ops.layout
-        self.num_workers = 1
+class _OnOneSimulator:
+    """The executor interface over one simulator in this process, ``self.ops`` (LocalExecutor, SimActor)."""
 
     def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
         return self.ops.step(batch, actions, edit)
@@ -138,6 +132,16 @@ class LocalExecutor(_Sharded):
         if op not in getattr(self.ops, "extra_ops", ()):
             raise ValueError(f"op: unknown simulator op {op!r}")
         return getattr(self.ops, op)(batch, *extra)
+
+
+class LocalExecutor(_OnOneSimulator, _Sharded):
+    """One simulator in the calling process (the single-process reference)."""
+
+    def __init__(self, factory, seed: int = 0):
+        self.factory = factory
+        self.ops = factory.build(seed)
+        self.layout = self.ops.layout
+        self.num_workers = 1
 
     def close(self) -> None:
         self.ops.close()
@@ -349,7 +353,7 @@ class WorkerPool(_Sharded):
 
 # ---- Ray actors ------------------------------------------------------------------------------------
 
-class SimActor:
+class SimActor(_OnOneSimulator):
     """The body of one Ray actor: one simulator (``factory.build``) and the executor ops."""
 
     def __init__(self, factory, seed: int):
@@ -359,22 +363,6 @@ class SimActor:
     def info(self) -> tuple:
         return socket.gethostname(), os.getpid(), self.ops.layout
 
-    def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict:
-        return self.ops.step(batch, actions, edit)
-
-    def refresh(self, batch: dict) -> dict:
-        return self.ops.refresh(batch)
-
-    def reset(self, seed: int, *extra) -> dict:
-        return self.ops.reset(seed, *extra)
-
-    def reset_many(self, seeds: list, *extra) -> dict:
-        return self.ops.reset_many(seeds, *extra)
-
-    def call(self, op: str, batch: dict, *extra) -> dict:
-        if op not in getattr(self.ops, "extra_ops", ()):
-            raise ValueError(f"op: unknown simulator op {op!r}")
-        return getattr(self.ops, op)(batch, *extra)
 
 
 class RayActorExecutor(_Sharded):
