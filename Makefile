@@ -8,10 +8,15 @@ STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: test bench perf mutate clean
 
+# The install runs through uv (from PyPI; ~10 s here against ~75 s for pip, the same versions): it reads
+# pip's local wheel folders from PIP_FIND_LINKS, where this machine keeps the CPU torch wheel.
+EXTRAS := dev,bench,perf,maniskill,torch,ray,metaworld
+FIND_LINKS := $(foreach d,$(PIP_FIND_LINKS),--find-links $(d))
+
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q torch==2.13.0 -e ".[dev,bench,perf,maniskill,torch,ray,metaworld]"
+	$(PY) -m pip install -q uv
+	$(VENV)/bin/uv pip install -q --python $(PY) $(FIND_LINKS) torch==2.13.0 -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
 # Two pytest-xdist workers (one per core here; tests sharing a module fixture keep one worker), one
