@@ -99,16 +99,17 @@ def test_protocol_under_jit_vmap_and_power_smc():
     assert leaves_equal(step(state0, actions, jax.random.PRNGKey(0)), s1)
     many = jax.jit(jax.vmap(model.step, in_axes=(None, None, 0)))(state0, actions, jax.random.split(jax.random.PRNGKey(2), 16))
     assert np.unique(np.asarray(many[0].inner.gripper).round(6), axis=0).shape[0] > 1
-    # vmap over states equals the per-state calls
+    # vmap over states equals the per-state calls (both compiled: the un-jitted path is the bare call below)
     states = jax.tree_util.tree_map(lambda x: jnp.stack([x, x]), state0)
     states = states._replace(inner=states.inner._replace(gripper=states.inner.gripper.at[1].set(jnp.array([0.2, 0.1]))))
     keys = jax.random.split(jax.random.PRNGKey(3), 2)
-    batched = jax.vmap(model.step)(states, jnp.stack([actions, actions]), keys)
+    batched = jax.jit(jax.vmap(model.step))(states, jnp.stack([actions, actions]), keys)
     for i in range(2):
-        one = model.step(jax.tree_util.tree_map(lambda x: x[i], states), actions, keys[i])
+        one = step(jax.tree_util.tree_map(lambda x: x[i], states), actions, keys[i])
         for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[i], batched))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
-    # a bare ToyState works too; observe is the toy world's on the imagined state
+    # a bare ToyState works too, un-jitted (the same leaves as the jitted call on the wrapped state);
+    # observe is the toy world's on the imagined state
     bare, _ = model.step(state0.inner, actions, jax.random.PRNGKey(0))
     assert leaves_equal(bare, s1.inner)
     np.testing.assert_array_equal(np.asarray(model.observe(s1)), np.asarray(env.world.observe(s1.inner)))
