@@ -173,7 +173,8 @@ def test_training_is_deterministic_and_the_cache_round_trips(tmp_path):
 
 def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     out, cache = str(tmp_path / "run"), str(tmp_path / "cache")
-    argv = ["toy", "--profile", "smoke", "--settings", "training", "multi_object_seen", "--episodes", "1",
+    # one setting: the CLI path end to end (averages over settings: test_setting_averaged_quality_pools_...)
+    argv = ["toy", "--profile", "smoke", "--settings", "multi_object_seen", "--episodes", "1",
             "--methods", "baseline", "psmc", "--policy-init", "random", "--world-model", "learned",
             "--learned-model", "tiny", "--learned-cache", cache, "--out", out, "--no-progress", "--no-plot",
             "--bootstrap", "20"]
@@ -189,16 +190,16 @@ def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     params, _ = load_model(os.path.join(cache, cached[0][:-4]))
     assert pytree_fingerprint(params) == model_info["fingerprint"]
     quality = json.load(open(f"{out}/model_quality.json"))
-    assert set(quality["settings"]) == {"training", "multi_object_seen"}
-    assert set(quality["settings"]["training"]) == {"learned", "resampled"}
+    assert set(quality["settings"]) == {"multi_object_seen"}
+    assert set(quality["settings"]["multi_object_seen"]) == {"learned", "resampled"}
     assert "World model `learned`" in open(f"{out}/model_quality.md").read()
     episodes = sorted(os.path.relpath(os.path.join(r, n), out) for r, _, ns in os.walk(f"{out}/episodes") for n in ns)
-    assert len(episodes) == 2 * 2
+    assert len(episodes) == 1 * 2
     # resume: the cached model is loaded (not retrained), nothing is rerun
     mtime = os.path.getmtime(os.path.join(cache, cached[0]))
     assert cli.main([*argv, "--resume"]) == 0
     err = capsys.readouterr().err
-    assert "0 episodes run, 4 kept from disk" in err and "training learned" not in err
+    assert "0 episodes run, 2 kept from disk" in err and "training learned" not in err
     assert os.path.getmtime(os.path.join(cache, cached[0])) == mtime
     # the model's fingerprint is part of the compared config: another model is refused on resume
     other = {**config, "world": {**config["world"], "learned_model": {**model_info, "fingerprint": "0" * 16}}}
