@@ -91,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         status = modules[args.run].main(args)
-    except RunFolderError as err:
+    except (RunFolderError, ConnectionError) as err:  # a run folder it must not touch, a cluster that is not there
         print(f"python -m bench {args.run}: error: {err}", file=sys.stderr)
         return 2
     return int(status or 0)

@@ -38,6 +38,8 @@ import sys
 import time
 from typing import Any, Callable, Iterator, Mapping, NamedTuple, Sequence
 
+from worldmodels.ray_cluster import ensure_ray
+
 EXECUTORS = ("local", "ray")
 UNIT_KINDS = ("serial", "batch")
 
@@ -226,19 +228,8 @@ class RayExecutor:
     name = "ray"
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, max_retries: int = 3):
-        try:
-            import ray
-        except ImportError as err:
-            raise RuntimeError("executor 'ray' needs the ray package: pip install -e '.[ray]'") from err
+        ray, self._started = ensure_ray(address, num_cpus)
         self._ray = ray
-        self._started = False
-        if not ray.is_initialized():
-            kwargs = {"include_dashboard": False, "log_to_driver": False}
-            if address is not None:
-                ray.init(address=address, **kwargs)
-            else:
-                ray.init(num_cpus=num_cpus, **kwargs)
-                self._started = True
         self.max_retries = int(max_retries)
         self._task = ray.remote(num_cpus=1, max_retries=self.max_retries)(run_unit_remote)
         self._inflight: list = []

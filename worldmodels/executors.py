@@ -43,6 +43,8 @@ import warnings
 
 import numpy as np
 
+from worldmodels.ray_cluster import ensure_ray
+
 
 class WorkerPoolError(RuntimeError):
     """A worker failed repeatedly (crash/hang) or raised an exception; carries the details."""
@@ -381,20 +383,12 @@ class RayActorExecutor(_Sharded):
 
     def __init__(self, factory, num_actors: int = 1, *, address: str | None = None, max_retries: int = 2,
                  slices_per_actor: int = 1, actor_options: dict | None = None, actor_class=SimActor):
-        try:
-            import ray
-        except ImportError as err:
-            raise RuntimeError("backend 'ray' needs the ray package: pip install -e '.[ray]'") from err
         for name, value, low in (("num_actors", num_actors, 1), ("max_retries", max_retries, 0),
                                  ("slices_per_actor", slices_per_actor, 1)):
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {value!r}")
+        ray, self._started = ensure_ray(address)
         self._ray = ray
-        self._started = False
-        if not ray.is_initialized():
-            kwargs = {"include_dashboard": False, "log_to_driver": False}
-            ray.init(address=address, **kwargs) if address is not None else ray.init(**kwargs)
-            self._started = address is None
         self.factory = factory
         self.num_workers = int(num_actors)
         self.max_retries = int(max_retries)

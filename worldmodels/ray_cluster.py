@@ -1,0 +1,51 @@
+"""Joining or starting the Ray cluster, once for every Ray user of the project (the benchmark's
+``--executor ray`` and the simulators' ``backend="ray"``).
+
+``ray.init(address="host:port")`` keeps retrying an address where nothing listens (more than three
+minutes with ray 2.x); :func:`ensure_ray` first opens a TCP connection to the address and fails within
+``probe_timeout_s`` with an error that names it.
+"""
+from __future__ import annotations
+
+import socket
+
+PROBE_TIMEOUT_S = 10.0
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of "host:port" or "ray://host:port"; None for the addresses Ray resolves itself ("auto")."""
+    rest = address.split("://", 1)[1] if "://" in address else address
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit():
+        return None
+    return host.strip("[]") or "127.0.0.1", int(port)
+
+
+def probe(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+    """Raise ConnectionError naming ``address`` unless a TCP connection to it opens within ``timeout_s``."""
+    target = _host_port(address)
+    if target is None:
+        return
+    try:
+        socket.create_connection(target, timeout=timeout_s).close()
+    except OSError as err:
+        raise ConnectionError(f"ray_address: no Ray cluster answers at {address!r} ({err}); start one with "
+                              "`ray start --head` or leave the address out to start a local cluster") from err
+
+
+def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_timeout_s: float = PROBE_TIMEOUT_S):
+    """(the ray module, whether this call started the cluster). Uses a cluster already initialised in
+    this process; else joins ``address`` (probed first) or starts a local one with ``num_cpus`` CPUs."""
+    try:
+        import ray
+    except ImportError as err:
+        raise RuntimeError("Ray is needed here (the ray extra): pip install -e '.[ray]'") from err
+    if ray.is_initialized():
+        return ray, False
+    kwargs = {"include_dashboard": False, "log_to_driver": False}
+    if address is not None:
+        probe(address, probe_timeout_s)
+        ray.init(address=address, **kwargs)
+        return ray, False
+    ray.init(num_cpus=num_cpus, **kwargs)
+    return ray, True
