@@ -333,7 +333,7 @@ PLANTED_BY_HAND = (
              "the Gaussian motion density forgets its -log sigma"),
     Mutation("store: a plain write instead of the atomic one", "bench/store.py",
              (('tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")', "tmp = path"),),
-             ("tests/bench/test_store.py::test_write_json_atomic_replaces_whole_file",),
+             ("tests/bench/test_crash.py::test_sigkilled_writer_leaves_a_whole_json_and_no_counted_temporary",),
              "a crash inside json.dump leaves a truncated episode or config file"),
     Mutation("summary: the same bootstrap draws for every setting", "bench/summary.py",
              (("rng = np.random.default_rng(_setting_seed(seed, setting))",
@@ -344,7 +344,7 @@ PLANTED_BY_HAND = (
              (("        keys = episode_keys(exp.seed, setting, e, chunks)",
                "        keys = episode_keys(exp.seed, setting, e - min(i for m in exp.methods for i in pending.get(m, ())),"
                " chunks)"),),
-             ("tests/bench/test_runner.py::test_resume_after_a_crash_loses_nothing_and_repeats_nothing",),
+             ("tests/bench/test_crash.py::test_sigkilled_bench_toy_resumes_without_loss_or_repeat",),
              "a resumed run gives its missing episodes another episode's keys (common random numbers broken)"),
     Mutation("clone: the resampled world model in place of the clone", "worldmodels/clone.py",
              (('    if world_model == "clone":\n        return env\n',
@@ -355,17 +355,19 @@ PLANTED_BY_HAND = (
 MUTATIONS = MUTATIONS + PLANTED_BY_HAND
 
 
-def package_tests(m: Mutation) -> list[str]:
-    """The test files of the mutated file's package (tests/psmc/ for psmc/, tests/bench/ for bench/, ...)."""
+def package_tests(m: Mutation, root: str = ROOT) -> list[str]:
+    """The test files under ``root`` of the mutated file's package (tests/psmc/ for psmc/, tests/bench/ for
+    bench/, ...)."""
     package = m.path.split("/")[0]
-    return sorted(os.path.relpath(p, ROOT) for p in glob.glob(os.path.join(ROOT, "tests", package, "**", "test_*.py"),
+    return sorted(os.path.relpath(p, root) for p in glob.glob(os.path.join(root, "tests", package, "**", "test_*.py"),
                                                                recursive=True))
 
 
-def targets(m: Mutation) -> list[str]:
-    """What ``pytest -x`` runs for a mutant: its expected tests first, then the rest of its package's tests."""
+def targets(m: Mutation, root: str = ROOT) -> list[str]:
+    """What ``pytest -x`` runs for a mutant: its expected tests first, then the rest of its package's tests
+    (those of ``root``: the copy the tool made, so a test file added to the checkout meanwhile is not named)."""
     first = list(m.tests)
-    return first + [t for t in package_tests(m) if t not in first]
+    return first + [t for t in package_tests(m, root) if t not in first]
 
 
 def digest(m: Mutation) -> str:
@@ -468,7 +470,7 @@ def main(argv=None) -> int:
                 print(f"[kept] {m.name}: {results[m.name]['status']}", flush=True)
                 continue
             apply(tree, m)
-            rc, output, seconds = pytest(tree, targets(m), args.timeout, cache)
+            rc, output, seconds = pytest(tree, targets(m, tree), args.timeout, cache)
             restore(tree, m)
             failed = first_failure(output)
             if rc == -1:
@@ -481,6 +483,7 @@ def main(argv=None) -> int:
                 status = "caught" if pristine_ok[failed] else "failing-without-mutation"
             else:
                 status = f"error (pytest exit {rc})"
+                print(output[-3000:], file=sys.stderr, flush=True)  # why pytest could not run (a usage error, ...)
             results[m.name] = {"name": m.name, "path": m.path, "why": m.why, "digest": digest(m), "status": status,
                                "caught_by": failed, "seconds": round(seconds, 1)}
             print(f"[{status}] {m.name} ({seconds:.0f} s){': ' + failed if failed else ''}", flush=True)
