@@ -27,7 +27,9 @@ os.environ["PSMC_TEST_CACHE"] = str(CACHE_ROOT)
 os.environ["PSMC_CACHE_DIR"] = str(CACHE_ROOT)
 os.environ["HYPOTHESIS_STORAGE_DIRECTORY"] = str(CACHE_ROOT / "hypothesis")  # else .hypothesis/ in the cwd
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(CACHE_ROOT / "jax"))
-os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.5")
+# every program, however quick to compile: the two workers, notebook kernels and subprocesses compile many of
+# the same small ones (4 modules on 2 workers: 179 s against 185.5 s with a 0.5-s floor, mean of 2 runs each)
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 
 import pytest  # noqa: E402
