@@ -154,8 +154,8 @@ def test_quality_metrics_are_exact_for_the_clone():
     assert u["one_chunk"]["gripper"] > 0.01 and u["ten_chunk"]["gripper"] > 0.01, u
 
 
-def test_training_is_deterministic_and_the_cache_round_trips(tmp_path):
-    policy = random_policy()
+def test_training_is_deterministic_and_the_cache_round_trips(tmp_path, toy_policy):
+    policy = toy_policy  # the policy notebook 03 trains its tiny model with: the same programs, compiled once per run
     tiny = PRESETS["tiny"]
     a, info_a = train(policy, tiny)
     b, info_b = train(policy, tiny)
