@@ -1,9 +1,9 @@
-"""The Ray executor (bench.executors.RayExecutor) on a local Ray cluster of 2 CPUs that this module
-starts and stops itself (one cluster for all tests: start-up costs seconds). The work units run in
-real Ray worker processes; the driver writes into the same run folder as a local run. Checked: the
-records equal a local run's, a worker killed with SIGKILL loses only its unfinished unit (which Ray
-runs again, once), an exception inside a unit is not retried and names the unit, and batched units
-run on the workers too."""
+"""The Ray executor (bench.executors.RayExecutor) on the run's local Ray cluster of 2 CPUs (the session
+fixture ``ray_cluster`` of tests/conftest.py: start-up costs seconds). The work units run in real Ray
+worker processes; the driver writes into the same run folder as a local run. Checked: the records equal
+a local run's, a worker killed with SIGKILL loses only its unfinished unit (which Ray runs again, once),
+an exception inside a unit is not retried and names the unit, batched units run on the workers too, and
+an address where no cluster listens is refused within seconds, named."""
 import json
 import os
 import signal
