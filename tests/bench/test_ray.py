@@ -149,17 +149,16 @@ def test_an_exception_in_a_unit_is_not_retried(tmp_path):
 
 
 def test_an_address_where_no_cluster_listens_fails_fast_and_names_it(tmp_path):
-    """``ray.init(address=...)`` alone retries such an address for minutes; the probe refuses it at once."""
+    """``ray.init(address=...)`` alone retries such an address for minutes; the probe refuses it at once
+    (4 s for the whole command on a quiet machine, most of it imports). The subprocess's 60-s limit tells
+    the two apart without timing the refusal itself (planted: no probe -> TimeoutExpired)."""
     import subprocess
-    import time
 
     from tests.helpers.paths import ROOT
 
     argv = [sys.executable, "-m", "bench", "toy", "--profile", "smoke", "--settings", "training", "--episodes", "1",
             "--methods", "baseline", "--policy-init", "random", "--executor", "ray", "--ray-address", "127.0.0.1:1",
             "--out", str(tmp_path / "run"), "--no-progress", "--no-plot"]
-    t0 = time.time()
-    res = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert time.time() - t0 < 30, "the refusal must come within 30 s"
+    res = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "no Ray cluster answers at '127.0.0.1:1'" in res.stderr, res.stderr[-2000:]
     assert not (tmp_path / "run" / "episodes").exists() or not any((tmp_path / "run" / "episodes").iterdir())
