@@ -3,13 +3,13 @@
 Plug-in convention for a run NAME (e.g. ``toy``, ``maniskill``, ``perf``):
 
 - it lives in the module ``bench/NAME.py`` and is listed in ``RUNS`` below with a one-line help
-  (the only line to add here; the owner of this file adds it on request);
+  (the only line to add here);
 - the module exposes
       ``add_arguments(parser: argparse.ArgumentParser) -> None``  adds its options to its subparser
       ``main(args: argparse.Namespace) -> int | None``           runs it; returns the exit status
   and optionally ``DESCRIPTION: str`` (shown above the options by ``python -m bench NAME --help``);
 - the module is imported only when NAME is selected, so ``python -m bench --help`` and every other
-  run never import its dependencies (torch, ManiSkill, ...); a missing module gives a clear message;
+  run never import its dependencies (torch, ManiSkill, ...);
 - closed-loop runs reuse ``bench.options.add_run_options`` / ``resolve_run_options`` (the same
   --profile/--methods/--settings/--episodes/--out/--resume/... as ``toy``), ``bench.experiment``
   (runner, resumable store, report) and ``bench.profiles.Profile``;
@@ -22,20 +22,19 @@ import argparse
 import importlib
 import sys
 
-# name -> (module, one-line help, owner)
+# name -> (module, one-line help)
 RUNS = {
     "toy": ("bench.toy", "closed-loop OOD benchmark on the analytic toy pick-and-place world "
-                         "(16 settings, 5 methods; paper.md Tables A2-A5)", "bench helper"),
-    "maniskill": ("bench.maniskill", "closed-loop benchmark on ManiSkill3 PickCube (training + execution axis)",
-                  "maniskill helper"),
+                         "(16 settings, 5 methods; paper.md Tables A2-A5)"),
+    "maniskill": ("bench.maniskill", "closed-loop benchmark on ManiSkill3 PickCube (training + execution axis)"),
     "metaworld": ("bench.metaworld", "closed-loop benchmark on Meta-World v3 tasks (MuJoCo, an exact clone; "
-                                     "training, execution and dynamics axes)", "metaworld helper"),
+                                     "training, execution and dynamics axes)"),
     "compare": ("bench.compare", "finished runs side by side (world models, replan intervals) with paired "
-                                 "differences to the baseline, from their summary.json", "lead"),
+                                 "differences to the baseline, from their summary.json"),
     "sweep": ("bench.sweep", "Power-SMC compute-quality sweep over alpha, N, P, kappa on the toy world vs decoding "
-                             "T=0.6 (one compile per shape; plots + table with paired intervals)", "scale helper"),
+                             "T=0.6 (one compile per shape; plots + table with paired intervals)"),
     "perf": ("bench.perf", "planner performance: propagation limit, other implementations, scaling "
-                           "(paper.md Appendix I)", "perf helper"),
+                           "(paper.md Appendix I)"),
 }
 
 
@@ -50,14 +49,7 @@ def _selected(argv: list[str]) -> str | None:
 
 
 def _load(name: str):
-    module, _, owner = RUNS[name]
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as err:
-        if err.name == module:
-            raise SystemExit(f"bench {name}: not available yet: the module {module} "
-                             f"({module.replace('.', '/')}.py, owned by the {owner}) is not there") from None
-        raise
+    return importlib.import_module(RUNS[name][0])
 
 
 def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
@@ -68,7 +60,7 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
     sub = parser.add_subparsers(dest="run", metavar="RUN", title="runs")
     selected = _selected(argv)
     modules = {}
-    for name, (_, help_text, _) in RUNS.items():
+    for name, (_, help_text) in RUNS.items():
         if name == selected:
             mod = _load(name)
             p = sub.add_parser(name, help=help_text, description=getattr(mod, "DESCRIPTION", help_text),

@@ -67,14 +67,3 @@ def axis_short_label(name: str) -> str:
 
 def method_label(name: str) -> str:
     return METHOD_LABELS.get(name, name)
-
-
-# The settings of paper.md E.1 by axis, in the order of Tables A2-A5 (the toy world mirrors them).
-PAPER_AXES = {
-    "training": ["training"],
-    "vision": ["unseen_table", "dynamic_texture_weak", "dynamic_texture_strong", "dynamic_noise_weak",
-               "dynamic_noise_strong"],
-    "semantic": ["unseen_objects", "unseen_receptacles", "unseen_instruction", "multi_object_seen",
-                 "multi_object_unseen", "distractive_receptacle", "multi_receptacle_unseen"],
-    "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"],
-}

@@ -34,6 +34,7 @@ from typing import Mapping, Sequence
 from bench.methods import MethodSpec
 from bench.options import _expand, _positive_int, add_execution_options, add_policy_options
 from bench.profiles import PAPER_PSMC, Profile
+from bench.toy import toy_axes
 
 DESCRIPTION = __doc__ + """
 Examples:
@@ -96,14 +97,8 @@ def _float_list(option: str, low: float, high: float, low_open: bool):
     return parse
 
 
-def _axes():
-    from bench.toy import _axes as toy_axes
-
-    return toy_axes()
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    axes = _axes()
+    axes = toy_axes()
     settings = [s for ss in axes.values() for s in ss]
     g = parser.add_argument_group("grid (any subset; a dimension not given holds Table A1's value)")
     g.add_argument("--alpha", nargs="+", type=_float_list("--alpha", 0.0, 1e6, True), default=None, metavar="A",
@@ -154,7 +149,7 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
     replan = args.replan_every if args.replan_every is not None else min(horizons)
     if replan > min(horizons):
         parser.error(f"argument --replan-every: {replan} exceeds the smallest --horizon ({min(horizons)})")
-    axes = _axes()
+    axes = toy_axes()
     settings = _expand(parser, "--settings", args.settings, [s for ss in axes.values() for s in ss], axes)
     if not settings:
         parser.error("argument --settings: no setting selected")
@@ -366,7 +361,7 @@ def make_experiment(parser: argparse.ArgumentParser, args: argparse.Namespace):
     methods, settings, replan = resolve(parser, args)
     profile = sweep_profile(methods, args.episodes, replan)
     return Experiment(run="sweep", profile=profile, methods=profile.method_names, settings=settings,
-                      axes=_axes(), episodes=args.episodes, seed=args.seed, replan_every=replan,
+                      axes=toy_axes(), episodes=args.episodes, seed=args.seed, replan_every=replan,
                       world_model=args.world_model, execution=execution_from_args(parser, args))
 
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.names import PAPER_AXES
 from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PROFILES
 
@@ -28,17 +27,15 @@ Examples:
 """
 
 
-def _axes():
-    """The toy world's axes if it is importable (it defines them), else paper.md E.1's (same names)."""
-    try:
-        from worldmodels import toy
-    except ImportError:
-        return PAPER_AXES
+def toy_axes() -> dict:
+    """axis -> [setting, ...] of the toy world (paper.md E.1's settings, in the order of Tables A2-A5)."""
+    from worldmodels import toy
+
     return {a: list(ss) for a, ss in toy.AXES.items()}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=_axes(),
+    add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=toy_axes(),
                     world_models=("clone", "resampled", "learned"))
     add_policy_options(parser, what="toy policy", trained_where="trained there", backends=("jax-mlp", "torch-mlp"))
     parser.add_argument("--learned-model", choices=("default", "tiny"), default="default",
@@ -66,10 +63,8 @@ def _load_policy(args: argparse.Namespace):
         print("bench toy: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
         params = mlp.init(jax.random.PRNGKey(args.policy_seed), mlp.MLPConfig())
         return BinnedChunkPolicy(params, -jnp.ones(3, jnp.float32), jnp.ones(3, jnp.float32))
-    try:
-        from policies.toy_policy import load_or_train_toy_policy
-    except ImportError as err:
-        raise SystemExit(f"bench toy: the toy policy is not available ({err}); it comes from policies/toy_policy.py") from None
+    from policies.toy_policy import load_or_train_toy_policy
+
     print(f"bench toy: loading (or training) the toy policy in {args.policy_cache} ...", file=sys.stderr)
     return load_or_train_toy_policy(cache_dir=args.policy_cache, seed=args.policy_seed, verbose=True)
 
@@ -102,7 +97,7 @@ def main(args: argparse.Namespace) -> int:
     from bench.store import RunStore
 
     parser = args._parser
-    axes = _axes()
+    axes = toy_axes()
     prepared = experiment_from_args(parser, args, run="toy", profiles=PROFILES, axes=axes)
     if prepared is None:
         return 0

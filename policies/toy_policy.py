@@ -20,6 +20,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+import psmc
 from policies.bc import TrainConfig, train
 from policies.binned import BinnedChunkPolicy
 from policies.cache import load_policy, save_policy
@@ -58,14 +59,6 @@ def load_or_train_toy_policy(cache_dir: str | os.PathLike = DEFAULT_CACHE_DIR, s
     return policy
 
 
-def _sample(key, policy, obs, temperature):
-    try:
-        from psmc import sample_chunk
-    except ImportError:  # core not installed: plain tempered categorical sampling
-        return jax.random.categorical(key, policy.logits(obs) / temperature).astype(jnp.int32)
-    return sample_chunk(key, policy, obs, temperature)
-
-
 @jax.jit
 def closed_loop_success(key, policy, world, temperature, num_episodes_like):
     """bool[E, episode_steps]: per-step success of baseline decoding, one chunk per boundary.
@@ -78,7 +71,7 @@ def closed_loop_success(key, policy, world, temperature, num_episodes_like):
 
         def body(s, kk):
             k_pol, k_step = jax.random.split(kk)
-            tokens = _sample(k_pol, policy, world.observe(s), temperature)
+            tokens = psmc.sample_chunk(k_pol, policy, world.observe(s), temperature)
             s, info = world.step(s, policy.decode(tokens), k_step)
             return s, info["success"]
 

@@ -538,7 +538,9 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
             print(f"bench perf: section {name} failed: {err}", file=sys.stderr)
         results[name]["section_seconds"] = time.perf_counter() - t0
         save()
-    results["meta"]["load_average_end"] = __import__("bench.perf.timing", fromlist=["x"]).load_average()
+    from bench.perf.timing import load_average
+
+    results["meta"]["load_average_end"] = load_average()
     save()
     perf_report.write_report(results, out_dir)
     print(f"bench perf: wrote {out_dir / 'report.md'}, {json_path} and plots "

@@ -54,12 +54,6 @@ def test_unusable_out_folder_is_a_clear_error(capsys, tmp_path):
     assert "holds no run" in capsys.readouterr().err
 
 
-def test_missing_run_module_gives_a_clear_message(monkeypatch):
-    monkeypatch.setitem(cli.RUNS, "ghost", ("bench.ghost_run_not_written", "a run nobody wrote yet", "ghost helper"))
-    with pytest.raises(SystemExit, match="not available yet.*bench/ghost_run_not_written.py.*ghost helper"):
-        cli.main(["ghost"])
-
-
 def test_no_run_prints_help(capsys):
     assert cli.main([]) == 2
     assert "toy" in capsys.readouterr().out
