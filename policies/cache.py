@@ -14,6 +14,17 @@ import numpy as np
 from policies.binned import BinnedChunkPolicy, make_policy
 
 
+def ensure_cache_dir(cache_dir: str | os.PathLike) -> Path:
+    """``cache_dir``, created if missing. Called before a training starts, so that a folder that cannot be
+    made (a file in the way, no permission) is an error naming ``cache_dir`` before minutes of work, not after."""
+    path = Path(cache_dir)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OSError(f"cache_dir: cannot create the cache folder {str(path)!r} ({err})") from err
+    return path
+
+
 def save_policy(stem: str | os.PathLike, policy: BinnedChunkPolicy, meta: dict) -> tuple[Path, Path]:
     """Write ``stem.npz`` and ``stem.json``; returns both paths. ``meta`` must be JSON-serialisable."""
     stem = Path(stem)

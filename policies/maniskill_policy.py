@@ -33,7 +33,7 @@ import optax
 from policies import mlp
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
 from policies.bc import cross_entropy, data_hash
-from policies.cache import load_policy, save_policy
+from policies.cache import ensure_cache_dir, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import ExpertConfig, chunk_examples, collect_demonstrations
 
@@ -210,6 +210,7 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
             return policy, meta
     except FileNotFoundError:
         pass
+    ensure_cache_dir(cache_dir)
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if verbose else (lambda s: None)
     own = world1 is None
     if own:

@@ -35,7 +35,7 @@ import numpy as np
 from policies import mlp
 from policies.bc import cross_entropy, data_hash
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
-from policies.cache import load_policy, save_policy
+from policies.cache import ensure_cache_dir, load_policy, save_policy
 from policies.maniskill_policy import action_bounds, fold_standardisation
 
 TRAINING_VERSION = "metaworld-mt-bc-dagger-1"
@@ -236,6 +236,7 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: MetaWorldTrainConfig = Me
             return policy, meta
     except FileNotFoundError:
         pass
+    ensure_cache_dir(cache_dir)
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if verbose else (lambda s: None)
     T, K = len(config.tasks), config.chunk_len
     pools = {t: executors.WorkerPool(MetaWorldSims(t), num_workers=config.workers, slices_per_worker=1)

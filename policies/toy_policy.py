@@ -23,7 +23,7 @@ import numpy as np
 import psmc
 from policies.bc import TrainConfig, train
 from policies.binned import BinnedChunkPolicy
-from policies.cache import load_policy, save_policy
+from policies.cache import ensure_cache_dir, load_policy, save_policy
 
 DEFAULT_CACHE_DIR = ".cache/policies"
 
@@ -48,6 +48,7 @@ def load_or_train_toy_policy(cache_dir: str | os.PathLike = DEFAULT_CACHE_DIR, s
             return policy
     except FileNotFoundError:
         pass
+    ensure_cache_dir(cache_dir)
     t0 = time.time()
     if verbose:
         print(f"training toy policy {stem.name} ...", file=sys.stderr, flush=True)

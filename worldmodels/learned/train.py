@@ -38,6 +38,7 @@ import optax
 
 from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
+from policies.cache import ensure_cache_dir
 from worldmodels.learned.data import Exploration, Transitions, collect_transitions, subset
 
 TRAINING_VERSION = "toy-learned-2"  # bump when the model, the data or the training change behaviour
@@ -324,6 +325,7 @@ def load_or_train_learned_model(policy, policy_id: str, cache_dir: str | os.Path
             return params, meta
     except FileNotFoundError:
         pass
+    ensure_cache_dir(cache_dir)
     if verbose:
         print(f"training learned toy world model {stem.name} ...", file=sys.stderr, flush=True)
     params, info = train(policy, config, verbose=verbose)
