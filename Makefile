@@ -8,10 +8,11 @@ STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: test bench perf mutate clean
 
-# The install runs through uv (from PyPI; ~10 s here against ~75 s for pip, the same versions): it reads
-# pip's local wheel folders from PIP_FIND_LINKS, where this machine keeps the CPU torch wheel.
+# The install runs through uv (from PyPI; ~10 s here against ~75 s for pip, the same versions). uv does not
+# read pip's configuration: pip's local wheel folders (where this machine keeps the CPU torch wheel) are
+# passed on from PIP_FIND_LINKS and from pip's config files.
 EXTRAS := dev,bench,perf,maniskill,torch,ray,metaworld
-FIND_LINKS := $(foreach d,$(PIP_FIND_LINKS),--find-links $(d))
+FIND_LINKS = $(foreach d,$(sort $(PIP_FIND_LINKS) $(shell $(PYTHON) -m pip config get global.find-links 2>/dev/null)),--find-links $(d))
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
