@@ -94,9 +94,9 @@ def toy_policy(policy_cache):
 def ray_cluster():
     """One local Ray cluster (2 CPUs) per test run (per xdist worker: the modules that use it share the
     ``ray`` xdist group, so they run on one worker); shut down at the end of the run."""
-    import ray
+    from worldmodels.ray_cluster import ensure_ray
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray, _ = ensure_ray(num_cpus=2)  # the project's one way to start Ray (the same options as the executors)
     yield ray
     ray.shutdown()
 
