@@ -238,8 +238,10 @@ def describe_method(name: str, spec: Mapping) -> str:
     if kind == "decode":
         return f"{name}: T={spec['temperature']:g}"
     if kind == "psmc":
+        schedule = (f"adaptive schedule (CESS >= {spec['adaptive_ess']:g} N)" if spec.get("schedule") == "adaptive"
+                    else f"{spec['ramp_chunks']} ramp chunks")
         return (f"{name}: N={spec['num_particles']}, P={spec['horizon']}, alpha={spec['alpha']:g}, "
-                f"kappa={spec['ess_threshold']:g}, {spec['ramp_chunks']} ramp chunks, "
+                f"kappa={spec['ess_threshold']:g}, {schedule}, "
                 f"ESS check every {spec['resample_every']}, target={spec['target']}")
     if kind == "mh":
         return (f"{name}: P={spec['horizon']}, B={spec['block_size']}, M={spec['num_steps']}, "
@@ -358,6 +360,7 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
 DIAGNOSTIC_LABELS = {
     "ess_min_frac": "min ESS / N over the plan's chunks",
     "resamplings": "resamplings per plan",
+    "final_exponent": "last chunk's exponent a_{P-1} (adaptive schedule; alpha = reached before the end)",
     "degenerate": "degenerate plans (all weights -inf)",
     "acceptance_rate": "MH acceptance rate",
 }

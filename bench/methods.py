@@ -68,6 +68,8 @@ class MethodSpec:
     def to_json(self) -> dict:
         cfg = self.config()
         fields = {} if cfg is None else {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
+        if fields.get("schedule") == "ramp":  # the default: run folders from before the field stay resumable
+            del fields["schedule"], fields["adaptive_ess"]
         out = {"kind": self.kind, **({"temperature": self.temperature} if self.kind == "decode" else {})}
         out.update({k: (float(v) if isinstance(v, float) else v) for k, v in fields.items()})
         return out
@@ -78,8 +80,10 @@ class MethodSpec:
             return f"{self.name}: T={self.temperature:g}"
         c = self.config()
         if self.kind == "psmc":
+            schedule = (f"adaptive schedule (CESS >= {float(c.adaptive_ess):g} N)" if c.schedule == "adaptive"
+                        else f"ramp={c.ramp_chunks}")
             return (f"{self.name}: N={c.num_particles}, P={c.horizon}, alpha={float(c.alpha):g}, "
-                    f"kappa={float(c.ess_threshold):g}, ramp={c.ramp_chunks}, ESS check every {c.resample_every}, "
+                    f"kappa={float(c.ess_threshold):g}, {schedule}, ESS check every {c.resample_every}, "
                     f"target={c.target}")
         return (f"{self.name}: P={c.horizon}, B={c.block_size}, M={c.num_steps}, alpha={float(c.alpha):g}, "
                 f"T={float(c.temperature):g}")
@@ -102,6 +106,8 @@ def _psmc_plan(key, policy, world, state, config):
         "resamplings": jnp.sum(out.resampled).astype(jnp.float32),
         "degenerate": jnp.asarray(out.degenerate, jnp.float32),
     }
+    if config.schedule == "adaptive":  # static: the ramp's episode records stay as they were
+        diag["final_exponent"] = out.exponents[-1]  # a_{P-1}: below alpha when the final correction did the rest
     return plan, diag
 
 

@@ -41,6 +41,7 @@ METHOD_LABELS = {
     "mh": "MH-sampling",
     "mh-alpha4": "MH-sampling (alpha 4.0)",
     "psmc": "Power-SMC",
+    "psmc-adaptive": "Power-SMC (adaptive schedule)",
 }
 
 

@@ -6,8 +6,9 @@ alpha=2.5, kappa=0.5, 7 ramping chunks, ESS check every 2 chunks; mh P=B=10, M=6
 T=0.6; planners replan every P=10 chunks (one plan per 80-step episode, as in the paper).
 ``quick``: what ``make bench`` runs: all settings and methods at Table A1 settings with a quarter of
 the episodes (32), sized to finish in about 10 minutes on a 2-core CPU (its note says so).
-Every profile also defines ``mh-alpha4`` (Appendix J's supplementary MH sweep: alpha = 4.0), run
-only when named in --methods.
+Every profile also defines ``mh-alpha4`` (Appendix J's supplementary MH sweep: alpha = 4.0) and
+``psmc-adaptive`` (Power-SMC with the adaptive exponent schedule, psmc.schedule, target conditional
+ESS 0.5; the other fields those of ``psmc``), run only when named in --methods.
 ``smoke``: a seconds-long plumbing check (2 episodes, 8 particles, 4 MH moves); not a result.
 """
 from __future__ import annotations
@@ -60,7 +61,15 @@ PAPER_MH = dict(horizon=10, block_size=10, num_steps=64, alpha=2.5, temperature=
 
 # Appendix J's supplementary MH sweep uses alpha = 4.0 (Table A1, last block): run it by naming it.
 APPENDIX_J_MH = dict(PAPER_MH, alpha=4.0)
-OPTIONAL = (MethodSpec.mh("mh-alpha4", **APPENDIX_J_MH),)
+ADAPTIVE = dict(schedule="adaptive", adaptive_ess=0.5)
+
+
+def _optional(psmc_fields: dict, mh_fields: dict) -> tuple:
+    return (MethodSpec.mh("mh-alpha4", **dict(mh_fields, alpha=4.0)),
+            MethodSpec.power_smc("psmc-adaptive", **psmc_fields, **ADAPTIVE))
+
+
+OPTIONAL = _optional(PAPER_PSMC, PAPER_MH)
 
 PAPER = Profile(
     name="paper",
@@ -91,7 +100,7 @@ SMOKE = Profile(
     replan_every=10,
     note=(f"smoke scale (a plumbing check, not a result): 2 episodes per setting and method, "
           f"psmc N={SMOKE_PSMC['num_particles']}, mh M={SMOKE_MH['num_steps']}"),
-    optional=(MethodSpec.mh("mh-alpha4", **dict(SMOKE_MH, alpha=4.0)),),
+    optional=_optional(SMOKE_PSMC, SMOKE_MH),
 )
 
 PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}

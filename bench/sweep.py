@@ -3,7 +3,9 @@ over alpha, N (particles), P (planning horizon) and kappa (ESS threshold) on the
 the decoding baseline (T=0.6), closed loop.
 
 Every grid point is a method named ``psmc-a<alpha>-N<N>-P<P>-k<kappa>`` (the other Power-SMC fields
-are Table A1's: 7 ramp chunks, ESS check every 2 chunks, target policy); the run is an ordinary
+are Table A1's: 7 ramp chunks, ESS check every 2 chunks, target policy), with the suffix
+``-adaptive`` for the adaptive exponent schedule (``--schedule adaptive``: psmc.schedule, conditional
+ESS kept >= 0.5 N; ramp_chunks unused); the run is an ordinary
 benchmark run (``bench.experiment``: common random numbers, one JSON per finished episode, written as
 it goes, ``--resume`` after a kill, ``--stop-after``, the executors of ``bench.executors``: batched
 episodes, Ray). A resumed sweep may add grid points or episodes: methods are compared by name.
@@ -33,7 +35,7 @@ from typing import Mapping, Sequence
 
 from bench.methods import MethodSpec
 from bench.options import _expand, _positive_int, add_execution_options, add_policy_options
-from bench.profiles import PAPER_PSMC, Profile
+from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile
 from bench.toy import toy_axes
 
 DESCRIPTION = __doc__ + """
@@ -56,21 +58,29 @@ def _num(x: float) -> str:
     return f"{float(x):g}"
 
 
-def grid_name(alpha: float, particles: int, horizon: int, kappa: float) -> str:
-    return f"psmc-a{_num(alpha)}-N{int(particles)}-P{int(horizon)}-k{_num(kappa)}"
+SCHEDULES = ("ramp", "adaptive")
+
+
+def grid_name(alpha: float, particles: int, horizon: int, kappa: float, schedule: str = "ramp") -> str:
+    suffix = "" if schedule == "ramp" else f"-{schedule}"
+    return f"psmc-a{_num(alpha)}-N{int(particles)}-P{int(horizon)}-k{_num(kappa)}{suffix}"
 
 
 def grid_methods(alphas: Sequence[float], particles: Sequence[int], horizons: Sequence[int],
-                 kappas: Sequence[float]) -> tuple[MethodSpec, ...]:
-    """The grid's Power-SMC methods, ordered by (P, N, kappa, alpha): consecutive methods share a shape.
-    alpha and kappa are stored as Python floats (traced leaves of one dtype: no retrace between them)."""
+                 kappas: Sequence[float], schedules: Sequence[str] = ("ramp",)) -> tuple[MethodSpec, ...]:
+    """The grid's Power-SMC methods, ordered by (P, N, schedule, kappa, alpha): consecutive methods share
+    a compiled program. alpha and kappa are stored as Python floats (traced leaves of one dtype: no
+    retrace between them)."""
     out = []
     for p in horizons:
         for n in particles:
-            for k in kappas:
-                for a in alphas:
-                    out.append(MethodSpec.power_smc(grid_name(a, n, p, k), num_particles=int(n), horizon=int(p),
-                                                    alpha=float(a), ess_threshold=float(k), **FIXED))
+            for schedule in schedules:
+                extra = dict(ADAPTIVE) if schedule == "adaptive" else {}
+                for k in kappas:
+                    for a in alphas:
+                        out.append(MethodSpec.power_smc(grid_name(a, n, p, k, schedule), num_particles=int(n),
+                                                        horizon=int(p), alpha=float(a), ess_threshold=float(k),
+                                                        **FIXED, **extra))
     return tuple(out)
 
 
@@ -109,6 +119,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help=f"planning horizons P in chunks (default {PAPER_PSMC['horizon']}).")
     g.add_argument("--ess-threshold", nargs="+", type=_float_list("--ess-threshold", 0.0, 1.0, False), default=None,
                    metavar="K", help=f"ESS thresholds kappa in [0, 1] (default {PAPER_PSMC['ess_threshold']}).")
+    g.add_argument("--schedule", nargs="+", choices=SCHEDULES, default=None, metavar="SCHEDULE",
+                   help="exponent schedules: ramp (Table A1's fixed ramp, default) and/or adaptive (the largest "
+                        f"exponent keeping the conditional ESS >= {ADAPTIVE['adaptive_ess']} N).")
     parser.add_argument("--settings", nargs="+", metavar="S", default=None,
                         help="settings: names, axis names (" + ", ".join(axes) + ") or 'all' (default: all "
                              f"{len(settings)}).")
@@ -142,8 +155,9 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
     particles = args.particles or [PAPER_PSMC["num_particles"]]
     horizons = args.horizon or [PAPER_PSMC["horizon"]]
     kappas = args.ess_threshold if args.ess_threshold is not None else [PAPER_PSMC["ess_threshold"]]
+    schedules = args.schedule or ["ramp"]
     for option, values in (("--alpha", alphas), ("--particles", particles), ("--horizon", horizons),
-                           ("--ess-threshold", kappas)):
+                           ("--ess-threshold", kappas), ("--schedule", schedules)):
         if len(set(values)) != len(values):
             parser.error(f"argument {option}: repeated value in {values}")
     replan = args.replan_every if args.replan_every is not None else min(horizons)
@@ -153,7 +167,7 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
     settings = _expand(parser, "--settings", args.settings, [s for ss in axes.values() for s in ss], axes)
     if not settings:
         parser.error("argument --settings: no setting selected")
-    return grid_methods(alphas, particles, horizons, kappas), settings, replan
+    return grid_methods(alphas, particles, horizons, kappas, schedules), settings, replan
 
 
 # -- report ---------------------------------------------------------------------------------------
@@ -192,6 +206,7 @@ def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) 
         spec = config["methods"][m]
         row = {"method": m, "kind": spec["kind"], **{k: spec.get(k) for k in
                                                     ("alpha", "num_particles", "horizon", "ess_threshold")},
+               "schedule": spec.get("schedule", "ramp") if spec["kind"] == "psmc" else None,
                **costs[m], "values": {}, "differences": {}}
         for split in splits:
             vals = summary.ood_average if split == "ood_average" else summary.axes.get(split, {})
@@ -257,7 +272,7 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
     grid = [r for r in rows if r["kind"] == "psmc"]
     lines: dict = {}
     for r in grid:
-        lines.setdefault((r["alpha"], r["horizon"], r["ess_threshold"]), []).append(r)
+        lines.setdefault((r["alpha"], r["horizon"], r["ess_threshold"], r["schedule"]), []).append(r)
     styles = ["-", "--", ":", "-."]
     cmap = plt.get_cmap("viridis")
     fig, axs = plt.subplots(len(metrics), len(costs), figsize=(11, 3.4 * len(metrics)), squeeze=False)
@@ -277,6 +292,7 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
                     color = cmap(li / max(len(lines) - 1, 1))
                     lab = (f"a={key[0]:g}" + (f", P={key[1]}" if len({k[1] for k in lines}) > 1 else "")
                            + (f", k={key[2]:g}" if len({k[2] for k in lines}) > 1 else "")
+                           + (f", {key[3]}" if len({k[3] for k in lines}) > 1 else "")
                            + f" ({SPLIT_LABELS.get(split, split)})")
                     ax.errorbar(x, y, yerr=err, ls=ls, marker="o", ms=3, capsize=2, color=color, label=lab)
                 if base is not None and base["values"][split][metric] is not None:

@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 TARGETS = ("policy", "full")
+SCHEDULES = ("ramp", "adaptive")
 RESAMPLING_SCHEMES = ("systematic", "stratified", "multinomial")
 
 
@@ -88,7 +89,10 @@ class PowerSMCConfig:
     ramp_chunks R (a_m = 1 + (alpha - 1) min(m + 1, R) / R; R = 0 means a_m = alpha), resample_every
     D (ESS checked after chunks m + 1 = D, 2D, ...), target "policy" (3.1) or "full" (A.2),
     top_k (proposal truncation; the target then lives on the truncated support), resampling
-    scheme ("systematic" as in the paper, or "stratified" / "multinomial").
+    scheme ("systematic" as in the paper, or "stratified" / "multinomial"), schedule "ramp" (the
+    fixed ramp above, the default) or "adaptive" (``psmc.schedule.adaptive_next_exponent``: each
+    exponent the largest in [a_{m-1}, alpha] whose reweighting keeps the conditional ESS >=
+    adaptive_ess * N; ramp_chunks is then unused), adaptive_ess (traced, like ess_threshold).
     """
 
     num_particles: int = 64
@@ -100,6 +104,8 @@ class PowerSMCConfig:
     target: str = "policy"
     top_k: int | None = None
     resampling: str = "systematic"
+    schedule: str = "ramp"
+    adaptive_ess: Any = 0.5
 
     def __post_init__(self):
         _check_int("num_particles", self.num_particles, 1)
@@ -111,6 +117,8 @@ class PowerSMCConfig:
         _check_choice("target", self.target, TARGETS)
         _check_top_k(self.top_k)
         _check_choice("resampling", self.resampling, RESAMPLING_SCHEMES)
+        _check_choice("schedule", self.schedule, SCHEDULES)
+        _check_real("adaptive_ess", self.adaptive_ess, 0.0, 1.0, low_open=True, high_open=True)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -140,5 +148,5 @@ class MHConfig:
         _check_top_k(self.top_k)
 
 
-_register_config(PowerSMCConfig, ("alpha", "ess_threshold"))
+_register_config(PowerSMCConfig, ("alpha", "ess_threshold", "adaptive_ess"))
 _register_config(MHConfig, ("alpha", "temperature"))

@@ -22,7 +22,7 @@ import jax.numpy as jnp
 from psmc import chunk_distribution as cd
 from psmc.config import PowerSMCConfig
 from psmc.resampling import RESAMPLERS
-from psmc.schedule import chunk_exponents, resample_checks, stage_reweighting
+from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
 from psmc.weights import all_invalid, ess, logsumexp, normalize
 
 Array = jax.Array
@@ -37,6 +37,7 @@ class SMCState(NamedTuple):
     log_score: Array  # float[N], sum_j log q(A_j | x_j) (+ log T_j for "full") along the ancestral path
     log_evidence: Array  # float[], log Z estimate accumulated so far
     degenerate: Array  # bool[], every weight was -inf/NaN at some chunk
+    exponent: Array  # float[], a_m: the stage exponent of the next chunk (proposal temperature 1 / a_m)
 
 
 class ChunkInfo(NamedTuple):
@@ -48,6 +49,7 @@ class ChunkInfo(NamedTuple):
     resampled: Array  # bool[]
     incremental_log_weights: Array  # float[N], a_m log q - log q_beta (+ full term), before A.6 ramp
     log_evidence_increment: Array  # float[]
+    exponent: Array  # float[], a_m this chunk was proposed and weighted with
 
 
 class SMCOutput(NamedTuple):
@@ -63,7 +65,7 @@ class SMCOutput(NamedTuple):
     final_states: Any  # pytree [N, ...] boundary states s_P of the terminal particles
     incremental_log_weights: Array  # float[P, N] per-chunk increments (pre-resampling population order)
     log_evidence_increments: Array  # float[P]
-    exponents: Array  # float[P] stage exponents a_m (proposal temperature 1 / a_m)
+    exponents: Array  # float[P] stage exponents a_m (proposal temperature 1 / a_m), fixed or chosen adaptively
 
 
 def _check_inputs(policy: Any, world: Any, config: Any) -> None:
@@ -151,13 +153,17 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
     _check_inputs(policy, world, config)
     num, horizon, target, top_k = config.num_particles, config.horizon, config.target, config.top_k
     resample = RESAMPLERS[config.resampling]
-    exponents = chunk_exponents(config.alpha, horizon, config.ramp_chunks)
+    adaptive = config.schedule == "adaptive"
+    alpha = jnp.asarray(config.alpha, dtype=jnp.result_type(float))
+    exponents = chunk_exponents(alpha, horizon, config.ramp_chunks)  # the fixed ramp (unused when adaptive)
     checks = resample_checks(horizon, config.resample_every)
+    last = jnp.arange(horizon) == horizon - 1
     threshold = config.ess_threshold * num
     log_n = jnp.log(jnp.float32(num))
 
     def chunk_step(carry: SMCState, xs):
-        key_m, a_now, a_next, check = xs
+        key_m, ramp_next, check, is_last = xs
+        a_now = carry.exponent
         k_prop, k_res = jax.random.split(key_m)
         tokens, log_q, log_q_beta, valid, next_states, info = propose_chunk(
             k_prop, policy, world, carry.world_states, a_now, top_k
@@ -166,7 +172,13 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
         increment = a_now * log_q - log_q_beta + jnp.where(a_now == 1.0, 0.0, (a_now - 1.0) * log_t)
         increment = jnp.where(valid, _finite_or_neg_inf(increment), -jnp.inf)
         log_score = carry.log_score + jnp.where(valid, _finite_or_neg_inf(log_q + log_t), -jnp.inf)
-        log_w = _finite_or_neg_inf(carry.log_weights + increment + stage_reweighting(a_now, a_next, log_score))
+        log_w = _finite_or_neg_inf(carry.log_weights + increment)
+        if adaptive:  # the next stage's exponent from the particles (psmc.schedule), alpha after the last chunk
+            a_next = jnp.where(is_last, alpha, adaptive_next_exponent(log_w, log_score, a_now, alpha,
+                                                                       config.adaptive_ess))
+        else:
+            a_next = ramp_next
+        log_w = _finite_or_neg_inf(log_w + stage_reweighting(a_now, a_next, log_score))
 
         # Two reductions over the N weights per chunk: lse(w) (evidence, ESS, degeneracy) and lse(2w).
         log_sum = logsumexp(log_w)
@@ -191,8 +203,9 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
             log_score=log_score,
             log_evidence=carry.log_evidence + evidence_inc,
             degenerate=carry.degenerate | degenerate_now,
+            exponent=a_next,
         )
-        info_m = ChunkInfo(tokens, idx, ess_m, do_resample, increment, evidence_inc)
+        info_m = ChunkInfo(tokens, idx, ess_m, do_resample, increment, evidence_inc, a_now)
         return new_carry, info_m
 
     init = SMCState(
@@ -202,8 +215,9 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
         log_score=jnp.zeros((num,)),
         log_evidence=jnp.zeros(()),
         degenerate=jnp.zeros((), dtype=bool),
+        exponent=jnp.ones((), exponents.dtype) if adaptive else exponents[0],
     )
-    xs = (jax.random.split(key, horizon), exponents[:-1], exponents[1:], checks)
+    xs = (jax.random.split(key, horizon), exponents[1:], checks, last)
     final, infos = jax.lax.scan(chunk_step, init, xs)
     degenerate = final.degenerate | all_invalid(final.log_weights)
     return SMCOutput(
@@ -217,7 +231,7 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
         final_states=final.world_states,
         incremental_log_weights=infos.incremental_log_weights,
         log_evidence_increments=infos.log_evidence_increment,
-        exponents=exponents[:-1],
+        exponents=infos.exponent,
     )
 
 

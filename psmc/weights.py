@@ -72,3 +72,23 @@ def log_evidence_increment(new_log_weights: Array, old_log_weights: Array) -> Ar
     old = logsumexp(old_log_weights)
     new = logsumexp(new_log_weights)
     return jnp.where(jnp.isfinite(old), new - old, -jnp.inf)
+
+
+def conditional_ess(log_weights: Array, log_increments: Array) -> Array:
+    """float[]: conditional ESS of an incremental reweighting (Zhou, Johansen & Aston 2016, eq. 3.16).
+
+    With W_i the normalised current weights and u_i the log increments,
+
+        CESS = N (sum_i W_i e^{u_i})^2 / sum_i W_i e^{2 u_i}                 in [0, N],
+
+    the ESS the reweighting alone leaves: N when every increment is equal, whatever the current
+    weights (after a resampling, W uniform, it is the ESS of the increments). Particles with weight
+    -inf do not count. N when every weight is -inf/NaN (no reweighting can make it worse).
+    """
+    lw = normalize(log_weights)
+    u = jnp.where(lw == -jnp.inf, 0.0, sanitize_log_weights(log_increments))
+    n = lw.shape[0]
+    lse1 = logsumexp(lw + u)
+    lse2 = logsumexp(lw + 2.0 * u)
+    value = n * jnp.exp(2.0 * lse1 - lse2)
+    return jnp.where(all_invalid(log_weights), jnp.float32(n), jnp.where(jnp.isfinite(lse1), value, 0.0))

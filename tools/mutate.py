@@ -51,6 +51,7 @@ class Mutation(NamedTuple):
 
 CORE = "tests/psmc/test_core_examples.py"
 EXACT = "tests/psmc/test_exact_agreement.py"
+ADAPTIVE = "tests/psmc/test_adaptive_schedule.py"
 TIMING = "tests/bench/test_executors_units_and_timing.py"
 COMPARE = "tests/bench/test_compare.py"
 LEARNED_DENSITY = "tests/worldmodels/test_learned.py::test_log_prob_of_a_sampled_chunk_is_the_density_of_the_realised_sample"
@@ -64,8 +65,8 @@ MUTATIONS = (
              (("log_score[idx], jnp.zeros_like", "log_score, jnp.zeros_like"),), (CORE,),
              "the A.6 ramp reweighting after a resampling uses the wrong particles' scores"),
     Mutation("ramp reweighting skipped", "psmc/smc.py",
-             (("carry.log_weights + increment + stage_reweighting(a_now, a_next, log_score)",
-               "carry.log_weights + increment"),), (CORE,),
+             (("log_w = _finite_or_neg_inf(log_w + stage_reweighting(a_now, a_next, log_score))",
+               "log_w = _finite_or_neg_inf(log_w)"),), (CORE,),
              "the prefix is never moved from exponent a_m to a_{m+1} (A.6)"),
     Mutation("genealogy reads tokens before following the ancestor", "psmc/smc.py",
              (("        lineage = chunk_ancestors[lineage]\n        return lineage, chunk_tokens[lineage]",
@@ -105,6 +106,18 @@ MUTATIONS = (
     Mutation("invalid rollout log-probability not dropped", "psmc/smc.py",
              (("return jnp.where(jnp.isnan(x) | (x == jnp.inf), -jnp.inf, x)", "return x"),),
              ("tests/psmc/test_robustness.py",), "NaN / +inf in info['log_prob'] poisons or takes over the population"),
+    Mutation("adaptive schedule: conditional ESS on the weights before the chunk", "psmc/smc.py",
+             (("adaptive_next_exponent(log_w, log_score, a_now", "adaptive_next_exponent(carry.log_weights, log_score, a_now"),),
+             (ADAPTIVE,), "the bisection reads the weights without this chunk's increment (issue 22's planted bug)"),
+    Mutation("adaptive schedule: conditional ESS on uniform weights", "psmc/schedule.py",
+             (("return conditional_ess(log_weights, stage_reweighting", "return conditional_ess(0.0 * log_weights, stage_reweighting"),),
+             (ADAPTIVE,), "the ESS of the increments alone, as if the population had just been resampled"),
+    Mutation("adaptive schedule: bisection keeps the infeasible end", "psmc/schedule.py",
+             (("return jnp.where(ok, mid, low), jnp.where(ok, high, mid)", "return jnp.where(ok, low, mid), jnp.where(ok, mid, high)"),),
+             (ADAPTIVE,), "the bracket moves the wrong way: the exponent no longer keeps the target"),
+    Mutation("adaptive schedule: no final correction to alpha", "psmc/smc.py",
+             (("a_next = jnp.where(is_last, alpha, adaptive_next_exponent(", "a_next = jnp.where(False, alpha, adaptive_next_exponent("),),
+             (ADAPTIVE,), "the last stage stays at the adaptive exponent: the target is not the alpha power"),
     Mutation("ESS formula", "psmc/weights.py",
              (("jnp.exp(2.0 * lse1 - lse2)", "jnp.exp(lse1 - lse2)"),), ("tests/psmc/test_weights_resampling.py",),
              "ESS = (sum W)^2 / sum W^2 computed in the wrong units"),

@@ -55,8 +55,15 @@ class Asymptotics(NamedTuple):
     schedule: tuple          # bool[P]: resampling after chunk m
 
 
-def exponents(alpha: float, horizon: int, ramp_chunks: int) -> np.ndarray:
-    """float[P + 1] a_0..a_{P-1}, a_P = alpha: psmc.schedule.chunk_exponents re-derived in numpy (A.6)."""
+def exponents(alpha: float, horizon: int, ramp_chunks) -> np.ndarray:
+    """float[P + 1] a_0..a_{P-1}, a_P = alpha: psmc.schedule.chunk_exponents re-derived in numpy (A.6).
+
+    ``ramp_chunks`` may also be the sequence itself (float[P + 1], e.g. ``adaptive_exponents``)."""
+    if np.ndim(ramp_chunks) == 1:
+        a = np.asarray(ramp_chunks, dtype=np.float64)
+        if a.shape != (horizon + 1,) or a[horizon] != alpha:
+            raise ValueError(f"an exponent sequence must be float[P + 1] ending at alpha, got {a}")
+        return a
     m = np.arange(horizon + 1)
     a = np.full(horizon + 1, float(alpha)) if ramp_chunks == 0 else 1.0 + (alpha - 1.0) * np.minimum(m + 1, ramp_chunks) / ramp_chunks
     a[horizon] = alpha
@@ -111,7 +118,7 @@ def _stage_log(paths: _Paths, a: np.ndarray, target: str, m: int) -> np.ndarray:
     return np.sum(terms, axis=0)
 
 
-def asymptotics(problem, horizon: int, alpha: float, ramp_chunks: int, schedule: Sequence[bool],
+def asymptotics(problem, horizon: int, alpha: float, ramp_chunks, schedule: Sequence[bool],
                 target: str = "policy", top_k: int | None = None) -> Asymptotics:
     """The large-N law (module doc) of power_smc on ``problem`` with multinomial resampling after the
     chunks flagged in ``schedule`` (bool[P])."""
@@ -181,7 +188,7 @@ def asymptotics(problem, horizon: int, alpha: float, ramp_chunks: int, schedule:
     return Asymptotics(log_p, log_z, np.sqrt(sigma2), bias, float(np.sqrt(max(z_var, 0.0))), ess, schedule)
 
 
-def limiting_schedules(problem, horizon: int, alpha: float, ramp_chunks: int, resample_every: int, kappa: float,
+def limiting_schedules(problem, horizon: int, alpha: float, ramp_chunks, resample_every: int, kappa: float,
                        target: str = "policy", top_k: int | None = None, margin: float = 0.01) -> list[tuple]:
     """The resampling schedules ESS-triggered resampling follows as N -> infinity (bool[P] each).
 
@@ -208,6 +215,39 @@ def limiting_schedules(problem, horizon: int, alpha: float, ramp_chunks: int, re
 
     grow(())
     return out
+
+
+def adaptive_exponents(problem, horizon: int, alpha: float, fraction: float, target: str = "policy",
+                       top_k: int | None = None, steps: int = 24) -> np.ndarray:
+    """float[P + 1]: the limit as N -> infinity of the exponents ``schedule="adaptive"`` chooses.
+
+    After chunk m the weighted particles approximate the law pi~_m(x_{0:m}) of the prefix at the
+    exponent a_m it was proposed with, ∝ prod_{j <= m} q(A_j | s_j)^{a_m} T_j^{e}, whatever the
+    resampling did; with L = sum_{j <= m} log q (+ log T for "full") the conditional ESS of the
+    reweighting (a - a_m) L tends to N (E[e^{dL}])^2 / E[e^{2dL}] under pi~_m, and a_{m+1} is the
+    same bisection as psmc.schedule.adaptive_next_exponent on it (float64). a_0 = 1, a_P = alpha.
+    """
+    paths = _Paths(problem, horizon, top_k)
+    a = np.empty(horizon + 1)
+    a[0], a[horizon] = 1.0, alpha
+    for m in range(horizon - 1):
+        rollout = a[m] if target == "full" else 1.0
+        with np.errstate(invalid="ignore"):
+            log_stage = np.sum(a[m] * paths.log_q[: m + 1] + rollout * paths.log_t[: m + 1], axis=0)
+            score = np.sum(paths.log_q[: m + 1] + (paths.log_t[: m + 1] if target == "full" else 0.0), axis=0)
+        log_w = _normalise(paths.prefix(log_stage, m))  # pi~_m on prefixes (each prefix once)
+        score = np.where(np.isfinite(log_w), paths.prefix(score, m), 0.0)
+
+        def feasible(x):
+            d = x - a[m]
+            return np.exp(2 * exact._logsumexp(log_w + d * score) - exact._logsumexp(log_w + 2 * d * score)) >= fraction
+
+        low, high = a[m], alpha
+        for _ in range(steps):
+            mid = 0.5 * (low + high)
+            low, high = (mid, high) if feasible(mid) else (low, mid)
+        a[m + 1] = alpha if feasible(alpha) else low
+    return a
 
 
 def tv_tolerance(laws: Sequence[Asymptotics], num_particles: int, runs: int, sigmas: float = 3.0) -> float:

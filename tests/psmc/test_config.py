@@ -15,6 +15,7 @@ BAD_SMC = [
     ("ess_threshold", -0.1), ("ess_threshold", 1.5), ("ess_threshold", math.nan),
     ("resample_every", 0), ("ramp_chunks", -1), ("ramp_chunks", 1.5),
     ("target", "joint"), ("top_k", 0), ("resampling", "residual"),
+    ("schedule", "linear"), ("adaptive_ess", 0.0), ("adaptive_ess", 1.0), ("adaptive_ess", math.nan),
 ]
 BAD_MH = [
     ("horizon", 0), ("block_size", 0), ("num_steps", -1), ("num_steps", 3.0),
@@ -46,7 +47,7 @@ def test_defaults_are_table_a1():
 def test_config_is_a_pytree_with_traced_alpha_and_static_shapes():
     c = psmc.PowerSMCConfig(alpha=3.0, ess_threshold=0.4)
     leaves, treedef = jax.tree_util.tree_flatten(c)
-    assert leaves == [3.0, 0.4]
+    assert leaves == [3.0, 0.4, 0.5]  # alpha, ess_threshold, adaptive_ess
     # Unflattening with tracers (under jit / vmap) must not trip validation.
     out = jax.jit(lambda cfg: cfg.alpha * 2 + cfg.ess_threshold)(c)
     assert float(out) == pytest.approx(6.4)

@@ -43,6 +43,15 @@ def test_new_policy_weights_and_alpha_do_not_retrace():
 
     @jax.jit
     @chex.assert_max_traces(n=1)
+    def adaptive_plan(key, config):
+        return psmc.power_smc(key, PROBLEM.policy, PROBLEM.world, PROBLEM.state0, config)
+
+    adaptive = dataclasses.replace(CFG, schedule="adaptive")
+    for i, (alpha, target) in enumerate([(2.5, 0.5), (1.5, 0.9), (4.0, 0.2)]):
+        adaptive_plan(jax.random.PRNGKey(i), dataclasses.replace(adaptive, alpha=alpha, adaptive_ess=target))
+
+    @jax.jit
+    @chex.assert_max_traces(n=1)
     def mh(key, policy, config):
         return psmc.mh_plan(key, policy, PROBLEM.world, PROBLEM.state0, config)
 
