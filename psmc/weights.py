@@ -88,7 +88,7 @@ def conditional_ess(log_weights: Array, log_increments: Array) -> Array:
     lw = normalize(log_weights)
     u = jnp.where(lw == -jnp.inf, 0.0, sanitize_log_weights(log_increments))
     n = lw.shape[0]
-    lse1 = logsumexp(lw + u)
-    lse2 = logsumexp(lw + 2.0 * u)
-    value = n * jnp.exp(2.0 * lse1 - lse2)
-    return jnp.where(all_invalid(log_weights), jnp.float32(n), jnp.where(jnp.isfinite(lse1), value, 0.0))
+    log_mean = logsumexp(lw + u)  # log sum W e^u
+    log_second = logsumexp(lw + 2.0 * u)  # log sum W e^{2u}
+    value = n * jnp.exp(2.0 * log_mean - log_second)
+    return jnp.where(all_invalid(log_weights), jnp.float32(n), jnp.where(jnp.isfinite(log_mean), value, 0.0))
