@@ -69,16 +69,28 @@ def test_small_grid_end_to_end_resume_and_one_trace(tmp_path, capsys, counted_pl
     assert "pass --resume" in capsys.readouterr().err
 
 
-def test_batched_sweep_compiles_once_per_shape(tmp_path, capsys, counted_planner):
+def test_batched_sweep_compiles_once_per_shape_and_compares_the_two_schedules(tmp_path, capsys, monkeypatch):
+    chex.clear_trace_counter()  # the planner traced once per schedule (the schedule is static), never again
+    monkeypatch.setattr(methods, "_psmc_plan", jax.jit(chex.assert_max_traces(methods._psmc_plan.__wrapped__, n=2)))
     before = len(batched._COMPILED)
     out = str(tmp_path / "b")
-    # no serial latency subset: the planner is traced only inside the batch program (once, chex)
+    # no serial latency subset: the planner is traced only inside the batch programs
     assert cli.main(BASE + ["--alpha", "1.5", "2.5", "--ess-threshold", "0", "0.7", "--episodes", "3", "--out", out,
-                            "--settings", "training", "--batch-episodes", "2", "--latency-episodes", "0"]) == 0
-    # baseline and the psmc shape (N=4, P=2): two programs for 4 grid points x 2 batches each
-    assert len(batched._COMPILED) - before == 2
+                            "--settings", "training", "--batch-episodes", "2", "--latency-episodes", "0",
+                            "--schedule", "ramp", "adaptive"]) == 0
+    # baseline and one psmc program per schedule (N=4, P=2): three programs for 8 grid points x 2 batches each
+    assert len(batched._COMPILED) - before == 3
     recs = [json.load(open(os.path.join(out, f))) for f in episode_files(out)]
-    assert len(recs) == 5 * 3 and all(r["batch"]["size"] == 2 for r in recs)
+    assert len(recs) == 9 * 3 and all(r["batch"]["size"] == 2 for r in recs)
+    rows = {r["method"]: r for r in json.load(open(os.path.join(out, "sweep.json")))["rows"]}
+    assert rows["psmc-a2.5-N4-P2-k0.7-adaptive"]["schedule"] == "adaptive"
+    assert rows["psmc-a2.5-N4-P2-k0.7"]["schedule"] == "ramp"
+    config = json.load(open(os.path.join(out, "config.json")))["methods"]
+    assert config["psmc-a2.5-N4-P2-k0.7-adaptive"]["schedule"] == "adaptive"
+    assert "schedule" not in config["psmc-a2.5-N4-P2-k0.7"]  # the default: folders from before stay resumable
+    adaptive = [r for r in recs if r["method"].endswith("-adaptive")]
+    assert adaptive and all(1.0 <= r["diagnostics"]["final_exponent"] <= 2.5 for r in adaptive)
+    assert not any("final_exponent" in r["diagnostics"] for r in recs if r["method"] not in {a["method"] for a in adaptive})
 
 
 def test_grid_floats_share_one_trace():
@@ -95,6 +107,7 @@ def test_grid_floats_share_one_trace():
     (["--particles", "0"], "--particles must be >= 1"),
     (["--horizon", "4", "--replan-every", "5"], "--replan-every: 5 exceeds the smallest --horizon (4)"),
     (["--alpha", "2", "2"], "--alpha: repeated value"),
+    (["--schedule", "linear"], "--schedule: invalid choice: 'linear'"),
     (["--settings", "nosuch"], "--settings: unknown name 'nosuch'"),
 ])
 def test_bad_input_is_named(tmp_path, capsys, args, message):
