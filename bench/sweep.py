@@ -255,6 +255,34 @@ def sweep_markdown(rows: Sequence[Mapping], splits: Sequence[str], header: str) 
     return "\n".join(lines) + "\n"
 
 
+def schedule_pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
+    """(ramp, adaptive) method names of the grid points run with both schedules."""
+    return [(m[: -len("-adaptive")], m) for m in methods
+            if m.endswith("-adaptive") and m[: -len("-adaptive")] in methods]
+
+
+def schedule_markdown(rows: Sequence[Mapping], splits: Sequence[str]) -> str:
+    """The adaptive schedule against the fixed ramp at the same grid point, on the same episodes."""
+    from bench.names import axis_label
+
+    lines = ["## Adaptive exponent schedule vs the fixed ramp (same grid point, same episodes)", "",
+             "Δ = adaptive minus ramp, 95% paired percentile bootstrap as above; cost ratio = s / ep of "
+             "adaptive over ramp (latency: the serial episodes).", "",
+             "| Grid point | N | cost ratio (s / ep) | latency ratio | " + " | ".join(
+                 f"{SPLIT_LABELS.get(s, axis_label(s))} {k}" for s in splits for k in ("ΔS@once", "ΔS@end", "ΔActions"))
+             + " |", "|" + "---|" * (4 + 3 * len(splits))]
+
+    def ratio(a, b):
+        return "—" if a is None or not b else f"{a / b:.2f}"
+
+    for r in rows:
+        cells = [_fmt_diff(r["differences"][s][k], d) for s in splits
+                 for k, d in (("success_once", 3), ("success_at_end", 3), ("actions", 1))]
+        lines.append(f"| {r['ramp']} | {r['num_particles']} | {ratio(r['wall_s'], r['ramp_wall_s'])} | "
+                     f"{ratio(r['latency_s'], r['ramp_latency_s'])} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title: str = "") -> str:
     """success_once / success_at_end / actions (rows) against propagations and wall s per episode
     (columns); a line per (alpha, P, kappa) through its N values, a panel line style per split;
@@ -354,12 +382,21 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
               "the episode's own); latency s / ep = the serially run episodes only. "
               f"Machine: {machine_line()}; {datetime.date.today().isoformat()}.")
     markdown = sweep_markdown(rows, splits, header)
+    schedule_rows = []
+    for ramp, adaptive in schedule_pairs(exp.methods):
+        paired = summarize({k: v for k, v in cells.items() if k[1] in (ramp, adaptive)}, axes, [ramp, adaptive],
+                           baseline=ramp, num_resamples=num_resamples, seed=exp.seed)
+        row = sweep_rows(paired, store.config, costs, splits)[1]
+        row.update(ramp=ramp, ramp_wall_s=costs[ramp]["wall_s"], ramp_latency_s=costs[ramp]["latency_s"])
+        schedule_rows.append(row)
+    if schedule_rows:
+        markdown += "\n" + schedule_markdown(schedule_rows, splits)
     out = store.out_dir
     tmp = os.path.join(out, f".sweep.md.tmp{os.getpid()}")
     with open(tmp, "w") as f:
         f.write(markdown)
     os.replace(tmp, os.path.join(out, "sweep.md"))
-    write_json_atomic(os.path.join(out, "sweep.json"), {"splits": splits, "rows": rows,
+    write_json_atomic(os.path.join(out, "sweep.json"), {"splits": splits, "rows": rows, "schedules": schedule_rows,
                                                         "axis_settings": {a: list(ss) for a, ss in
                                                                           summary.axis_settings.items()}})
     if make_plot and rows:

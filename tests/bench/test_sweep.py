@@ -85,6 +85,11 @@ def test_batched_sweep_compiles_once_per_shape_and_compares_the_two_schedules(tm
     rows = {r["method"]: r for r in json.load(open(os.path.join(out, "sweep.json")))["rows"]}
     assert rows["psmc-a2.5-N4-P2-k0.7-adaptive"]["schedule"] == "adaptive"
     assert rows["psmc-a2.5-N4-P2-k0.7"]["schedule"] == "ramp"
+    pairs = {r["ramp"]: r for r in json.load(open(os.path.join(out, "sweep.json")))["schedules"]}
+    assert set(pairs) == {grid_name(a, 4, 2, k) for a in (1.5, 2.5) for k in (0.0, 0.7)}
+    assert pairs["psmc-a2.5-N4-P2-k0.7"]["method"] == "psmc-a2.5-N4-P2-k0.7-adaptive"
+    assert pairs["psmc-a2.5-N4-P2-k0.7"]["differences"]["training"]["success_once"]["n"] == 3
+    assert "## Adaptive exponent schedule vs the fixed ramp" in open(os.path.join(out, "sweep.md")).read()
     config = json.load(open(os.path.join(out, "config.json")))["methods"]
     assert config["psmc-a2.5-N4-P2-k0.7-adaptive"]["schedule"] == "adaptive"
     assert "schedule" not in config["psmc-a2.5-N4-P2-k0.7"]  # the default: folders from before stay resumable
