@@ -7,8 +7,10 @@ tempered chunk policy q_{theta, 1/a_m}, rolls the world one chunk, and multiplie
     q(A_m | x_m)^{a_m} / q_{1/a_m}(A_m | x_m) * T_m(xi_m)^{a_m - 1}   (target "full", A.2)
 
 then the exact ramp reweighting of A.6 is applied, the ESS is checked on the schedule, and the
-population is resampled (systematically) when ESS < kappa * N. ``lax.scan`` runs over chunks,
-``vmap`` over particles. Tokens are stored per chunk with the resampling ancestors and the full
+population is resampled (systematically) when ESS < kappa * N. As in BlackJAX's SMC, ``init``
+builds the population (``SMCState``, what carries), ``step`` advances it by one chunk and returns the
+chunk's diagnostics apart (``ChunkInfo``), and ``power_smc`` is a ``lax.scan`` of ``step`` over the
+chunks (``vmap`` over particles inside) followed by the genealogy. Tokens are stored per chunk with the resampling ancestors and the full
 ancestral plans are recovered at the end by one backward pass over the genealogy (no copying of
 token histories at each resampling).
 """
@@ -144,81 +146,108 @@ def backtrack_plans(tokens: Array, ancestors: Array) -> Array:
     return jnp.swapaxes(plans, 0, 1)
 
 
+class Stage(NamedTuple):
+    """What ``step`` needs to know about chunk m beyond the carried state (``stage(config, m)``)."""
+
+    config: PowerSMCConfig
+    next_exponent: Array  # float[], the fixed ramp's a_{m+1} (a_P = alpha); the adaptive schedule chooses its own
+    check: Array  # bool[], the ESS is checked after this chunk (m + 1 = D, 2D, ...)
+    last: Array  # bool[], m = P - 1: the final correction to alpha follows
+
+
+def stage(config: PowerSMCConfig, m: Any) -> Stage:
+    """The Stage of chunk m (an int or a traced int32[]) of ``config``."""
+    exponents = chunk_exponents(config.alpha, config.horizon, config.ramp_chunks)
+    checks = resample_checks(config.horizon, config.resample_every)
+    return Stage(config, exponents[m + 1], checks[m], jnp.asarray(m) == config.horizon - 1)
+
+
+def init(state0: Any, config: PowerSMCConfig) -> SMCState:
+    """The population before the first chunk: N copies of ``state0``, equal weights, a_0 (Algorithm A1, line 1).
+
+    a_0 = 1 + (alpha - 1) / R for the fixed ramp (alpha when R = 0), 1 for the adaptive schedule.
+    """
+    num = config.num_particles
+    exponents = chunk_exponents(config.alpha, config.horizon, config.ramp_chunks)
+    return SMCState(
+        world_states=broadcast_state(state0, num),
+        log_weights=jnp.zeros((num,)),
+        log_weights_sum=jnp.log(jnp.float32(num)),
+        log_score=jnp.zeros((num,)),
+        log_evidence=jnp.zeros(()),
+        degenerate=jnp.zeros((), dtype=bool),
+        exponent=jnp.ones((), exponents.dtype) if config.schedule == "adaptive" else exponents[0],
+    )
+
+
+def step(key: Array, state: SMCState, policy: Any, world: Any, stage: Stage) -> tuple[SMCState, ChunkInfo]:
+    """One chunk of Algorithm A1 (lines 5-16): propose, weight, move to the next stage, maybe resample.
+
+    The increment is a_m log q - log q_{1/a_m} (+ (a_m - 1) log T for target "full", A.2), the stage
+    reweighting (a_{m+1} - a_m) * log_score (A.6) with a_{m+1} from the fixed ramp or the adaptive
+    schedule (alpha after the last chunk), and systematic resampling at a check when ESS < kappa N.
+    """
+    config = stage.config
+    num = state.log_weights.shape[0]
+    alpha = jnp.asarray(config.alpha, dtype=jnp.result_type(float))
+    a_now = state.exponent
+    k_prop, k_res = jax.random.split(key)
+    tokens, log_q, log_q_beta, valid, next_states, info = propose_chunk(
+        k_prop, policy, world, state.world_states, a_now, config.top_k
+    )
+    log_t = _segment_log_prob(info, num, config.target)
+    increment = a_now * log_q - log_q_beta + jnp.where(a_now == 1.0, 0.0, (a_now - 1.0) * log_t)
+    increment = jnp.where(valid, _finite_or_neg_inf(increment), -jnp.inf)
+    log_score = state.log_score + jnp.where(valid, _finite_or_neg_inf(log_q + log_t), -jnp.inf)
+    log_w = _finite_or_neg_inf(state.log_weights + increment)
+    if config.schedule == "adaptive":  # the next stage's exponent from the particles (psmc.schedule)
+        a_next = jnp.where(stage.last, alpha, adaptive_next_exponent(log_w, log_score, a_now, alpha,
+                                                                     config.adaptive_ess))
+    else:
+        a_next = stage.next_exponent
+    log_w = _finite_or_neg_inf(log_w + stage_reweighting(a_now, a_next, log_score))
+
+    # Two reductions over the N weights per chunk: lse(w) (evidence, ESS, degeneracy) and lse(2w).
+    log_sum = logsumexp(log_w)
+    evidence_inc = jnp.where(jnp.isfinite(state.log_weights_sum), log_sum - state.log_weights_sum, -jnp.inf)
+    ess_m = ess(log_w, log_sum)
+    do_resample = stage.check & (ess_m < config.ess_threshold * num)
+
+    def with_resampling(_):
+        idx = RESAMPLERS[config.resampling](k_res, log_w, num)
+        return idx, take_particles(next_states, idx), log_score[idx], jnp.zeros_like(log_w), jnp.log(jnp.float32(num))
+
+    def without_resampling(_):
+        return jnp.arange(num, dtype=jnp.int32), next_states, log_score, log_w, log_sum
+
+    idx, states, log_score, log_w, log_sum_after = jax.lax.cond(do_resample, with_resampling, without_resampling, None)
+    new_state = SMCState(
+        world_states=states,
+        log_weights=log_w,
+        log_weights_sum=log_sum_after,
+        log_score=log_score,
+        log_evidence=state.log_evidence + evidence_inc,
+        degenerate=state.degenerate | (log_sum == -jnp.inf),
+        exponent=a_next,
+    )
+    return new_state, ChunkInfo(tokens, idx, ess_m, do_resample, increment, evidence_inc, a_now)
+
+
 def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> SMCOutput:
-    """Chunk-level Power-SMC (Algorithm A1) from one boundary state ``state0``.
+    """Chunk-level Power-SMC (Algorithm A1) from one boundary state ``state0``: ``init``, then a
+    ``lax.scan`` of ``step`` over the P chunks, then the plans recovered from the genealogy.
 
     Jittable as ``jax.jit(psmc.power_smc)`` (config is a pytree: alpha and ess_threshold traced);
     vmappable over key / state0 / policy / world leaves / alpha.
     """
     _check_inputs(policy, world, config)
-    num, horizon, target, top_k = config.num_particles, config.horizon, config.target, config.top_k
-    resample = RESAMPLERS[config.resampling]
-    adaptive = config.schedule == "adaptive"
-    alpha = jnp.asarray(config.alpha, dtype=jnp.result_type(float))
-    exponents = chunk_exponents(alpha, horizon, config.ramp_chunks)  # the fixed ramp (unused when adaptive)
-    checks = resample_checks(horizon, config.resample_every)
-    last = jnp.arange(horizon) == horizon - 1
-    threshold = config.ess_threshold * num
-    log_n = jnp.log(jnp.float32(num))
 
-    def chunk_step(carry: SMCState, xs):
-        key_m, ramp_next, check, is_last = xs
-        a_now = carry.exponent
-        k_prop, k_res = jax.random.split(key_m)
-        tokens, log_q, log_q_beta, valid, next_states, info = propose_chunk(
-            k_prop, policy, world, carry.world_states, a_now, top_k
-        )
-        log_t = _segment_log_prob(info, num, target)
-        increment = a_now * log_q - log_q_beta + jnp.where(a_now == 1.0, 0.0, (a_now - 1.0) * log_t)
-        increment = jnp.where(valid, _finite_or_neg_inf(increment), -jnp.inf)
-        log_score = carry.log_score + jnp.where(valid, _finite_or_neg_inf(log_q + log_t), -jnp.inf)
-        log_w = _finite_or_neg_inf(carry.log_weights + increment)
-        if adaptive:  # the next stage's exponent from the particles (psmc.schedule), alpha after the last chunk
-            a_next = jnp.where(is_last, alpha, adaptive_next_exponent(log_w, log_score, a_now, alpha,
-                                                                       config.adaptive_ess))
-        else:
-            a_next = ramp_next
-        log_w = _finite_or_neg_inf(log_w + stage_reweighting(a_now, a_next, log_score))
+    def chunk(carry: SMCState, m):
+        key_m, index = m
+        return step(key_m, carry, policy, world, stage(config, index))
 
-        # Two reductions over the N weights per chunk: lse(w) (evidence, ESS, degeneracy) and lse(2w).
-        log_sum = logsumexp(log_w)
-        evidence_inc = jnp.where(jnp.isfinite(carry.log_weights_sum), log_sum - carry.log_weights_sum, -jnp.inf)
-        ess_m = ess(log_w, log_sum)
-        degenerate_now = log_sum == -jnp.inf
-        do_resample = check & (ess_m < threshold)
-
-        def with_resampling(_):
-            idx = resample(k_res, log_w, num)
-            return idx, take_particles(next_states, idx), log_score[idx], jnp.zeros_like(log_w), log_n
-
-        def without_resampling(_):
-            return jnp.arange(num, dtype=jnp.int32), next_states, log_score, log_w, log_sum
-
-        idx, states, log_score, log_w, log_sum = jax.lax.cond(
-            do_resample, with_resampling, without_resampling, None)
-        new_carry = SMCState(
-            world_states=states,
-            log_weights=log_w,
-            log_weights_sum=log_sum,
-            log_score=log_score,
-            log_evidence=carry.log_evidence + evidence_inc,
-            degenerate=carry.degenerate | degenerate_now,
-            exponent=a_next,
-        )
-        info_m = ChunkInfo(tokens, idx, ess_m, do_resample, increment, evidence_inc, a_now)
-        return new_carry, info_m
-
-    init = SMCState(
-        world_states=broadcast_state(state0, num),
-        log_weights=jnp.zeros((num,)),
-        log_weights_sum=log_n,
-        log_score=jnp.zeros((num,)),
-        log_evidence=jnp.zeros(()),
-        degenerate=jnp.zeros((), dtype=bool),
-        exponent=jnp.ones((), exponents.dtype) if adaptive else exponents[0],
-    )
-    xs = (jax.random.split(key, horizon), exponents[1:], checks, last)
-    final, infos = jax.lax.scan(chunk_step, init, xs)
+    final, infos = jax.lax.scan(chunk, init(state0, config),
+                                (jax.random.split(key, config.horizon), jnp.arange(config.horizon)))
     degenerate = final.degenerate | all_invalid(final.log_weights)
     return SMCOutput(
         tokens=backtrack_plans(infos.tokens, infos.ancestors),
