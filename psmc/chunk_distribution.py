@@ -101,6 +101,24 @@ def sample_tokens_and_log_prob(key: Array, logits: Array) -> tuple[Array, Array]
     return tokens, log_prob
 
 
+def propose_tokens(key: Array, logits: Array, inverse_temperature: Array,
+                   top_k: int | None) -> tuple[Array, Array, Array, Array]:
+    """One chunk from the tempered (and truncated) proposal, for Power-SMC and MH alike (3.2, A.3-A.5).
+
+    Tokens int32[J] drawn from ``inverse_temperature * truncate(z)`` by inverse CDF, with their
+    proposal log q_beta (float[], the sampler's own normaliser) and base log q (float[], one
+    logsumexp per slot of the untruncated logits), and ``valid`` (bool[]). The base logsumexp flags
+    invalid logits for free: it is NaN / +inf / -inf exactly when a slot holds a NaN, a +inf or no
+    admissible bin. For invalid logits the tokens are still in-range bins, log q is -inf and log q_beta
+    0, so the caller's weight or acceptance ratio drops the chunk without a NaN.
+    """
+    tokens, log_q_beta = sample_tokens_and_log_prob(key, tempered_logits(logits, inverse_temperature, top_k))
+    base_lse = jax.nn.logsumexp(logits, axis=-1)  # float[J]
+    valid = jnp.all(jnp.isfinite(base_lse))
+    log_q = jnp.where(valid, jnp.sum(pick(logits, tokens) - base_lse), -jnp.inf)
+    return tokens, log_q, jnp.where(valid, log_q_beta, 0.0), valid
+
+
 def sample_tokens(key: Array, logits: Array) -> Array:
     """int32[J]: one token per slot from (possibly unnormalised, truncated) logits float[J, B]."""
     return sample_tokens_and_log_prob(key, logits)[0]

@@ -58,9 +58,7 @@ def _one_chunk(key, policy, world, state, inverse_temperature, top_k, target):
     k_tok, k_world = jax.random.split(key)
     logits = policy.logits(world.observe(state))
     cd.check_logits_shape(logits)
-    clean, valid = cd.sanitize_logits(logits)
-    tokens, log_q_beta = cd.sample_tokens_and_log_prob(k_tok, cd.tempered_logits(clean, inverse_temperature, top_k))
-    log_q = jnp.where(valid, cd.chunk_log_prob_of_logits(clean, tokens), -jnp.inf)
+    tokens, log_q, log_q_beta, _ = cd.propose_tokens(k_tok, logits, inverse_temperature, top_k)
     next_state, info = world.step(state, policy.decode(tokens), k_world)
     if target == "full":
         if "log_prob" not in info:

@@ -92,12 +92,10 @@ def take_particles(tree: Any, index: Array) -> Any:
 def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Array, top_k: int | None):
     """Extends every particle by one chunk (Algorithm A1, lines 6-8).
 
-    One batched policy forward pass on the N boundary observations, tokens drawn from the tempered
-    (and truncated) logits ``a_m * z``, their base and proposal log-probabilities computed from the
-    logits (inverse-CDF sampling yields log q_beta with its own normaliser; log q takes one
-    logsumexp per slot), then one batched world step. The base logsumexp also flags invalid logits
-    for free: it is NaN / +inf / -inf exactly when a slot holds a NaN, a +inf or no admissible bin;
-    such a particle gets weight -inf (its tokens are still in-range bins).
+    One batched policy forward pass on the N boundary observations, each particle's chunk from
+    ``chunk_distribution.propose_tokens`` at inverse temperature a_m (the proposal MH shares), then
+    one batched world step. A particle with invalid logits gets weight -inf from its caller (its
+    tokens are still in-range bins).
 
     Returns tokens int32[N, J], log q float[N], log q_beta float[N], valid bool[N], next states, info.
     """
@@ -105,11 +103,8 @@ def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Ar
     k_tokens, k_world = jax.random.split(key)
     logits = jax.vmap(policy.logits)(jax.vmap(world.observe)(states))
     cd.check_logits_shape(logits[0] if logits.ndim >= 1 else logits)
-    proposal = jax.vmap(lambda z: cd.tempered_logits(z, exponent, top_k))(logits)  # a_m * z
-    tokens, log_q_beta = jax.vmap(cd.sample_tokens_and_log_prob)(jax.random.split(k_tokens, num), proposal)
-    base_lse = jax.nn.logsumexp(logits, axis=-1)  # float[N, J]
-    valid = jnp.all(jnp.isfinite(base_lse), axis=-1)
-    log_q = jnp.sum(cd.pick(logits, tokens) - base_lse, axis=-1)
+    tokens, log_q, log_q_beta, valid = jax.vmap(lambda k, z: cd.propose_tokens(k, z, exponent, top_k))(
+        jax.random.split(k_tokens, num), logits)  # from a_m * z
     actions = jax.vmap(policy.decode)(tokens)
     next_states, info = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num))
     return tokens, log_q, log_q_beta, valid, next_states, info
