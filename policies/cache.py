@@ -1,6 +1,7 @@
-"""On-disk cache of trained chunk policies: ``<stem>.npz`` (weights) + ``<stem>.json`` (config,
-data hash, training info). No pickle: ``np.load(..., allow_pickle=False)``; writes are atomic
-(temporary file + ``os.replace``) so a killed run never leaves a half-written cache entry.
+"""On-disk checkpoints: ``<stem>.npz`` (arrays) + ``<stem>.json`` (config, data hash, training info),
+the one format of every cache (trained chunk policies here, learned world models in
+``worldmodels.learned.train``). No pickle: ``np.load(..., allow_pickle=False)``; writes are atomic
+(temporary file + ``os.replace``, the JSON last) so a killed run never leaves a half-written entry.
 """
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import json
 import os
 from pathlib import Path
 
-import jax.numpy as jnp  # noqa: F401
+import jax.numpy as jnp
 import numpy as np
 
 from policies.binned import BinnedChunkPolicy, make_policy
@@ -25,36 +26,52 @@ def ensure_cache_dir(cache_dir: str | os.PathLike) -> Path:
     return path
 
 
-def save_policy(stem: str | os.PathLike, policy: BinnedChunkPolicy, meta: dict) -> tuple[Path, Path]:
-    """Write ``stem.npz`` and ``stem.json``; returns both paths. ``meta`` must be JSON-serialisable."""
+def save_checkpoint(stem: str | os.PathLike, arrays: dict, meta: dict) -> tuple[Path, Path]:
+    """Write ``stem.npz`` (``arrays``: name -> array) and ``stem.json`` (``meta``, JSON-serialisable),
+    each atomically, the JSON last: its presence marks a complete entry. Returns both paths."""
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {f"params/{k}": np.asarray(v) for k, v in policy.params.items()}
-    arrays["action_low"] = np.asarray(policy.action_low)
-    arrays["action_high"] = np.asarray(policy.action_high)
-    fine = policy.fine_index
-    arrays["fine_index"] = np.zeros(0, np.int32) if fine is None else np.asarray(fine, np.int32)
     npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
     tmp = stem.with_name(stem.name + f".tmp{os.getpid()}")
     with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
+        np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
     os.replace(tmp, npz)
     with open(tmp, "w") as f:
         json.dump(meta, f, indent=2, sort_keys=True)
-    os.replace(tmp, js)  # the JSON lands last: its presence marks a complete entry
+    os.replace(tmp, js)
     return npz, js
+
+
+def load_checkpoint(stem: str | os.PathLike, what: str = "checkpoint") -> tuple[dict, dict]:
+    """(arrays as numpy, meta) of ``stem.npz`` + ``stem.json``; FileNotFoundError naming ``stem`` (and
+    ``what`` it should hold) if either is missing."""
+    stem = Path(stem)
+    npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
+    if not (npz.exists() and js.exists()):
+        raise FileNotFoundError(f"stem: no cached {what} at {stem} (.npz and .json)")
+    with open(js) as f:
+        meta = json.load(f)
+    with np.load(npz, allow_pickle=False) as data:
+        arrays = {k: data[k] for k in data.files}
+    return arrays, meta
+
+
+def prefixed(arrays: dict, prefix: str) -> dict:
+    """{name: jnp array} of the entries ``prefix/name`` of a checkpoint's arrays."""
+    return {k.split("/", 1)[1]: jnp.asarray(v) for k, v in arrays.items() if k.startswith(prefix + "/")}
+
+
+def save_policy(stem: str | os.PathLike, policy: BinnedChunkPolicy, meta: dict) -> tuple[Path, Path]:
+    """Write ``stem.npz`` and ``stem.json``; returns both paths. ``meta`` must be JSON-serialisable."""
+    fine = policy.fine_index
+    arrays = {**{f"params/{k}": v for k, v in policy.params.items()},
+              "action_low": policy.action_low, "action_high": policy.action_high,
+              "fine_index": np.zeros(0, np.int32) if fine is None else np.asarray(fine, np.int32)}
+    return save_checkpoint(stem, arrays, meta)
 
 
 def load_policy(stem: str | os.PathLike) -> tuple[BinnedChunkPolicy, dict]:
     """Read ``stem.npz`` + ``stem.json``. FileNotFoundError if either is missing."""
-    stem = Path(stem)
-    npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
-    if not (npz.exists() and js.exists()):
-        raise FileNotFoundError(f"stem: no cached policy at {stem} (.npz and .json)")
-    with open(js) as f:
-        meta = json.load(f)
-    with np.load(npz, allow_pickle=False) as data:
-        params = {k.split("/", 1)[1]: jnp.asarray(data[k]) for k in data.files if k.startswith("params/")}
-        fine = data["fine_index"] if "fine_index" in data.files else ()  # absent for heads without fine features
-        policy = make_policy(params, data["action_low"], data["action_high"], fine)
+    arrays, meta = load_checkpoint(stem, "policy")
+    policy = make_policy(prefixed(arrays, "params"), arrays["action_low"], arrays["action_high"], arrays["fine_index"])
     return policy, meta

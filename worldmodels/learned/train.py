@@ -38,7 +38,7 @@ import optax
 
 from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
-from policies.cache import ensure_cache_dir
+from policies.cache import ensure_cache_dir, load_checkpoint, prefixed, save_checkpoint
 from worldmodels.learned.data import Exploration, Transitions, collect_transitions, subset
 
 TRAINING_VERSION = "toy-learned-2"  # bump when the model, the data or the training change behaviour
@@ -277,34 +277,17 @@ def cache_stem(cache_dir: str | os.PathLike, config: LearnedTrainConfig, policy_
 
 
 def save_model(stem: str | os.PathLike, params: LearnedParams, meta: dict) -> tuple[Path, Path]:
-    """Write ``stem.npz`` (weights, scales) and ``stem.json`` (meta) atomically; the JSON lands last."""
-    stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
-    arrays = {f"weights/{k}": np.asarray(v) for k, v in params.weights.items()}
-    arrays["gripper_scale"] = np.asarray(params.gripper_scale)
-    arrays["obj_scale"] = np.asarray(params.obj_scale)
-    npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
-    tmp = stem.with_name(stem.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
-        np.savez(f, **arrays)
-    os.replace(tmp, npz)
-    with open(tmp, "w") as f:
-        json.dump(meta, f, indent=2, sort_keys=True)
-    os.replace(tmp, js)
-    return npz, js
+    """Write ``stem.npz`` (weights, scales) and ``stem.json`` (meta): ``policies.cache.save_checkpoint``."""
+    arrays = {**{f"weights/{k}": v for k, v in params.weights.items()},
+              "gripper_scale": params.gripper_scale, "obj_scale": params.obj_scale}
+    return save_checkpoint(stem, arrays, meta)
 
 
 def load_model(stem: str | os.PathLike) -> tuple[LearnedParams, dict]:
     """Read ``stem.npz`` + ``stem.json``; FileNotFoundError naming ``stem`` if either is missing."""
-    stem = Path(stem)
-    npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
-    if not (npz.exists() and js.exists()):
-        raise FileNotFoundError(f"stem: no cached learned model at {stem} (.npz and .json)")
-    with open(js) as f:
-        meta = json.load(f)
-    with np.load(npz, allow_pickle=False) as data:
-        weights = {k.split("/", 1)[1]: jnp.asarray(data[k]) for k in data.files if k.startswith("weights/")}
-        params = LearnedParams(weights, jnp.asarray(data["gripper_scale"]), jnp.asarray(data["obj_scale"]))
+    arrays, meta = load_checkpoint(stem, "learned model")
+    params = LearnedParams(prefixed(arrays, "weights"), jnp.asarray(arrays["gripper_scale"]),
+                           jnp.asarray(arrays["obj_scale"]))
     return params, meta
 
 
