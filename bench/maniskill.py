@@ -19,7 +19,7 @@ import sys
 
 from bench.methods import MethodSpec
 from bench.options import add_policy_options, add_run_options, experiment_from_args
-from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
+from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders
 from worldmodels.maniskill.perf import measure  # noqa: F401  (the perf helper's entry point)
 
 from worldmodels.maniskill.settings import AXES  # noqa: E402  (training, execution, dynamics)
@@ -28,31 +28,20 @@ QUICK_EPISODES = 4  # sized to ~30 min on the shared 2-core machine (docs/manisk
 QUICK_PSMC = dict(PAPER_PSMC)  # Table A1: N=64, P=10
 
 
-def _decoders():
-    return (MethodSpec.decoding("baseline", 0.6), MethodSpec.decoding("lt0.4", 0.4),
-            MethodSpec.decoding("lt0.25", 0.25))
-
-
 QUICK = Profile(
     name="quick", episodes=QUICK_EPISODES,
-    methods=_decoders() + (MethodSpec.power_smc("psmc", **QUICK_PSMC),),
+    methods=decoders() + (MethodSpec.power_smc("psmc", **QUICK_PSMC),),
     replan_every=10,
     note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc at Table A1 "
           f"(N={QUICK_PSMC['num_particles']}, P=10); no mh (serial, one simulator call per move)"),
 )
 FULL = Profile(
     name="full", episodes=128,
-    methods=_decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
+    methods=decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
     replan_every=10,
     note="full scale: 128 episodes per setting and method, Table A1 settings (N=64; mh M=64): hours on a CPU",
 )
-SMOKE = Profile(
-    name="smoke", episodes=2,
-    methods=_decoders() + (MethodSpec.mh("mh", **dict(PAPER_MH, num_steps=2)),
-                           MethodSpec.power_smc("psmc", **dict(PAPER_PSMC, num_particles=4))),
-    replan_every=10,
-    note="smoke scale (a plumbing check, not a result): 2 episodes, psmc N=4, mh M=2",
-)
+SMOKE = SIMULATOR_SMOKE
 PROFILES = {p.name: p for p in (QUICK, FULL, SMOKE)}
 
 DESCRIPTION = __doc__ + """

@@ -20,7 +20,7 @@ import sys
 
 from bench.methods import MethodSpec
 from bench.options import add_policy_options, add_run_options, experiment_from_args
-from bench.profiles import PAPER_MH, PAPER_PSMC, Profile
+from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders
 
 DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
 SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_object",
@@ -32,31 +32,20 @@ NO_FREE_OBJECT = ("drawer-open-v3", "button-press-topdown-v3")  # no mid-episode
 QUICK_EPISODES = 8
 
 
-def _decoders():
-    return (MethodSpec.decoding("baseline", 0.6), MethodSpec.decoding("lt0.4", 0.4),
-            MethodSpec.decoding("lt0.25", 0.25))
-
-
 QUICK = Profile(
     name="quick", episodes=QUICK_EPISODES,
-    methods=_decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
+    methods=decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
     replan_every=10,
     note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), planners at Table A1 "
           f"(psmc N={PAPER_PSMC['num_particles']}, P=10; mh M={PAPER_MH['num_steps']})"),
 )
 PAPER = Profile(
     name="paper", episodes=128,
-    methods=_decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
+    methods=decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
     replan_every=10,
     note="paper scale: 128 episodes per setting and method, Table A1 settings (psmc N=64, P=10; mh M=64)",
 )
-SMOKE = Profile(
-    name="smoke", episodes=2,
-    methods=_decoders() + (MethodSpec.mh("mh", **dict(PAPER_MH, num_steps=2)),
-                           MethodSpec.power_smc("psmc", **dict(PAPER_PSMC, num_particles=4))),
-    replan_every=10,
-    note="smoke scale (a plumbing check, not a result): 2 episodes, psmc N=4, mh M=2",
-)
+SMOKE = SIMULATOR_SMOKE
 PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}
 
 

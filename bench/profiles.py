@@ -46,14 +46,14 @@ class Profile:
         return tuple(m.name for m in self.methods + self.optional)
 
 
+def decoders() -> tuple:
+    """The three decoding methods of every benchmark: baseline T = 0.6, lt0.4, lt0.25 (paper.md 4.1)."""
+    return (MethodSpec.decoding("baseline", 0.6), MethodSpec.decoding("lt0.4", 0.4),
+            MethodSpec.decoding("lt0.25", 0.25))
+
+
 def _methods(psmc_fields: dict, mh_fields: dict) -> tuple:
-    return (
-        MethodSpec.decoding("baseline", 0.6),
-        MethodSpec.decoding("lt0.4", 0.4),
-        MethodSpec.decoding("lt0.25", 0.25),
-        MethodSpec.mh("mh", **mh_fields),
-        MethodSpec.power_smc("psmc", **psmc_fields),
-    )
+    return decoders() + (MethodSpec.mh("mh", **mh_fields), MethodSpec.power_smc("psmc", **psmc_fields))
 
 
 PAPER_PSMC = dict(num_particles=64, horizon=10, alpha=2.5, ess_threshold=0.5, ramp_chunks=7, resample_every=2)
@@ -104,3 +104,12 @@ SMOKE = Profile(
 )
 
 PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}
+
+# The simulator benchmarks' (ManiSkill, Meta-World) plumbing check: the planners as small as they go.
+SIMULATOR_SMOKE = Profile(
+    name="smoke", episodes=2,
+    methods=decoders() + (MethodSpec.mh("mh", **dict(PAPER_MH, num_steps=2)),
+                          MethodSpec.power_smc("psmc", **dict(PAPER_PSMC, num_particles=4))),
+    replan_every=10,
+    note="smoke scale (a plumbing check, not a result): 2 episodes, psmc N=4, mh M=2",
+)
