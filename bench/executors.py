@@ -2,7 +2,7 @@
 
 A **work unit** (:class:`WorkUnit`) is a setting and a list of (method, episode) pairs:
 
-- ``"serial"``: run by the serial runner (``bench.experiment.run_setting``: warm-up, then episodes in
+- ``"serial"``: run by the serial runner (``bench.episodes.run_setting``: warm-up, then episodes in
   index order, the methods of an episode interleaved), so the latency ratios inside a unit come from
   one process under one load. Every episode has its own wall clock (``wall_s``).
 - ``"batch"``: one method, up to B episodes as one compiled program (``bench.batched.run_batch``, pure-JAX
@@ -38,6 +38,7 @@ import sys
 import time
 from typing import Any, Callable, Iterator, Mapping, NamedTuple, Sequence
 
+from bench.episodes import StopRun, environment_and_model, progress_bar, run_setting
 from worldmodels.ray_cluster import ensure_ray
 
 EXECUTORS = ("local", "ray")
@@ -144,7 +145,6 @@ def unit_records(exp: Any, unit: WorkUnit, warmup_s: dict, status: Callable[[str
                  ) -> Iterator[dict]:
     """Yields the records of ``unit`` (without ``session``) as they finish; a batch unit yields its
     ``checks`` episodes too, marked ``"check": True`` (compared by the driver, never written)."""
-    from bench.experiment import environment_and_model, run_setting
 
     if unit.kind not in UNIT_KINDS:
         raise ValueError(f"unit kind must be one of {UNIT_KINDS}, got {unit.kind!r}")
@@ -296,7 +296,6 @@ def run_units(exp: Any, store: Any, pending: Mapping, session: dict, *, already:
     """``bench.experiment.run_experiment`` for ``exp.execution``: units -> executor -> the same store."""
     import warnings
 
-    from bench.experiment import StopRun, _progress_bar
 
     execution: Execution = exp.execution
     units = make_units(exp, pending, execution)
@@ -306,7 +305,7 @@ def run_units(exp: Any, store: Any, pending: Mapping, session: dict, *, already:
     session["batch_checks"] = {"identical": 0, "different": []}
     checks: dict = {}
     written = 0
-    bar = _progress_bar(total, f"{exp.run} {exp.profile.name} ({execution.executor})", progress)
+    bar = progress_bar(total, f"{exp.run} {exp.profile.name} ({execution.executor})", progress)
 
     def status(text):
         if text is None:

@@ -2,35 +2,31 @@
 report (markdown tables, JSON summary, PNG plot). Generic over the world: a run module (bench/toy.py,
 bench/maniskill.py) supplies ``world_for_setting``, the policy, the axes and the profile.
 
-Order of work: setting by setting; within a setting every method is warmed up (compiled) first,
-then episodes are interleaved across methods (episode 0 of every method, then episode 1, ...), so
-the latency ratios see the same background load on this shared machine; the method order within an
-episode is a random permutation (``episode_order``), so no method always runs after the heaviest.
+Order of work: setting by setting, each in the protocol of ``bench.episodes`` (warm-up, then episodes
+interleaved across methods in a random order per episode); with an ``Execution`` (batched episodes,
+Ray) through ``bench.executors.run_units`` into the same store.
 """
 from __future__ import annotations
 
 import dataclasses
 import datetime
 import hashlib
-import json
 import os
 import platform
 import socket
 import sys
 import uuid
-import zlib
 from typing import Any, Callable, Mapping, Sequence
 
+from bench.episodes import StopRun, progress_bar, run_setting
+from bench.executors import latency_note, run_units, timing_markdown, timing_summary
+from bench.methods import make_planner
 from bench.metrics import CONVENTIONS, episode_arrays
 from bench.names import TRAINING_AXIS
 from bench.profiles import Profile
 from bench.store import RunStore, normalise, write_json_atomic
 
 FORMAT_VERSION = 1
-
-
-class StopRun(Exception):
-    """Raised internally when ``stop_after`` new episodes have been written."""
 
 
 @dataclasses.dataclass
@@ -109,66 +105,6 @@ def run_config(exp: Experiment) -> dict:
     })
 
 
-def _progress_bar(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=desc, unit="ep", disable=not enabled, dynamic_ncols=True,
-                file=sys.stderr, smoothing=0.1, mininterval=0.5)
-
-
-def episode_order(methods: Sequence[str], seed: int, setting: str, episode: int) -> list[str]:
-    """The order in which the methods run ``episode``: a random permutation drawn from (seed,
-    setting, episode), so resumed runs repeat it. A fixed or cyclically rotated order would always
-    run the same method right after the heaviest planner (cold caches make that episode ~20-30%
-    slower on this CPU); random permutations spread such position effects evenly over the methods,
-    so they average out of the latency ratio."""
-    import numpy as np
-
-    rng = np.random.default_rng([int(seed) % 2**32, zlib.crc32(setting.encode()), int(episode)])
-    return [methods[i] for i in rng.permutation(len(methods))]
-
-
-def environment_and_model(exp: Experiment, setting: str) -> tuple[Any, Any]:
-    """The real environment of ``setting`` (``world_for_setting`` made clonable: its randomness
-    lives in its state) and the planners' world model named by ``exp.world_model``: the environment
-    itself (``clone``), the same simulator with redrawn noise (``resampled``), or what
-    ``model_world_for_setting`` builds (``learned``)."""
-    from worldmodels.clone import clonable, planner_world
-
-    env = clonable(exp.world_for_setting(setting))
-    if exp.model_world_for_setting is not None:
-        return env, exp.model_world_for_setting(setting)
-    return env, planner_world(env, exp.world_model)
-
-
-def run_setting(exp: Experiment, setting: str, pending: Mapping[str, Sequence[int]], planners: Mapping[str, Any],
-                warmup_s: dict, status: Callable[[str | None], None] = lambda s: None):
-    """Yields the records of ``pending`` (method -> episode indices) of one setting, one finished
-    episode at a time, in the order of the protocol above: every method with pending episodes is
-    warmed up (compiled) first (seconds into ``warmup_s["setting/method"]``), then episodes run in
-    index order, the methods of an episode in ``episode_order``. ``status(text)`` reports progress
-    (``None`` once the warm-up is over). Records lack ``session`` (the writer adds it)."""
-    from bench.runner import episode_keys, episode_shape, run_episode, warm_up
-
-    world, model_world = environment_and_model(exp, setting)
-    steps, _, chunks = episode_shape(world, exp.episode_steps, exp.chunk_len)
-    for m in exp.methods:
-        if pending.get(m):
-            status(f"{setting}: compiling {m}")
-            warmup_s[f"{setting}/{m}"] = round(
-                warm_up(planners[m], world, exp.policy, model_world=model_world, seed=exp.seed), 3)
-    status(None)
-    for e in sorted({e for m in exp.methods for e in pending.get(m, ())}):
-        keys = episode_keys(exp.seed, setting, e, chunks)
-        for m in episode_order(exp.methods, exp.seed, setting, e):
-            if e not in pending.get(m, ()):
-                continue
-            status(f"{setting} / {m}")
-            result = run_episode(planners[m], world, exp.policy, keys, replan_every=exp.replan_every,
-                                 episode_steps=steps, model_world=model_world)
-            yield {"setting": setting, "method": m, "episode": e, "seed": exp.seed, "horizon": steps, **result}
-
-
 def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop_after: int | None = None,
                    log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
                    on_episode: Callable[[dict], None] | None = None) -> dict:
@@ -181,8 +117,6 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
     (``bench.executors.Execution``: batched episodes, a Ray cluster) the work goes through
     ``bench.executors.run_units`` into the same store.
     """
-    from bench.methods import make_planner
-
     pending = {(s, m): [e for e in range(exp.episodes) if e not in store.finished(s, m)]
                for s in exp.settings for m in exp.methods}
     total = sum(len(v) for v in pending.values())
@@ -194,13 +128,11 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
     if already:
         log(f"resuming: {already} episodes already on disk are kept, {total} to run")
     if getattr(exp, "execution", None) is not None:
-        from bench.executors import run_units
-
         return run_units(exp, store, pending, session, already=already, progress=progress,
                          stop_after=stop_after, log=log, on_episode=on_episode)
     planners = {m: make_planner(exp.profile.method(m)) for m in exp.methods}
     written = 0
-    bar = _progress_bar(total, f"{exp.run} {exp.profile.name}", progress)
+    bar = progress_bar(total, f"{exp.run} {exp.profile.name}", progress)
 
     def status(text):
         if text is None:
@@ -325,7 +257,6 @@ def build_report(exp: Experiment, store: RunStore, num_resamples: int = 2000, ma
     axes = exp.selected_axes()
     summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
                         level=level, seed=exp.seed)
-    from bench.executors import latency_note, timing_markdown, timing_summary
 
     timing = timing_summary(by_method)  # serial latency subset vs batched episodes (bench.executors)
     header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)

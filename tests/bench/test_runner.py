@@ -169,7 +169,7 @@ def test_resume_may_extend_the_selection_but_not_change_the_config(full_run, tmp
 
 
 def test_method_order_is_a_reproducible_permutation_with_varied_predecessors():
-    from bench.experiment import episode_order
+    from bench.episodes import episode_order
 
     methods = ("baseline", "lt0.4", "lt0.25", "mh", "psmc")
     orders = [episode_order(methods, 0, "training", e) for e in range(200)]
