@@ -75,7 +75,7 @@ def log_evidence_increment(new_log_weights: Array, old_log_weights: Array) -> Ar
 
 
 def conditional_ess(log_weights: Array, log_increments: Array) -> Array:
-    """float[]: conditional ESS of an incremental reweighting (Zhou, Johansen & Aston 2016, eq. 3.16).
+    """float[]: conditional ESS of an incremental reweighting (Zhou, Johansen & Aston 2016).
 
     With W_i the normalised current weights and u_i the log increments,
 
