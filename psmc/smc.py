@@ -10,9 +10,9 @@ then the exact ramp reweighting of A.6 is applied, the ESS is checked on the sch
 population is resampled (systematically) when ESS < kappa * N. As in BlackJAX's SMC, ``init``
 builds the population (``SMCState``, what carries), ``step`` advances it by one chunk and returns the
 chunk's diagnostics apart (``ChunkInfo``), and ``power_smc`` is a ``lax.scan`` of ``step`` over the
-chunks (``vmap`` over particles inside) followed by the genealogy. Tokens are stored per chunk with the resampling ancestors and the full
-ancestral plans are recovered at the end by one backward pass over the genealogy (no copying of
-token histories at each resampling).
+chunks (``vmap`` over particles inside) followed by the genealogy. Tokens are stored per chunk with
+the resampling ancestors and the full ancestral plans are recovered at the end by one backward pass
+over the genealogy (no copying of token histories at each resampling).
 """
 from __future__ import annotations
 
