@@ -108,7 +108,7 @@ MUTATIONS = (
              ("tests/psmc/test_robustness.py",), "NaN / +inf in info['log_prob'] poisons or takes over the population"),
     Mutation("adaptive schedule: conditional ESS on the weights before the chunk", "psmc/smc.py",
              (("adaptive_next_exponent(log_w, log_score, a_now", "adaptive_next_exponent(carry.log_weights, log_score, a_now"),),
-             (ADAPTIVE,), "the bisection reads the weights without this chunk's increment (issue 22's planted bug)"),
+             (ADAPTIVE,), "the bisection reads the weights without this chunk's increment"),
     Mutation("adaptive schedule: conditional ESS on uniform weights", "psmc/schedule.py",
              (("return conditional_ess(log_weights, stage_reweighting", "return conditional_ess(0.0 * log_weights, stage_reweighting"),),
              (ADAPTIVE,), "the ESS of the increments alone, as if the population had just been resampled"),

@@ -1,4 +1,4 @@
-"""Fixed core examples that exercise everything at once (issue 14, item 1): P = 3 and 4 tabular
+"""Fixed core examples that exercise everything at once: P = 3 and 4 tabular
 problems that resample at every check while the alpha ramp is still running (R > the first
 resampling chunk), the policy and the full target, an incomplete ramp (R > P, so the final
 correction to alpha does the work), top-k, and each resampling scheme through ``power_smc``.

@@ -1,4 +1,4 @@
-"""The clone identity (paper.md's setting, issue 14 item 6): in a clone world model an imagined plan
+"""The clone identity (paper.md's setting): in a clone world model an imagined plan
 sampled at temperature T IS closed-loop decoding at T, so Power-SMC with N = 1 particle has the
 success law of decoding at T = 1 / alpha (and alpha = 1 that of decoding at T = 1).
 

@@ -1,4 +1,4 @@
-"""ManiSkill3 as a world model for the jitted planner (issue 4): ``ManiSkillWorld``.
+"""ManiSkill3 as a world model for the jitted planner: ``ManiSkillWorld``.
 
 A particle is a :class:`ManiSkillState`, a JAX pytree holding everything a restore needs (flat physics
 state, controller state for ``*_target_*`` control modes, elapsed step count, task state outside
