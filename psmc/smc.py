@@ -236,13 +236,15 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
     vmappable over key / state0 / policy / world leaves / alpha.
     """
     _check_inputs(policy, world, config)
+    horizon = config.horizon
+    exponents = chunk_exponents(config.alpha, horizon, config.ramp_chunks)  # once, not per chunk
+    stages = (exponents[1:], resample_checks(horizon, config.resample_every), jnp.arange(horizon) == horizon - 1)
 
-    def chunk(carry: SMCState, m):
-        key_m, index = m
-        return step(key_m, carry, policy, world, stage(config, index))
+    def chunk(carry: SMCState, xs):
+        key_m, next_exponent, check, last = xs
+        return step(key_m, carry, policy, world, Stage(config, next_exponent, check, last))
 
-    final, infos = jax.lax.scan(chunk, init(state0, config),
-                                (jax.random.split(key, config.horizon), jnp.arange(config.horizon)))
+    final, infos = jax.lax.scan(chunk, init(state0, config), (jax.random.split(key, horizon), *stages))
     degenerate = final.degenerate | all_invalid(final.log_weights)
     return SMCOutput(
         tokens=backtrack_plans(infos.tokens, infos.ancestors),
