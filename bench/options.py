@@ -70,6 +70,10 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                         help="planners (psmc, mh) execute R chunks of each plan before replanning "
                              "(default: the profile's, the planning horizon P=10: one plan per 80-step "
                              "episode as in the paper; 1 = receding horizon). Decoding always replans every chunk.")
+    parser.add_argument("--horizon", type=_positive_int("--horizon"), default=None, metavar="P",
+                        help="planning horizon of the planners in chunks (default: the profile's, P=10 as in "
+                             "Table A1); psmc's ramp and mh's block scale with it (bench.profiles.Profile.with_horizon). "
+                             "Recorded in config.json with the methods' parameters.")
     parser.add_argument("--world-model", choices=list(world_models), default=world_models[0],
                         help=f"the planners' world model (default: {world_models[0]}): "
                              + "; ".join(f"{w} = {WORLD_MODEL_HELP[w]}" for w in world_models)
@@ -134,6 +138,8 @@ def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespac
                         profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]]):
     """Validates the options; returns (profile, methods, settings, episodes, replan_every, out)."""
     profile = profiles[args.profile]
+    if getattr(args, "horizon", None) is not None:
+        profile = profile.with_horizon(args.horizon)
     settings_all = [s for ss in axes.values() for s in ss]
     methods = _expand(parser, "--methods", args.methods, profile.all_method_names)
     if not args.methods:

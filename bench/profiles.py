@@ -35,6 +35,34 @@ class Profile:
                 return m
         raise KeyError(name)
 
+    def with_horizon(self, horizon: int) -> "Profile":
+        """The profile with every planner's horizon set to ``horizon`` chunks (the rest of its
+        configuration scaled with it): psmc's ramp ends at the same fraction of the plan,
+        ``ramp_chunks = ceil(R * horizon / P)`` (the paper's 7 of 10), never more than R; mh's block
+        is the whole plan when it was (B = P), else ``min(B, horizon)``. Decoding is unchanged."""
+        import math
+
+        if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
+            raise ValueError(f"horizon: expected a positive int, got {horizon!r}")
+
+        def replaced(m: MethodSpec) -> MethodSpec:
+            if m.kind == "decode":
+                return m
+            f = dict(m.params)
+            p = m.config().horizon
+            f["horizon"] = horizon
+            if m.kind == "psmc":
+                r = m.config().ramp_chunks
+                f["ramp_chunks"] = min(r, math.ceil(r * horizon / p))
+            else:
+                b = m.config().block_size
+                f["block_size"] = horizon if b == p else min(b, horizon)
+            return dataclasses.replace(m, params=tuple(sorted(f.items())))
+
+        return dataclasses.replace(self, methods=tuple(map(replaced, self.methods)),
+                                   optional=tuple(map(replaced, self.optional)),
+                                   replan_every=min(self.replan_every, horizon))
+
     @property
     def method_names(self) -> tuple[str, ...]:
         """The default selection, in table order."""

@@ -8,7 +8,7 @@ import pytest
 import bench.__main__ as cli
 
 TOY_OPTIONS = ["--profile", "--methods", "--settings", "--episodes", "--out", "--resume", "--seed",
-               "--replan-every", "--bootstrap", "--stop-after", "--report-only", "--policy-cache"]
+               "--replan-every", "--horizon", "--bootstrap", "--stop-after", "--report-only", "--policy-cache"]
 
 
 def test_top_level_help_lists_runs_and_imports_no_run_module():
@@ -40,6 +40,8 @@ def test_toy_help_explains_each_option(capsys):
     (["--episodes", "many"], "--episodes must be an integer"),
     (["--replan-every", "11"], "--replan-every: 11 exceeds the planning horizon"),
     (["--profile", "huge"], "--profile: invalid choice: 'huge'"),
+    (["--horizon", "3", "--replan-every", "4"], "--replan-every: 4 exceeds the planning horizon"),
+    (["--horizon", "0"], "--horizon must be >= 1"),
 ])
 def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
@@ -57,3 +59,17 @@ def test_unusable_out_folder_is_a_clear_error(capsys, tmp_path):
 def test_no_run_prints_help(capsys):
     assert cli.main([]) == 2
     assert "toy" in capsys.readouterr().out
+
+
+def test_horizon_scales_the_planners_and_leaves_decoding_alone():
+    from bench.profiles import PAPER
+
+    short = PAPER.with_horizon(3)
+    assert short.method("baseline") == PAPER.method("baseline")
+    smc, mh = short.method("psmc").config(), short.method("mh").config()
+    assert (smc.horizon, smc.ramp_chunks, smc.num_particles, float(smc.alpha)) == (3, 3, 64, 2.5)  # ceil(7 * 3 / 10)
+    assert (mh.horizon, mh.block_size, mh.num_steps) == (3, 3, 64)  # B = P stays the whole plan
+    assert short.method("psmc-adaptive").config().horizon == 3  # optional methods too
+    assert short.replan_every == 3 and PAPER.with_horizon(10) == PAPER
+    with pytest.raises(ValueError, match="horizon"):
+        PAPER.with_horizon(0)
