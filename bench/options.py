@@ -14,14 +14,15 @@ def _names(text: str) -> list[str]:
     return [t for t in text.replace(",", " ").split() if t]
 
 
-def _positive_int(option: str):
+def positive_int(option: str, minimum: int = 1):
+    """An argparse type: an int >= ``minimum`` (default 1), else an error naming ``option``."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{option} must be an integer, got {text!r}") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{option} must be >= 1, got {value}")
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{option} must be >= {minimum}, got {value}")
         return value
     return parse
 
@@ -53,7 +54,7 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
     parser.add_argument("--settings", nargs="+", metavar="S", default=None,
                         help="settings to run: setting names, axis names (" + ", ".join(axes) +
                              ") or 'all' (default: all " + str(len(settings)) + "): " + ", ".join(settings) + ".")
-    parser.add_argument("--episodes", type=_positive_int("--episodes"), default=None, metavar="N",
+    parser.add_argument("--episodes", type=positive_int("--episodes"), default=None, metavar="N",
                         help="episodes per setting and method, indices 0..N-1 (default: the profile's; "
                              "episode i has the same initial state for every method).")
     parser.add_argument("--out", default=None, metavar="DIR",
@@ -66,11 +67,11 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                              "may differ (they only select episodes).")
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the episode keys (initial states, environment and planner noise; default 0).")
-    parser.add_argument("--replan-every", type=_positive_int("--replan-every"), default=None, metavar="R",
+    parser.add_argument("--replan-every", type=positive_int("--replan-every"), default=None, metavar="R",
                         help="planners (psmc, mh) execute R chunks of each plan before replanning "
                              "(default: the profile's, the planning horizon P=10: one plan per 80-step "
                              "episode as in the paper; 1 = receding horizon). Decoding always replans every chunk.")
-    parser.add_argument("--horizon", type=_positive_int("--horizon"), default=None, metavar="P",
+    parser.add_argument("--horizon", type=positive_int("--horizon"), default=None, metavar="P",
                         help="planning horizon of the planners in chunks (default: the profile's, P=10 as in "
                              "Table A1); psmc's ramp and mh's block scale with it (bench.profiles.Profile.with_horizon). "
                              "Recorded in config.json with the methods' parameters.")
@@ -78,9 +79,9 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                         help=f"the planners' world model (default: {world_models[0]}): "
                              + "; ".join(f"{w} = {WORLD_MODEL_HELP[w]}" for w in world_models)
                              + ". Recorded in config.json; a resume with another value is refused.")
-    parser.add_argument("--bootstrap", type=_positive_int("--bootstrap"), default=2000, metavar="B",
+    parser.add_argument("--bootstrap", type=positive_int("--bootstrap"), default=2000, metavar="B",
                         help="bootstrap resamples for the 95%% intervals (default 2000).")
-    parser.add_argument("--stop-after", type=_positive_int("--stop-after"), default=None, metavar="K",
+    parser.add_argument("--stop-after", type=positive_int("--stop-after"), default=None, metavar="K",
                         help="stop cleanly after K new episodes (a time-boxed run; continue with --resume).")
     parser.add_argument("--report-only", action="store_true",
                         help="run nothing: rebuild results.md, summary.json and summary.png of the selection "
@@ -101,7 +102,7 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
                             "episode into --out as it arrives; a unit whose worker dies is retried.")
     group.add_argument("--ray-address", default=None, metavar="ADDR",
                        help="join an existing Ray cluster (e.g. 'auto' or 'HOST:6379'; needs --executor ray).")
-    group.add_argument("--batch-episodes", type=_positive_int("--batch-episodes"), default=None, metavar="B",
+    group.add_argument("--batch-episodes", type=positive_int("--batch-episodes"), default=None, metavar="B",
                        help="run B episodes at a time as one jitted program (bench.batched: toy, tabular, learned; "
                             "ManiSkill too, where --batch-mode vmap makes each chunk one simulator call for the "
                             "whole batch). Episodes are the serial runner's; latency comes from the "

@@ -34,7 +34,7 @@ import sys
 from typing import Mapping, Sequence
 
 from bench.methods import MethodSpec
-from bench.options import _expand, _positive_int, add_execution_options, add_policy_options
+from bench.options import _expand, positive_int, add_execution_options, add_policy_options
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile
 from bench.toy import toy_axes
 
@@ -113,9 +113,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("grid (any subset; a dimension not given holds Table A1's value)")
     g.add_argument("--alpha", nargs="+", type=_float_list("--alpha", 0.0, 1e6, True), default=None, metavar="A",
                    help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
-    g.add_argument("--particles", nargs="+", type=_positive_int("--particles"), default=None, metavar="N",
+    g.add_argument("--particles", nargs="+", type=positive_int("--particles"), default=None, metavar="N",
                    help=f"particle counts N >= 1 (default {PAPER_PSMC['num_particles']}).")
-    g.add_argument("--horizon", nargs="+", type=_positive_int("--horizon"), default=None, metavar="P",
+    g.add_argument("--horizon", nargs="+", type=positive_int("--horizon"), default=None, metavar="P",
                    help=f"planning horizons P in chunks (default {PAPER_PSMC['horizon']}).")
     g.add_argument("--ess-threshold", nargs="+", type=_float_list("--ess-threshold", 0.0, 1.0, False), default=None,
                    metavar="K", help=f"ESS thresholds kappa in [0, 1] (default {PAPER_PSMC['ess_threshold']}).")
@@ -125,7 +125,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--settings", nargs="+", metavar="S", default=None,
                         help="settings: names, axis names (" + ", ".join(axes) + ") or 'all' (default: all "
                              f"{len(settings)}).")
-    parser.add_argument("--episodes", type=_positive_int("--episodes"), default=DEFAULT_EPISODES, metavar="E",
+    parser.add_argument("--episodes", type=positive_int("--episodes"), default=DEFAULT_EPISODES, metavar="E",
                         help=f"episodes per setting and grid point, indices 0..E-1 (default {DEFAULT_EPISODES}).")
     parser.add_argument("--out", default="results/sweep-toy", metavar="DIR",
                         help="output folder (default results/sweep-toy).")
@@ -133,13 +133,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="continue the sweep in --out (finished episodes are kept; grid points and episodes "
                              "may be added; a grid point whose parameters differ is refused).")
     parser.add_argument("--seed", type=int, default=0, help="seed of the episode keys (default 0).")
-    parser.add_argument("--replan-every", type=_positive_int("--replan-every"), default=None, metavar="R",
+    parser.add_argument("--replan-every", type=positive_int("--replan-every"), default=None, metavar="R",
                         help="chunks executed per plan (default: the smallest --horizon: one plan per P chunks).")
     parser.add_argument("--world-model", choices=("clone", "resampled"), default="clone",
                         help="the planners' world model (default clone: the environment itself, paper.md's setting).")
-    parser.add_argument("--bootstrap", type=_positive_int("--bootstrap"), default=2000, metavar="B",
+    parser.add_argument("--bootstrap", type=positive_int("--bootstrap"), default=2000, metavar="B",
                         help="bootstrap resamples for the 95%% intervals (default 2000).")
-    parser.add_argument("--stop-after", type=_positive_int("--stop-after"), default=None, metavar="K",
+    parser.add_argument("--stop-after", type=positive_int("--stop-after"), default=None, metavar="K",
                         help="stop cleanly after K new episodes (continue with --resume).")
     parser.add_argument("--report-only", action="store_true", help="run nothing: rebuild the reports from disk.")
     parser.add_argument("--no-plot", action="store_true", help="no PNG.")

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from bench.options import add_policy_options, add_run_options, experiment_from_args
+from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
 from bench.profiles import PROFILES
 
 DESCRIPTION = __doc__ + """
@@ -41,6 +41,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learned-model", choices=("default", "tiny"), default="default",
                         help="with --world-model learned: the model's training preset (worldmodels/learned/train.py; "
                              "tiny = a plumbing check), trained on the training setting if not cached.")
+    parser.add_argument("--learned-members", type=positive_int("--learned-members"), default=1, metavar="K",
+                        help="with --world-model learned: an ensemble of K models (bootstrap resamples, own initial "
+                             "weights; worldmodels/learned/ensemble.py), one member drawn per particle and chunk "
+                             "(default 1: one model).")
+    parser.add_argument("--learned-rounds", type=positive_int("--learned-rounds", 0), default=0, metavar="R",
+                        help="with --world-model learned: R rounds of data aggregation: Power-SMC (N=64, P=3) plans "
+                             "in the model and acts in the real training setting for 256 episodes, their transitions "
+                             "join the data, the model is refitted (default 0: exploration data only).")
     parser.add_argument("--learned-cache", default=".cache/worldmodels", metavar="DIR",
                         help="where the learned world model is cached (.npz + JSON; default .cache/worldmodels).")
     parser.set_defaults(_parser=parser)
@@ -115,7 +123,8 @@ def main(args: argparse.Namespace) -> int:
         from worldmodels.learned.train import planner_models
 
         exp.model_world_for_setting, info, params = planner_models(
-            policy, exp.policy_info["fingerprint"], world_for_setting, args.learned_cache, args.learned_model, verbose=True)
+            policy, exp.policy_info["fingerprint"], world_for_setting, args.learned_cache, args.learned_model,
+            members=args.learned_members, aggregation_rounds=args.learned_rounds, verbose=True)
         exp.world_info["learned_model"] = {**info, "fingerprint": pytree_fingerprint(params)}
     with RunStore.open(out, run_config(exp), resume=args.resume) as store:
         stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)

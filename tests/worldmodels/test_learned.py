@@ -185,6 +185,7 @@ def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     assert config["world_model"] == "learned"
     model_info = config["world"]["learned_model"]
     assert model_info["preset"] == "tiny" and len(model_info["fingerprint"]) == 16
+    assert "members" not in model_info  # one model (LearnedWorld), as before ensembles existed
     cached = [f for f in os.listdir(cache) if f.endswith(".npz")]
     assert len(cached) == 1 and model_info["digest"] in cached[0]
     params, _ = load_model(os.path.join(cache, cached[0][:-4]))

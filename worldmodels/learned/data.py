@@ -1,4 +1,5 @@
-"""Logged transitions for the learned toy world model: the base policy plus exploration noise.
+"""Logged transitions for the learned toy world model: the base policy plus exploration noise, and
+the planner's own executed episodes (data aggregation).
 
 An episode runs in the real toy world chunk by chunk, as the benchmark's baseline does: at each of
 the 10 boundaries the policy's chunk is sampled with ``psmc.sample_chunk`` at a temperature drawn
@@ -8,6 +9,11 @@ noise of std ``action_noise`` on (dx, dy) of every step and a flipped grip comma
 ``grip_flip`` per step, so the data also hold failed grasps, drops, pushes and recoveries. The
 *executed* (perturbed, clipped) actions are recorded with the boundary states around them.
 Deterministic for a key; collected in one jitted ``vmap`` x ``scan``.
+
+``collect_planned_transitions``: episodes in the real world whose every chunk is the first chunk of
+a Power-SMC plan made in a world model from the real state (receding horizon), with no exploration
+noise: the states the planner itself visits, for refitting the model on them (data aggregation, as
+DAgger does for policies: Ross et al. 2011).
 """
 from __future__ import annotations
 
@@ -75,13 +81,67 @@ def _collect(world, policy, keys, exploration: Exploration):
     return jax.vmap(episode)(keys)
 
 
+@jax.jit
+def _collect_planned(world, model, policy, keys, config):
+    def episode(key):
+        k_reset, k_run = jax.random.split(key)
+
+        def body(s, k):
+            k_plan, k_pick, k_step = jax.random.split(k, 3)
+            plan = psmc.select_plan(k_pick, psmc.power_smc(k_plan, policy, model, s, config))
+            actions = policy.decode(plan[0])
+            s2, info = world.step(s, actions, k_step)
+            return s2, (s, actions, s2, info["success"])
+
+        _, out = jax.lax.scan(body, world.reset(k_reset), jax.random.split(k_run, world.num_chunks))
+        return out
+
+    return jax.vmap(episode)(keys)
+
+
+def _flatten(parts, num_episodes: int) -> Transitions:
+    states, actions, nexts, success = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs)[:num_episodes], *parts)
+    E, C = actions.shape[:2]
+    flat = lambda tree: jax.tree_util.tree_map(lambda x: x.reshape(E * C, *x.shape[2:]), tree)
+    idx = jnp.arange(E * C, dtype=jnp.int32)
+    return Transitions(flat(states), flat(actions), flat(nexts), flat(success), idx // C, idx % C)
+
+
+def _batched_keys(key, num_episodes: int, batch_episodes: int):
+    """(keys padded to a multiple of the batch, batch): fixed-size calls compile once whatever
+    num_episodes is; episode i always uses key i."""
+    if not isinstance(num_episodes, int) or isinstance(num_episodes, bool) or num_episodes < 1:
+        raise ValueError(f"num_episodes: expected a positive int, got {num_episodes!r}")
+    keys = jax.random.split(key, num_episodes)
+    batch = min(num_episodes, batch_episodes)
+    pad = -num_episodes % batch
+    return (jnp.concatenate([keys, keys[:pad]]) if pad else keys), batch
+
+
+def collect_planned_transitions(world, model, policy, key: jax.Array, num_episodes: int,
+                                config: psmc.PowerSMCConfig, batch_episodes: int = 64) -> Transitions:
+    """``num_episodes`` episodes in ``world`` (a bare ToyWorld) executing, at every chunk, the first
+    chunk of ``psmc.power_smc`` planned in ``model`` (a world model over bare ToyStates, e.g. a
+    LearnedWorld of the same setting) from the real state; flattened as ``collect_transitions``."""
+    keys, batch = _batched_keys(key, num_episodes, batch_episodes)
+    parts = [_collect_planned(world, model, policy, keys[i:i + batch], config) for i in range(0, keys.shape[0], batch)]
+    return _flatten(parts, num_episodes)
+
+
+def concatenate(*parts: Transitions) -> Transitions:
+    """One Transitions of several, episode indices renumbered to stay distinct (part k's after part k-1's)."""
+    out, offset = [], 0
+    for p in parts:
+        out.append(p._replace(episode=p.episode + offset))
+        offset += int(jnp.max(p.episode)) + 1
+    return jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *out)
+
+
 def collect_transitions(world, policy, key: jax.Array, num_episodes: int,
                         exploration: Exploration = Exploration(), batch_episodes: int = 256) -> Transitions:
     """``num_episodes`` episodes of ``policy`` (+ exploration) in ``world`` (a bare ToyWorld),
     flattened to S = num_episodes * num_chunks transitions (episode-major). Episodes run in jitted
     calls of ``batch_episodes`` (the result does not depend on it: episode i uses key i)."""
-    if not isinstance(num_episodes, int) or isinstance(num_episodes, bool) or num_episodes < 1:
-        raise ValueError(f"num_episodes: expected a positive int, got {num_episodes!r}")
     if not 0.0 <= exploration.noisy_chunk_prob <= 1.0:
         raise ValueError(f"exploration.noisy_chunk_prob: expected in [0, 1], got {exploration.noisy_chunk_prob!r}")
     if not 0.0 <= exploration.grip_flip <= 1.0:
@@ -91,17 +151,9 @@ def collect_transitions(world, policy, key: jax.Array, num_episodes: int,
     if len(exploration.temperatures) < 1 or min(exploration.temperatures) <= 0:
         raise ValueError(f"exploration.temperatures: expected positive temperatures, got {exploration.temperatures!r}")
     exploration = Exploration(tuple(float(t) for t in exploration.temperatures), *map(float, exploration[1:]))
-    keys = jax.random.split(key, num_episodes)
-    batch = min(num_episodes, batch_episodes)
-    pad = -num_episodes % batch  # fixed-size calls: one compilation whatever num_episodes is
-    keys = jnp.concatenate([keys, keys[:pad]]) if pad else keys
+    keys, batch = _batched_keys(key, num_episodes, batch_episodes)
     parts = [_collect(world, policy, keys[i:i + batch], exploration) for i in range(0, keys.shape[0], batch)]
-    states, actions, nexts, success = jax.tree_util.tree_map(
-        lambda *xs: jnp.concatenate(xs)[:num_episodes], *parts)
-    E, C = actions.shape[:2]
-    flat = lambda tree: jax.tree_util.tree_map(lambda x: x.reshape(E * C, *x.shape[2:]), tree)
-    idx = jnp.arange(E * C, dtype=jnp.int32)
-    return Transitions(flat(states), flat(actions), flat(nexts), flat(success), idx // C, idx % C)
+    return _flatten(parts, num_episodes)
 
 
 def subset(transitions: Transitions, mask: jax.Array) -> Transitions:

@@ -39,7 +39,9 @@ import optax
 from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
 from policies.cache import ensure_cache_dir, load_checkpoint, prefixed, save_checkpoint
-from worldmodels.learned.data import Exploration, Transitions, collect_transitions, subset
+from worldmodels.learned.ensemble import EnsembleWorld, member
+from worldmodels.learned.data import (Exploration, Transitions, collect_planned_transitions, collect_transitions,
+                                      concatenate, subset)
 
 TRAINING_VERSION = "toy-learned-2"  # bump when the model, the data or the training change behaviour
 DEFAULT_CACHE_DIR = ".cache/worldmodels"
@@ -64,9 +66,15 @@ class LearnedTrainConfig:
     grip_flip: float = Exploration().grip_flip
     setting: str = "training"
     version: str = TRAINING_VERSION
+    members: int = 1  # ensemble size K (worldmodels.learned.ensemble): K > 1 fits K models on bootstrap resamples
+    aggregation_rounds: int = 0  # rounds of data aggregation (see train); 0: exploration data only
+    aggregation_episodes: int = 256  # planner episodes per round
+    aggregation_particles: int = 64  # the aggregating planner: psmc with N particles,
+    aggregation_horizon: int = 3  # horizon P (the rest Table A1's, ramp scaled as bench's --horizon)
 
     def validate(self) -> "LearnedTrainConfig":
-        for field in ("num_episodes", "steps", "batch_size", "hidden", "layers"):
+        for field in ("num_episodes", "steps", "batch_size", "hidden", "layers", "members", "aggregation_episodes",
+                      "aggregation_particles", "aggregation_horizon"):
             v = getattr(self, field)
             if not isinstance(v, int) or isinstance(v, bool) or v < 1:
                 raise ValueError(f"{field}: expected a positive int, got {v!r}")
@@ -82,8 +90,23 @@ class LearnedTrainConfig:
             raise ValueError(f"weight_decay: expected >= 0, got {self.weight_decay!r}")
         if self.setting != "training":
             raise ValueError(f"setting: the learned model is trained on the training setting only, got {self.setting!r}")
+        if not isinstance(self.aggregation_rounds, int) or isinstance(self.aggregation_rounds, bool) \
+                or self.aggregation_rounds < 0:
+            raise ValueError(f"aggregation_rounds: expected an int >= 0, got {self.aggregation_rounds!r}")
         self.exploration()  # validates the exploration fields
         return self
+
+    def aggregation_planner(self):
+        """The psmc.PowerSMCConfig of the aggregation rounds: N = aggregation_particles, P =
+        aggregation_horizon, Table A1's alpha 2.5, kappa 0.5, ESS check every 2, the ramp's 7 of 10
+        chunks scaled to P (ceil(0.7 P))."""
+        import math
+
+        import psmc
+
+        p = self.aggregation_horizon
+        return psmc.PowerSMCConfig(num_particles=self.aggregation_particles, horizon=p, alpha=2.5, ess_threshold=0.5,
+                                   ramp_chunks=min(7, math.ceil(7 * p / 10)), resample_every=2)
 
     def exploration(self) -> Exploration:
         e = Exploration(tuple(self.temperatures), self.noisy_chunk_prob, self.action_noise, self.grip_flip)
@@ -99,6 +122,12 @@ class LearnedTrainConfig:
     def to_json(self) -> dict:
         d = dataclasses.asdict(self)
         d["temperatures"] = [float(t) for t in self.temperatures]
+        # fields at their "off" values are left out: the cache keys (and models) of before they existed stay valid
+        if d["members"] == 1:
+            del d["members"]
+        if d["aggregation_rounds"] == 0:
+            for k in ("aggregation_rounds", "aggregation_episodes", "aggregation_particles", "aggregation_horizon"):
+                del d[k]
         return d
 
     def digest(self, policy_id: str) -> str:
@@ -158,16 +187,19 @@ def batch_loss(weights, scales, appearance, batch: Transitions) -> jnp.ndarray:
     return jnp.mean(per)
 
 
-@partial(jax.jit, static_argnames=("steps", "batch", "learning_rate", "weight_decay"))
-def _fit(weights, scales, appearance, data: Transitions, key, steps, batch, learning_rate, weight_decay):
-    """AdamW (cosine-decayed learning rate, clipped gradients) as one scan; (weights, losses[steps])."""
+def _fit_one(weights, scales, appearance, data: Transitions, key, steps, batch, learning_rate, weight_decay,
+             pool=None):
+    """AdamW (cosine-decayed learning rate, clipped gradients) as one scan; (weights, losses[steps]).
+    Minibatches are drawn with replacement from the transitions, or from ``pool`` int32[n] (indices
+    into them: a bootstrap resample) when given."""
     opt = optax.chain(optax.clip_by_global_norm(10.0),
                       optax.adamw(optax.cosine_decay_schedule(learning_rate, steps), weight_decay=weight_decay))
-    num = data.actions.shape[0]
+    num = data.actions.shape[0] if pool is None else pool.shape[0]
 
     def body(carry, k):
         w, s = carry
         idx = jax.random.randint(k, (batch,), 0, num)
+        idx = idx if pool is None else pool[idx]
         mb = jax.tree_util.tree_map(lambda x: x[idx], data)
         loss, grads = jax.value_and_grad(batch_loss)(w, scales, appearance, mb)
         upd, s = opt.update(grads, s, w)
@@ -175,6 +207,18 @@ def _fit(weights, scales, appearance, data: Transitions, key, steps, batch, lear
 
     (weights, _), losses = jax.lax.scan(body, (weights, opt.init(weights)), jax.random.split(key, steps))
     return weights, losses
+
+
+FIT_STATIC = ("steps", "batch", "learning_rate", "weight_decay")
+_fit = jax.jit(_fit_one, static_argnames=FIT_STATIC)
+
+
+@partial(jax.jit, static_argnames=FIT_STATIC)
+def _fit_members(weights, scales, appearance, data: Transitions, keys, pools, steps, batch, learning_rate,
+                 weight_decay):
+    """K fits at once (weights leaves [K, ...], keys [K], pools int32[K, n]); (weights, losses[K, steps])."""
+    fit = partial(_fit_one, steps=steps, batch=batch, learning_rate=learning_rate, weight_decay=weight_decay)
+    return jax.vmap(lambda w, k, p: fit(w, scales, appearance, data, k, pool=p))(weights, keys, pools)
 
 
 def displacement_scales(data: Transitions) -> tuple[jnp.ndarray, jnp.ndarray]:
@@ -234,9 +278,47 @@ def split(data: Transitions, num_episodes: int, heldout_fraction: float) -> tupl
     return subset(data, ~mask), subset(data, mask)
 
 
+def fit_model(config: LearnedTrainConfig, key, world, train_data: Transitions, scales):
+    """(LearnedParams, losses[steps]): one model, or ``config.members`` stacked members (member k: its
+    own initial weights, minibatch stream and bootstrap resample of ``train_data``; losses: their
+    mean), fitted from scratch. Deterministic for ``key``."""
+    fit_args = (config.steps, min(config.batch_size, train_data.actions.shape[0]), config.learning_rate,
+                config.weight_decay)
+    if config.members == 1:
+        weights = init_params(jax.random.fold_in(key, 2), config.hidden, config.layers).weights
+        weights, losses = _fit(weights, scales, world.obj_appearance, train_data, jax.random.fold_in(key, 3), *fit_args)
+        return LearnedParams(weights, *scales), np.asarray(losses)
+    k_init, k_fit, k_boot = (jax.random.split(jax.random.fold_in(key, i), config.members) for i in (2, 3, 4))
+    inits = [init_params(k, config.hidden, config.layers).weights for k in k_init]
+    weights = jax.tree_util.tree_map(lambda *w: jnp.stack(w), *inits)
+    n = train_data.actions.shape[0]
+    pools = jax.vmap(lambda k: jax.random.randint(k, (n,), 0, n))(k_boot)
+    weights, losses = _fit_members(weights, scales, world.obj_appearance, train_data, k_fit, pools, *fit_args)
+    return LearnedParams(weights, *scales), np.asarray(losses).mean(0)
+
+
+def planner_world(params: LearnedParams, world, members: int):
+    """The world model of ``params``: LearnedWorld (one model) or EnsembleWorld (``members`` stacked)."""
+    return LearnedWorld(params, world) if members == 1 else EnsembleWorld(params, world)
+
+
+def model_heldout_metrics(params: LearnedParams, world, heldout: Transitions, members: int) -> dict:
+    """heldout_metrics of one model, or the members' mean for an ensemble."""
+    if members == 1:
+        return heldout_metrics(params, world, heldout)
+    per_member = [heldout_metrics(member(params, k), world, heldout) for k in range(members)]
+    out = {name: float(np.mean([m[name] for m in per_member])) for name in per_member[0]}
+    out["transitions"] = per_member[0]["transitions"]
+    return out
+
+
 def train(policy, config: LearnedTrainConfig = LearnedTrainConfig(), verbose: bool = False):
-    """Collect data with ``policy`` and train. Returns (LearnedParams, info: data hash, sizes,
-    losses, held-out metrics, seconds)."""
+    """Collect data with ``policy`` and train; then ``config.aggregation_rounds`` rounds of data
+    aggregation: the planner (``config.aggregation_planner()``) plans in the current model and acts
+    in the real training setting for ``aggregation_episodes`` episodes, its transitions join the
+    training data, and the model is refitted from scratch (same initial weights and displacement
+    scales). Returns (LearnedParams, info: data hash, sizes, losses, held-out metrics (on the
+    exploration data's held-out episodes), per-round planner success and data, seconds)."""
     from worldmodels.toy import make_world
 
     config.validate()
@@ -248,22 +330,35 @@ def train(policy, config: LearnedTrainConfig = LearnedTrainConfig(), verbose: bo
     t_data = time.perf_counter() - t0
     train_data, heldout = split(data, config.num_episodes, config.heldout_fraction)
     scales = displacement_scales(train_data)
-    weights = init_params(jax.random.fold_in(key, 2), config.hidden, config.layers).weights
     if verbose:
         print(f"learned model: {train_data.actions.shape[0]} training / {heldout.actions.shape[0]} held-out "
-              f"transitions collected in {t_data:.1f} s; training {config.steps} steps ...", file=sys.stderr, flush=True)
-    weights, losses = _fit(weights, scales, world.obj_appearance, train_data, jax.random.fold_in(key, 3),
-                           config.steps, min(config.batch_size, train_data.actions.shape[0]),
-                           config.learning_rate, config.weight_decay)
-    losses = np.asarray(losses)
-    params = LearnedParams(weights, *scales)
+              f"transitions collected in {t_data:.1f} s; training {config.steps} steps"
+              f"{f' x {config.members} members' if config.members > 1 else ''} ...", file=sys.stderr, flush=True)
+    params, losses = fit_model(config, key, world, train_data, scales)
+    rounds = []
+    for r in range(1, config.aggregation_rounds + 1):
+        t_round = time.perf_counter()
+        new = collect_planned_transitions(world, planner_world(params, world, config.members), policy, jax.random.fold_in(key, 100 + r),
+                                          config.aggregation_episodes, config.aggregation_planner())
+        success = np.asarray(new.success).reshape(config.aggregation_episodes, -1).any(-1)
+        train_data = concatenate(train_data, new)
+        params, losses = fit_model(config, key, world, train_data, scales)
+        rounds.append({"round": r, "planner_success_once": float(success.mean()),
+                       "added_transitions": int(new.actions.shape[0]),
+                       "train_transitions": int(train_data.actions.shape[0]),
+                       "seconds": round(time.perf_counter() - t_round, 1)})
+        if verbose:
+            print(f"learned model: aggregation round {r}: the planner succeeded in {success.mean():.3f} of "
+                  f"{config.aggregation_episodes} training episodes; refitted on {train_data.actions.shape[0]} "
+                  "transitions", file=sys.stderr, flush=True)
     info = {
         "data_hash": data_hash(data),
         "train_transitions": int(train_data.actions.shape[0]),
         "heldout_transitions": int(heldout.actions.shape[0]),
         "initial_loss": float(losses[: min(10, len(losses))].mean()),
         "final_loss": float(losses[-min(100, len(losses)):].mean()),
-        "heldout": heldout_metrics(params, world, heldout),
+        "heldout": model_heldout_metrics(params, world, heldout, config.members),  # an ensemble's: the members' mean
+        **({"aggregation": rounds} if rounds else {}),
         "collect_seconds": round(t_data, 1),
         "train_seconds": round(time.perf_counter() - t0 - t_data, 1),
     }
@@ -323,16 +418,28 @@ def load_or_train_learned_model(policy, policy_id: str, cache_dir: str | os.Path
 
 
 def planner_models(policy, policy_id: str, world_for_setting, cache_dir: str | os.PathLike = DEFAULT_CACHE_DIR,
-                   config: LearnedTrainConfig | str = "default", verbose: bool = False):
+                   config: LearnedTrainConfig | str = "default", members: int | None = None,
+                   aggregation_rounds: int | None = None, verbose: bool = False):
     """For ``bench``: (model_world_for_setting, info, params). ``model_world_for_setting(name)`` is the
     :class:`LearnedWorld` of the setting whose real world ``world_for_setting(name)`` gives (the
     model's weights are the same for every setting; the world provides observe and appearance);
-    ``info`` identifies the model (preset, digest, training version) for config.json."""
+    ``info`` identifies the model (preset, digest, training version, ensemble size) for config.json.
+    ``members``: the ensemble size K (None: the config's); K > 1 gives :class:`EnsembleWorld`.
+    ``aggregation_rounds``: rounds of data aggregation (None: the config's)."""
     name = config if isinstance(config, str) else "custom"
+    config = preset(config) if isinstance(config, str) else config
+    if members is not None:
+        config = dataclasses.replace(config, members=members)
+    if aggregation_rounds is not None:
+        config = dataclasses.replace(config, aggregation_rounds=aggregation_rounds)
     params, meta = load_or_train_learned_model(policy, policy_id, cache_dir, config, verbose)
 
-    def model_world_for_setting(setting: str) -> LearnedWorld:
-        return LearnedWorld(params, world_for_setting(setting))
+    members = meta["config"].get("members", 1)
 
-    info = {"name": "learned", "preset": name, "digest": meta["digest"], "version": meta["config"]["version"]}
+    def model_world_for_setting(setting: str):
+        return planner_world(params, world_for_setting(setting), members)
+
+    rounds = meta["config"].get("aggregation_rounds", 0)
+    info = {"name": "learned", "preset": name, "digest": meta["digest"], "version": meta["config"]["version"],
+            **({"members": members} if members > 1 else {}), **({"aggregation_rounds": rounds} if rounds else {})}
     return model_world_for_setting, info, params
