@@ -31,14 +31,15 @@ WORLD_MODEL_HELP = {
     "clone": "the planner's model is the environment itself, state and random stream copied, so an executed "
              "plan unfolds as imagined (paper.md's setting)",
     "resampled": "the same simulator with its random draws redrawn from the planner's keys",
-    "learned": "a dynamics model trained from logged transitions (worldmodels/learned/model.py)",
+    "learned": "a dynamics model trained from logged transitions (worldmodels/learned/model.py); unless given, "
+               "--replan-every, --horizon and the --learned-* options take the best configuration measured "
+               "(bench/toy.py LEARNED_DEFAULTS)",
 }
 
 
 def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapping[str, Profile],
                     default_profile: str, axes: Mapping[str, Sequence[str]],
                     world_models: Sequence[str] = ("clone", "resampled")) -> None:
-    settings = [s for ss in axes.values() for s in ss]
     methods = list(profiles[default_profile].method_names)
     optional = [m for m in profiles[default_profile].all_method_names if m not in methods]
     p_help = "; ".join(p.note for p in profiles.values())
@@ -51,22 +52,10 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                              "psmc = chunk-level Power-SMC (Algorithm A1)."
                              + (f" Also available when named: {', '.join(optional)} (mh-alpha4: MH with "
                                 "alpha=4.0, paper.md Appendix J)." if optional else ""))
-    parser.add_argument("--settings", nargs="+", metavar="S", default=None,
-                        help="settings to run: setting names, axis names (" + ", ".join(axes) +
-                             ") or 'all' (default: all " + str(len(settings)) + "): " + ", ".join(settings) + ".")
+    add_settings_option(parser, axes)
     parser.add_argument("--episodes", type=positive_int("--episodes"), default=None, metavar="N",
                         help="episodes per setting and method, indices 0..N-1 (default: the profile's; "
                              "episode i has the same initial state for every method).")
-    parser.add_argument("--out", default=None, metavar="DIR",
-                        help=f"output folder (default: results/{run}-<profile>): config.json, one JSON per "
-                             "episode under episodes/, results.md, summary.json, summary.png.")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the run in --out: finished episodes are kept and never rerun, missing "
-                             "ones run. Refused if the folder's config.json (profile, method parameters, seed, "
-                             "replan interval, world model, world, policy weights) differs; --episodes/--settings/--methods "
-                             "may differ (they only select episodes).")
-    parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the episode keys (initial states, environment and planner noise; default 0).")
     parser.add_argument("--replan-every", type=positive_int("--replan-every"), default=None, metavar="R",
                         help="planners (psmc, mh) execute R chunks of each plan before replanning "
                              "(default: the profile's, the planning horizon P=10: one plan per 80-step "
@@ -79,16 +68,42 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                         help=f"the planners' world model (default: {world_models[0]}): "
                              + "; ".join(f"{w} = {WORLD_MODEL_HELP[w]}" for w in world_models)
                              + ". Recorded in config.json; a resume with another value is refused.")
+    add_output_options(
+        parser, default_out=None,
+        out_help=f"output folder (default: results/{run}-<profile>): config.json, one JSON per episode under "
+                 "episodes/, results.md, summary.json, summary.png.",
+        resume_help="continue the run in --out: finished episodes are kept and never rerun, missing ones run. "
+                    "Refused if the folder's config.json (profile, method parameters, seed, replan interval, world "
+                    "model, world, policy weights) differs; --episodes/--settings/--methods may differ (they only "
+                    "select episodes).")
+    add_execution_options(parser)
+
+
+def add_settings_option(parser: argparse.ArgumentParser, axes: Mapping[str, Sequence[str]]) -> None:
+    """--settings: setting names, axis names or 'all' (resolved by ``expand_names``)."""
+    settings = [s for ss in axes.values() for s in ss]
+    parser.add_argument("--settings", nargs="+", metavar="S", default=None,
+                        help="settings to run: setting names, axis names (" + ", ".join(axes) +
+                             ") or 'all' (default: all " + str(len(settings)) + "): " + ", ".join(settings) + ".")
+
+
+def add_output_options(parser: argparse.ArgumentParser, *, default_out: str | None, out_help: str,
+                       resume_help: str) -> None:
+    """Where a run writes and how it reports (every closed-loop run and the sweep): --out, --resume,
+    --seed, --bootstrap, --stop-after, --report-only, --no-plot, --no-progress."""
+    parser.add_argument("--out", default=default_out, metavar="DIR", help=out_help)
+    parser.add_argument("--resume", action="store_true", help=resume_help)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the episode keys (initial states, environment and planner noise; default 0).")
     parser.add_argument("--bootstrap", type=positive_int("--bootstrap"), default=2000, metavar="B",
                         help="bootstrap resamples for the 95%% intervals (default 2000).")
     parser.add_argument("--stop-after", type=positive_int("--stop-after"), default=None, metavar="K",
                         help="stop cleanly after K new episodes (a time-boxed run; continue with --resume).")
     parser.add_argument("--report-only", action="store_true",
-                        help="run nothing: rebuild results.md, summary.json and summary.png of the selection "
-                             "(--settings/--methods/--episodes) from the episodes already in --out.")
-    parser.add_argument("--no-plot", action="store_true", help="do not write summary.png.")
+                        help="run nothing: rebuild the reports of the selection (--settings/--methods/--episodes) "
+                             "from the episodes already in --out.")
+    parser.add_argument("--no-plot", action="store_true", help="do not write the PNG plots.")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr.")
-    add_execution_options(parser)
 
 
 def add_execution_options(parser: argparse.ArgumentParser) -> None:
@@ -116,7 +131,7 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
                             "interleaved, for the latency column (default 4; 0: no latency).")
 
 
-def _expand(parser, option: str, given: Sequence[str] | None, known: Sequence[str],
+def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequence[str],
             groups: Mapping[str, Sequence[str]] | None = None) -> tuple[str, ...]:
     if not given:
         return tuple(known)
@@ -142,10 +157,10 @@ def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespac
     if getattr(args, "horizon", None) is not None:
         profile = profile.with_horizon(args.horizon)
     settings_all = [s for ss in axes.values() for s in ss]
-    methods = _expand(parser, "--methods", args.methods, profile.all_method_names)
+    methods = expand_names(parser, "--methods", args.methods, profile.all_method_names)
     if not args.methods:
         methods = tuple(profile.method_names)
-    settings = _expand(parser, "--settings", args.settings, settings_all, axes)
+    settings = expand_names(parser, "--settings", args.settings, settings_all, axes)
     if not methods:
         parser.error("argument --methods: no method selected")
     if not settings:

@@ -34,7 +34,8 @@ import sys
 from typing import Mapping, Sequence
 
 from bench.methods import MethodSpec
-from bench.options import _expand, positive_int, add_execution_options, add_policy_options
+from bench.options import (add_execution_options, add_output_options, add_policy_options, add_settings_option,
+                           expand_names, positive_int)
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile
 from bench.toy import toy_axes
 
@@ -109,7 +110,6 @@ def _float_list(option: str, low: float, high: float, low_open: bool):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     axes = toy_axes()
-    settings = [s for ss in axes.values() for s in ss]
     g = parser.add_argument_group("grid (any subset; a dimension not given holds Table A1's value)")
     g.add_argument("--alpha", nargs="+", type=_float_list("--alpha", 0.0, 1e6, True), default=None, metavar="A",
                    help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
@@ -122,28 +122,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--schedule", nargs="+", choices=SCHEDULES, default=None, metavar="SCHEDULE",
                    help="exponent schedules: ramp (Table A1's fixed ramp, default) and/or adaptive (the largest "
                         f"exponent keeping the conditional ESS >= {ADAPTIVE['adaptive_ess']} N).")
-    parser.add_argument("--settings", nargs="+", metavar="S", default=None,
-                        help="settings: names, axis names (" + ", ".join(axes) + ") or 'all' (default: all "
-                             f"{len(settings)}).")
+    add_settings_option(parser, axes)
     parser.add_argument("--episodes", type=positive_int("--episodes"), default=DEFAULT_EPISODES, metavar="E",
                         help=f"episodes per setting and grid point, indices 0..E-1 (default {DEFAULT_EPISODES}).")
-    parser.add_argument("--out", default="results/sweep-toy", metavar="DIR",
-                        help="output folder (default results/sweep-toy).")
-    parser.add_argument("--resume", action="store_true",
-                        help="continue the sweep in --out (finished episodes are kept; grid points and episodes "
-                             "may be added; a grid point whose parameters differ is refused).")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the episode keys (default 0).")
     parser.add_argument("--replan-every", type=positive_int("--replan-every"), default=None, metavar="R",
                         help="chunks executed per plan (default: the smallest --horizon: one plan per P chunks).")
     parser.add_argument("--world-model", choices=("clone", "resampled"), default="clone",
                         help="the planners' world model (default clone: the environment itself, paper.md's setting).")
-    parser.add_argument("--bootstrap", type=positive_int("--bootstrap"), default=2000, metavar="B",
-                        help="bootstrap resamples for the 95%% intervals (default 2000).")
-    parser.add_argument("--stop-after", type=positive_int("--stop-after"), default=None, metavar="K",
-                        help="stop cleanly after K new episodes (continue with --resume).")
-    parser.add_argument("--report-only", action="store_true", help="run nothing: rebuild the reports from disk.")
-    parser.add_argument("--no-plot", action="store_true", help="no PNG.")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar on stderr.")
+    add_output_options(parser, default_out="results/sweep-toy", out_help="output folder (default results/sweep-toy).",
+                       resume_help="continue the sweep in --out (finished episodes are kept; grid points and episodes "
+                                   "may be added; a grid point whose parameters differ is refused).")
     add_execution_options(parser)
     add_policy_options(parser, what="toy policy", trained_where="trained there")
     parser.set_defaults(_parser=parser)
@@ -164,7 +152,7 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
     if replan > min(horizons):
         parser.error(f"argument --replan-every: {replan} exceeds the smallest --horizon ({min(horizons)})")
     axes = toy_axes()
-    settings = _expand(parser, "--settings", args.settings, [s for ss in axes.values() for s in ss], axes)
+    settings = expand_names(parser, "--settings", args.settings, [s for ss in axes.values() for s in ss], axes)
     if not settings:
         parser.error("argument --settings: no setting selected")
     return grid_methods(alphas, particles, horizons, kappas, schedules), settings, replan

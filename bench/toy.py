@@ -34,6 +34,25 @@ def toy_axes() -> dict:
     return {a: list(ss) for a, ss in toy.AXES.items()}
 
 
+# What `--world-model learned` runs unless told otherwise: the best configuration measured
+# (docs/learned_world_model.md, "Levers"). The paper's protocol in the model (one plan per episode, one
+# model, exploration data only) is `--replan-every 10 --horizon 10 --learned-members 1 --learned-rounds 0`.
+LEARNED_DEFAULTS = {"replan_every": 1, "horizon": 3, "learned_members": 1, "learned_rounds": 0}
+
+
+def apply_learned_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """Fills the options of LEARNED_DEFAULTS that were not given when --world-model is learned;
+    refuses the learned model's own options with another world model (exit 2, naming the option)."""
+    if args.world_model != "learned":
+        for name in ("learned_members", "learned_rounds"):
+            if getattr(args, name) is not None:
+                parser.error(f"argument --{name.replace('_', '-')}: needs --world-model learned")
+        return
+    for name, value in LEARNED_DEFAULTS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, value)
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=toy_axes(),
                     world_models=("clone", "resampled", "learned"))
@@ -41,14 +60,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learned-model", choices=("default", "tiny"), default="default",
                         help="with --world-model learned: the model's training preset (worldmodels/learned/train.py; "
                              "tiny = a plumbing check), trained on the training setting if not cached.")
-    parser.add_argument("--learned-members", type=positive_int("--learned-members"), default=1, metavar="K",
+    parser.add_argument("--learned-members", type=positive_int("--learned-members"), default=None, metavar="K",
                         help="with --world-model learned: an ensemble of K models (bootstrap resamples, own initial "
                              "weights; worldmodels/learned/ensemble.py), one member drawn per particle and chunk "
-                             "(default 1: one model).")
-    parser.add_argument("--learned-rounds", type=positive_int("--learned-rounds", 0), default=0, metavar="R",
+                             f"(default {LEARNED_DEFAULTS['learned_members']}).")
+    parser.add_argument("--learned-rounds", type=positive_int("--learned-rounds", 0), default=None, metavar="R",
                         help="with --world-model learned: R rounds of data aggregation: Power-SMC (N=64, P=3) plans "
                              "in the model and acts in the real training setting for 256 episodes, their transitions "
-                             "join the data, the model is refitted (default 0: exploration data only).")
+                             f"join the data, the model is refitted (default {LEARNED_DEFAULTS['learned_rounds']}; 0: "
+                             "exploration data only).")
     parser.add_argument("--learned-cache", default=".cache/worldmodels", metavar="DIR",
                         help="where the learned world model is cached (.npz + JSON; default .cache/worldmodels).")
     parser.set_defaults(_parser=parser)
@@ -106,6 +126,7 @@ def main(args: argparse.Namespace) -> int:
 
     parser = args._parser
     axes = toy_axes()
+    apply_learned_defaults(parser, args)
     prepared = experiment_from_args(parser, args, run="toy", profiles=PROFILES, axes=axes)
     if prepared is None:
         return 0

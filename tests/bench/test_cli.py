@@ -42,6 +42,8 @@ def test_toy_help_explains_each_option(capsys):
     (["--profile", "huge"], "--profile: invalid choice: 'huge'"),
     (["--horizon", "3", "--replan-every", "4"], "--replan-every: 4 exceeds the planning horizon"),
     (["--horizon", "0"], "--horizon must be >= 1"),
+    (["--learned-members", "3"], "--learned-members: needs --world-model learned"),
+    (["--world-model", "learned", "--learned-rounds", "-1"], "--learned-rounds must be >= 0"),
 ])
 def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
@@ -73,3 +75,24 @@ def test_horizon_scales_the_planners_and_leaves_decoding_alone():
     assert short.replan_every == 3 and PAPER.with_horizon(10) == PAPER
     with pytest.raises(ValueError, match="horizon"):
         PAPER.with_horizon(0)
+
+
+def test_learned_world_model_defaults_to_the_best_measured_configuration():
+    import argparse
+
+    from bench import toy
+
+    def parsed(*argv):
+        parser = argparse.ArgumentParser()
+        toy.add_arguments(parser)
+        args = parser.parse_args(list(argv))
+        toy.apply_learned_defaults(parser, args)
+        return args
+
+    args = parsed("--world-model", "learned")
+    assert {k: getattr(args, k) for k in toy.LEARNED_DEFAULTS} == toy.LEARNED_DEFAULTS
+    paper = parsed("--world-model", "learned", "--replan-every", "10", "--horizon", "10", "--learned-members", "1",
+                   "--learned-rounds", "0")  # the paper's protocol in the model stays one set of flags away
+    assert (paper.replan_every, paper.horizon, paper.learned_members, paper.learned_rounds) == (10, 10, 1, 0)
+    clone = parsed()  # the other world models keep the profile's protocol
+    assert clone.replan_every is None and clone.horizon is None and clone.learned_members is None

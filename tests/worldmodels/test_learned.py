@@ -34,8 +34,9 @@ def leaves_equal(a, b) -> bool:
                for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
 
 
-# A small, fast config (384 episodes, 1500 steps: about a minute on the loaded 2-core CPU).
-SMALL = LearnedTrainConfig(num_episodes=384, steps=1500, batch_size=128, hidden=64, seed=0)
+# A small, fast config (256 episodes, 800 steps: ~17 s on the loaded 2-core CPU, against 41 s for the 384 x 1500
+# of before; measured there with 600 steps: gripper 0.012, target 0.031, holder 0.91, loss -12.7, inside the bounds).
+SMALL = LearnedTrainConfig(num_episodes=256, steps=800, batch_size=128, hidden=64, seed=0)
 
 
 def test_trains_below_stated_heldout_error(toy_policy):
@@ -50,7 +51,7 @@ def test_trains_below_stated_heldout_error(toy_policy):
     policy = toy_policy
     params, info = train(policy, SMALL)
     h = info["heldout"]
-    assert info["heldout_transitions"] == 39 * 10 and info["train_transitions"] == 345 * 10
+    assert info["heldout_transitions"] == 26 * 10 and info["train_transitions"] == 230 * 10
     assert h["gripper_error"] < 0.02, h
     assert h["target_error"] < 0.05, h
     assert h["holder_accuracy"] > 0.85, h
@@ -137,20 +138,28 @@ def test_bad_input_is_refused_with_the_argument_named():
         load_or_train_learned_model(random_policy(), "")
 
 
+# The quality test and the end-to-end run compute quality reports of models of the same shapes (one episode, 8
+# plans, the tiny preset's hidden 16 x 1 layer, a policy of MLPConfig()): on one worker, one after the other,
+# they share the compiled programs.
+SHARED_PROGRAMS = pytest.mark.xdist_group("learned-quality")
+
+
+@SHARED_PROGRAMS
 def test_quality_metrics_are_exact_for_the_clone():
-    """The clone imagines exactly what happens: zero error, every imagined success is real. A model
-    that is wrong (an untrained learned one) shows errors, on the same real episodes."""
+    """The clone imagines exactly what happens: zero error, every imagined success is real (through
+    the scheduled reposition). A model that is wrong (an untrained learned one) shows errors, on the
+    same real episode."""
     policy = random_policy()
     envs = lambda s: clonable(toy.make_world(s))
-    untrained = init_params(jax.random.PRNGKey(1), 32)
+    untrained = init_params(jax.random.PRNGKey(1), PRESETS["tiny"].hidden, PRESETS["tiny"].layers)
     rep = quality_report(envs, {"clone": envs, "untrained": lambda s: LearnedWorld(untrained, toy.make_world(s))},
-                         policy, ["mid_episode_reposition"], episodes=4, plans=4)["mid_episode_reposition"]
+                         policy, ["mid_episode_reposition"], episodes=1, plans=8)["mid_episode_reposition"]
     c, u = rep["clone"], rep["untrained"]
     for block in ("one_chunk", "ten_chunk"):
         assert c[block]["gripper"] == 0.0 and c[block]["target"] == 0.0 and c[block]["holder"] == 1.0, c
     assert c["one_chunk"]["success_flags"] == 1.0 and c["ten_chunk"]["success_once_agrees"] == 1.0
     assert c["plans"]["imagined_success"] == c["plans"]["real_success"]
-    assert c["plans"]["n"] == 16 and c["one_chunk"]["transitions"] == 40
+    assert c["plans"]["n"] == 8 and c["one_chunk"]["transitions"] == 10
     assert u["one_chunk"]["gripper"] > 0.01 and u["ten_chunk"]["gripper"] > 0.01, u
 
 
@@ -171,6 +180,7 @@ def test_training_is_deterministic_and_the_cache_round_trips(tmp_path, toy_polic
         load_model(tmp_path / "absent")
 
 
+@SHARED_PROGRAMS
 def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     out, cache = str(tmp_path / "run"), str(tmp_path / "cache")
     # one setting: the CLI path end to end (averages over settings: test_setting_averaged_quality_pools_...)
@@ -183,6 +193,8 @@ def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     assert "world model learned" in md and "`learned`" in md
     config = json.load(open(f"{out}/config.json"))
     assert config["world_model"] == "learned"
+    # the learned model's default protocol (bench/toy.py LEARNED_DEFAULTS), recorded
+    assert config["replan_every"] == 1 and config["methods"]["psmc"]["horizon"] == 3
     model_info = config["world"]["learned_model"]
     assert model_info["preset"] == "tiny" and len(model_info["fingerprint"]) == 16
     assert "members" not in model_info  # one model (LearnedWorld), as before ensembles existed

@@ -1,5 +1,5 @@
 """The ManiSkill Ray-actor executor (worldmodels.maniskill.ray_actors) against the real simulator at the
-smallest scale: one actor on a local Ray cluster of 1 CPU that this module starts and stops. Checked:
+smallest scale: one actor on the run's local Ray cluster (tests/conftest.py::ray_cluster). Checked:
 a few particle steps equal the in-process executor's bit for bit (with the settings' task hook, so
 the actor imports the hook module); a SIGKILLed actor is restarted by Ray and the call gives the
 same answer; an exception inside the actor is a WorkerPoolError with its traceback."""
