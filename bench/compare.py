@@ -6,6 +6,12 @@ each run's cost (latency ratio to the baseline, plans per episode), and the pair
 method - baseline with their 95% paired bootstrap intervals, per split. Each row names its run's
 world model (clone / resampled / learned), replan interval, profile and episodes per cell, so a
 table copied on its own still says in which setting it was measured.
+
+``--across METHOD``: one method across the runs instead, paired episode by episode: each later run's
+METHOD minus the first run's, with 95% paired bootstrap intervals (stratified over settings, axes
+and OOD average as in every report). Valid where the runs share their episodes (the same seed and
+episode indices: initial states and environment noise are then the same), e.g. one lever added per
+run; refused when the seeds differ.
 """
 from __future__ import annotations
 
@@ -23,6 +29,7 @@ from bench.tables import format_difference
 DESCRIPTION = __doc__ + """
 Example:
   python -m bench compare results/toy-quick-clone results/toy-quick-resampled results/toy-quick-learned
+  python -m bench compare results/learned-a results/learned-b --across psmc   # b's psmc - a's psmc, paired
 """
 SPLIT_METRICS = ("success_once", "success_at_end", "actions")
 
@@ -142,6 +149,49 @@ def compare_markdown(runs: Sequence[Mapping], splits: Sequence[str] | None = Non
             + differences_table(runs, splits) + detail)
 
 
+def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] | None = None,
+                    num_resamples: int = 2000) -> str:
+    """The table of ``--across``: ``method`` of each later run minus the first run's, paired by
+    (setting, episode), per split (see the module docstring)."""
+    from bench.metrics import episode_arrays
+    from bench.store import RunStore
+    from bench.summary import summarize
+
+    runs = [load_run(f) for f in folders]
+    seeds = {r.get("seed") for r in runs}
+    if len(seeds) > 1:
+        raise SystemExit(f"bench compare --across: the runs' seeds differ ({sorted(map(str, seeds))}): their episodes "
+                         "are not the same ones")
+    labels = [f"run {i}" for i in range(len(runs))]
+    order = runs[0].get("axis_order") or list(runs[0]["axis_settings"])
+    axes = {a: list(runs[0]["axis_settings"][a]) for a in order}
+    cells = {}
+    for label, folder in zip(labels, folders):
+        store = RunStore.open_readonly(folder)
+        for ss in axes.values():
+            for setting in ss:
+                records = store.load(setting, method)
+                if records:
+                    cells[(setting, label)] = episode_arrays(records)
+    if not any(k[1] == labels[0] for k in cells):
+        raise SystemExit(f"bench compare --across: {folders[0]} has no episodes of method {method!r}")
+    seed = runs[0].get("seed") or 0
+    summary = summarize(cells, axes, labels, baseline=labels[0], num_resamples=num_resamples, seed=seed)
+    split_keys = [(axis_label(a), a) for a in summary.axis_settings] + [("OOD average", "ood_average")]
+    lines = [f"{method_label(method)} across runs, paired by episode (run i - run 0; **bold**: excludes 0):", ""]
+    lines += [f"- run {i}: {folder} ({r['label']})" for i, (folder, r) in enumerate(zip(folders, runs))]
+    lines += ["", "| Split | Metric | " + " | ".join(f"run {i} - run 0" for i in range(1, len(runs))) + " |",
+              "|---|---|" + "---|" * (len(runs) - 1)]
+    for label, key in split_keys:
+        if splits and key not in splits:
+            continue
+        block = summary.differences["ood_average"] if key == "ood_average" else summary.differences["axes"].get(key, {})
+        for j, metric in enumerate(SPLIT_METRICS):
+            cells_md = [format_difference(metric, (block.get(lab) or {}).get(metric)) for lab in labels[1:]]
+            lines.append(f"| {label if j == 0 else ''} | {METRIC_LABELS[metric]} | " + " | ".join(cells_md) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("folders", nargs="+", metavar="DIR", help="run folders (each with a summary.json)")
     parser.add_argument("--splits", nargs="+", default=None, metavar="S",
@@ -149,11 +199,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--per-setting", default=None, choices=SPLIT_METRICS, metavar="METRIC",
                         help="also one table per run with a row per setting for METRIC "
                              f"({', '.join(SPLIT_METRICS)}) and the paired differences to the baseline")
+    parser.add_argument("--across", default=None, metavar="METHOD",
+                        help="instead: METHOD of each later run minus the first run's, paired by episode (the runs "
+                             "must share seed and episodes)")
     parser.add_argument("--out", default=None, metavar="FILE", help="also write the markdown to FILE")
 
 
 def main(args: argparse.Namespace) -> int:
-    markdown = compare_markdown([load_run(f) for f in args.folders], args.splits, args.per_setting)
+    if args.across:
+        if len(args.folders) < 2:
+            raise SystemExit("bench compare --across: give at least two run folders")
+        markdown = across_markdown(args.folders, args.across, args.splits)
+    else:
+        markdown = compare_markdown([load_run(f) for f in args.folders], args.splits, args.per_setting)
     print(markdown)
     if args.out:
         with open(args.out, "w") as f:

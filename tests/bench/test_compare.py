@@ -24,9 +24,9 @@ def noisy_world():
     return world, TabularPolicy(np.array([[[0.5, 0.0]], [[0.0, 0.0]], [[0.0, 2.0]]], np.float32))
 
 
-def run(out, world_model):
+def run(out, world_model, profile=PROFILE):
     world, policy = noisy_world()
-    exp = Experiment(run="tabular", profile=PROFILE, methods=("baseline", "psmc"), settings=("training", "shifted"),
+    exp = Experiment(run="tabular", profile=profile, methods=("baseline", "psmc"), settings=("training", "shifted"),
                      axes={"training": ["training"], "shift": ["shifted"]}, episodes=6, seed=0, replan_every=3,
                      world_model=world_model, world_for_setting=lambda s: world, policy=policy,
                      world_info={"name": "noisy"}, policy_info={"name": "tabular"}, episode_steps=6, chunk_len=1)
@@ -146,3 +146,24 @@ def test_compare_tables_print_the_run_values_costs_and_differences_of_a_hand_bui
                            ["Dynamic noise (weak)", "75.0", "65.5", "-9.50 [-19.50, +0.50]"]]
     assert [r[1] for r in _rows(values_table([run], splits=["ood_average"]))[1:]] == \
         ["OOD average", "cost: latency, plans/episode"]
+
+
+def test_across_pairs_one_method_episode_by_episode_between_runs(tmp_path, capsys):
+    """--across psmc: psmc with 1 particle in the resampled model minus psmc with 8 in the clone, per
+    episode; its OOD value is the difference of the two runs' psmc means (same episodes), and the
+    baseline of both runs (the same decoding episodes) differs by exactly zero."""
+    one = Profile(name="tiny", episodes=6, replan_every=3, note="tiny test scale",
+                  methods=(PROFILE.methods[0], MethodSpec.power_smc("psmc", num_particles=1, horizon=3, ramp_chunks=0)))
+    a = run(tmp_path / "a", "clone")
+    b = run(tmp_path / "b", "resampled", one)
+    folders = [str(tmp_path / "a"), str(tmp_path / "b")]
+    assert cli.main(["compare", *folders, "--across", "psmc"]) == 0
+    md = capsys.readouterr().out
+    expected = b["ood_average"]["psmc"]["actions"]["value"] - a["ood_average"]["psmc"]["actions"]["value"]
+    lines = md.splitlines()
+    ood = next(i for i, line in enumerate(lines) if line.startswith("| OOD average | Success@once"))
+    row = lines[ood + 2]  # the OOD average's Actions row
+    assert abs(expected) > 0.05 and f"{expected:+.2f}" in row.replace("**", ""), (row, expected)
+    assert cli.main(["compare", *folders, "--across", "baseline"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if "[" in line]
+    assert rows and all("+0.000 [+0.000, +0.000]" in r or "+0.00 [+0.00, +0.00]" in r for r in rows)
