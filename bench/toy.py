@@ -37,7 +37,7 @@ def toy_axes() -> dict:
 # What `--world-model learned` runs unless told otherwise: the best configuration measured
 # (docs/learned_world_model.md, "Levers"). The paper's protocol in the model (one plan per episode, one
 # model, exploration data only) is `--replan-every 10 --horizon 10 --learned-members 1 --learned-rounds 0`.
-LEARNED_DEFAULTS = {"replan_every": 1, "horizon": 3, "learned_members": 1, "learned_rounds": 0}
+LEARNED_DEFAULTS = {"replan_every": 1, "horizon": 3, "learned_members": 5, "learned_rounds": 0}
 
 
 def apply_learned_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:

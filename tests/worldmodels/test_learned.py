@@ -19,6 +19,7 @@ from policies.binned import BinnedChunkPolicy
 from worldmodels import toy
 from worldmodels.clone import ClonableWorld, CloneState, clonable
 from worldmodels.learned import LearnedWorld, init_params
+from worldmodels.learned.ensemble import EnsembleWorld
 from worldmodels.learned.quality import quality_report
 from worldmodels.learned.train import (PRESETS, LearnedTrainConfig, load_model, load_or_train_learned_model, save_model,
                                        train)
@@ -139,8 +140,8 @@ def test_bad_input_is_refused_with_the_argument_named():
 
 
 # The quality test and the end-to-end run compute quality reports of models of the same shapes (one episode, 8
-# plans, the tiny preset's hidden 16 x 1 layer, a policy of MLPConfig()): on one worker, one after the other,
-# they share the compiled programs.
+# plans, an ensemble of 2 at the tiny preset's hidden 16 x 1 layer, a policy of MLPConfig()): on one worker, one
+# after the other, they share the compiled programs.
 SHARED_PROGRAMS = pytest.mark.xdist_group("learned-quality")
 
 
@@ -148,11 +149,12 @@ SHARED_PROGRAMS = pytest.mark.xdist_group("learned-quality")
 def test_quality_metrics_are_exact_for_the_clone():
     """The clone imagines exactly what happens: zero error, every imagined success is real (through
     the scheduled reposition). A model that is wrong (an untrained learned one) shows errors, on the
-    same real episode."""
+    same real episode (an untrained ensemble of two)."""
     policy = random_policy()
     envs = lambda s: clonable(toy.make_world(s))
-    untrained = init_params(jax.random.PRNGKey(1), PRESETS["tiny"].hidden, PRESETS["tiny"].layers)
-    rep = quality_report(envs, {"clone": envs, "untrained": lambda s: LearnedWorld(untrained, toy.make_world(s))},
+    members = [init_params(jax.random.PRNGKey(k), PRESETS["tiny"].hidden, PRESETS["tiny"].layers) for k in (1, 2)]
+    untrained = members[0]._replace(weights=jax.tree_util.tree_map(lambda *w: jnp.stack(w), *[m.weights for m in members]))
+    rep = quality_report(envs, {"clone": envs, "untrained": lambda s: EnsembleWorld(untrained, toy.make_world(s))},
                          policy, ["mid_episode_reposition"], episodes=1, plans=8)["mid_episode_reposition"]
     c, u = rep["clone"], rep["untrained"]
     for block in ("one_chunk", "ten_chunk"):
@@ -186,8 +188,8 @@ def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     # one setting: the CLI path end to end (averages over settings: test_setting_averaged_quality_pools_...)
     argv = ["toy", "--profile", "smoke", "--settings", "multi_object_seen", "--episodes", "1",
             "--methods", "baseline", "psmc", "--policy-init", "random", "--world-model", "learned",
-            "--learned-model", "tiny", "--learned-cache", cache, "--out", out, "--no-progress", "--no-plot",
-            "--bootstrap", "20"]
+            "--learned-model", "tiny", "--learned-members", "2", "--learned-cache", cache, "--out", out,
+            "--no-progress", "--no-plot", "--bootstrap", "20"]
     assert cli.main(argv) == 0
     md = capsys.readouterr().out
     assert "world model learned" in md and "`learned`" in md
@@ -197,7 +199,7 @@ def test_bench_toy_learned_end_to_end_and_resume(tmp_path, capsys):
     assert config["replan_every"] == 1 and config["methods"]["psmc"]["horizon"] == 3
     model_info = config["world"]["learned_model"]
     assert model_info["preset"] == "tiny" and len(model_info["fingerprint"]) == 16
-    assert "members" not in model_info  # one model (LearnedWorld), as before ensembles existed
+    assert model_info["members"] == 2 and "aggregation_rounds" not in model_info
     cached = [f for f in os.listdir(cache) if f.endswith(".npz")]
     assert len(cached) == 1 and model_info["digest"] in cached[0]
     params, _ = load_model(os.path.join(cache, cached[0][:-4]))
