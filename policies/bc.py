@@ -19,6 +19,7 @@ import optax
 
 from policies import mlp
 from policies.binned import actions_to_tokens, make_policy
+from policies.validate import check_fields
 from policies.toy_expert import ExpertConfig, chunk_dataset, generate_demonstrations
 
 # Bump when the world, the expert or the training code changes behaviour: it is part of the cache key.
@@ -46,18 +47,9 @@ class TrainConfig:
     version: str = TRAINING_VERSION
 
     def validate(self) -> "TrainConfig":
-        for field in ("num_episodes", "steps", "batch_size", "hidden", "slot_embed", "num_bins"):
-            v = getattr(self, field)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{field}: expected a positive int, got {v!r}")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise ValueError(f"seed: expected an int, got {self.seed!r}")
-        for field in ("learning_rate", "weight_decay", "expert_noise", "expert_disturbance", "grip_flip"):
-            v = getattr(self, field)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"{field}: expected a finite number >= 0, got {v!r}")
-        if self.learning_rate <= 0:
-            raise ValueError(f"learning_rate: expected > 0, got {self.learning_rate!r}")
+        check_fields(self, positive_ints=("num_episodes", "steps", "batch_size", "hidden", "slot_embed", "num_bins"),
+                     ints=("seed",), positive_numbers=("learning_rate",),
+                     nonnegative_numbers=("weight_decay", "expert_noise", "expert_disturbance", "grip_flip"))
         if self.setting != "training":
             raise ValueError(f"setting: the toy policy is trained on the training setting only, got {self.setting!r}")
         return self

@@ -36,6 +36,7 @@ from policies.bc import cross_entropy, data_hash
 from policies.cache import ensure_cache_dir, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import ExpertConfig, chunk_examples, collect_demonstrations
+from policies.validate import check_fields
 
 TRAINING_VERSION = "maniskill-pickcube-bc-3"
 BOUNDS = ("minmax", "q01q99")
@@ -71,30 +72,18 @@ class ManiSkillTrainConfig:
     version: str = TRAINING_VERSION
 
     def validate(self) -> "ManiSkillTrainConfig":
-        for field in ("num_episodes", "episode_steps", "chunk_len", "steps", "batch_size", "hidden",
-                      "slot_embed", "num_bins", "noise_every", "dagger_episodes", "collect_workers"):
-            v = getattr(self, field)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{field}: expected a positive int, got {v!r}")
+        check_fields(self, positive_ints=("num_episodes", "episode_steps", "chunk_len", "steps", "batch_size", "hidden",
+                                          "slot_embed", "num_bins", "noise_every", "dagger_episodes", "collect_workers"),
+                     nonnegative_ints=("dagger_rounds",), positive_numbers=("learning_rate",),
+                     nonnegative_numbers=("weight_decay", "expert_noise", "dagger_temperature"),
+                     bools=("plan_labels", "fine_features"))
         if self.episode_steps < self.chunk_len:
             raise ValueError(f"episode_steps ({self.episode_steps}) must be >= chunk_len ({self.chunk_len})")
-        if not isinstance(self.dagger_rounds, int) or isinstance(self.dagger_rounds, bool) or self.dagger_rounds < 0:
-            raise ValueError(f"dagger_rounds: expected an int >= 0, got {self.dagger_rounds!r}")
-        for field in ("learning_rate", "weight_decay", "expert_noise", "dagger_temperature"):
-            v = getattr(self, field)
-            if not (isinstance(v, (int, float)) and np.isfinite(v) and v >= 0):
-                raise ValueError(f"{field}: expected a finite number >= 0, got {v!r}")
-        if self.learning_rate <= 0:
-            raise ValueError(f"learning_rate: expected > 0, got {self.learning_rate!r}")
         if self.plan_labels and self.noise_every < self.chunk_len and self.expert_noise > 0:
             raise ValueError(f"plan_labels: needs noise_every ({self.noise_every}) >= chunk_len ({self.chunk_len}), "
                              f"else no chunk window is free of noise")
-        if not isinstance(self.plan_labels, bool):
-            raise ValueError(f"plan_labels: expected a bool, got {self.plan_labels!r}")
         if self.bounds not in BOUNDS:
             raise ValueError(f"bounds: expected one of {BOUNDS}, got {self.bounds!r}")
-        if not isinstance(self.fine_features, bool):
-            raise ValueError(f"fine_features: expected a bool, got {self.fine_features!r}")
         return self
 
     def digest(self) -> str:

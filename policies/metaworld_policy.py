@@ -36,6 +36,7 @@ from policies import mlp
 from policies.bc import cross_entropy, data_hash
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
 from policies.cache import ensure_cache_dir, load_policy, save_policy
+from policies.validate import check_fields
 from policies.maniskill_policy import action_bounds, fold_standardisation
 
 TRAINING_VERSION = "metaworld-mt-bc-dagger-1"
@@ -108,13 +109,9 @@ class MetaWorldTrainConfig:
     version: str = TRAINING_VERSION
 
     def validate(self) -> "MetaWorldTrainConfig":
-        for f in ("demo_episodes", "dagger_episodes", "chunk_len", "steps", "batch_size", "hidden", "slot_embed",
-                  "num_bins", "workers"):
-            v = getattr(self, f)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{f}: expected a positive int, got {v!r}")
-        if not isinstance(self.dagger_rounds, int) or self.dagger_rounds < 0:
-            raise ValueError(f"dagger_rounds: expected an int >= 0, got {self.dagger_rounds!r}")
+        check_fields(self, positive_ints=("demo_episodes", "dagger_episodes", "chunk_len", "steps", "batch_size",
+                                          "hidden", "slot_embed", "num_bins", "workers"),
+                     nonnegative_ints=("dagger_rounds",))
         if not self.tasks or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tasks: expected distinct task names, got {self.tasks!r}")
         return self

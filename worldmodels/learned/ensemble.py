@@ -28,8 +28,7 @@ from typing import Any, NamedTuple
 import jax
 
 from worldmodels.clone import CloneState
-from worldmodels.learned.model import LearnedParams, predict
-from worldmodels.toy import CHUNK_LEN
+from worldmodels.learned.model import LearnedParams, LearnedWorld, predict
 
 Array = jax.Array
 
@@ -52,21 +51,11 @@ class EnsembleWorld(NamedTuple):
     params: LearnedParams
     world: Any
 
-    @property
-    def chunk_len(self) -> int:
-        return CHUNK_LEN
-
-    @property
-    def episode_steps(self) -> int:
-        return self.world.episode_steps
-
-    @property
-    def num_chunks(self) -> int:
-        return self.world.num_chunks
-
-    def observe(self, state: Any) -> Array:
-        """float[OBS_DIM]: ``ToyWorld.observe`` of the (imagined) inner state."""
-        return self.world.observe(state.inner if isinstance(state, CloneState) else state)
+    # the setting's face, as LearnedWorld's (they read only ``self.world``)
+    chunk_len = LearnedWorld.chunk_len
+    episode_steps = LearnedWorld.episode_steps
+    num_chunks = LearnedWorld.num_chunks
+    observe = LearnedWorld.observe
 
     def step(self, state: Any, actions: Array, key: Array) -> tuple[Any, dict]:
         """One imagined chunk (actions float[K, 3]) of a member drawn uniformly with ``key``;

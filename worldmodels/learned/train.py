@@ -39,6 +39,7 @@ import optax
 from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
 from policies.cache import ensure_cache_dir, load_checkpoint, prefixed, save_checkpoint
+from policies.validate import check_fields
 from worldmodels.learned.ensemble import EnsembleWorld, member
 from worldmodels.learned.data import (Exploration, Transitions, collect_planned_transitions, collect_transitions,
                                       concatenate, subset)
@@ -73,26 +74,16 @@ class LearnedTrainConfig:
     aggregation_horizon: int = 3  # horizon P (the rest Table A1's, ramp scaled as bench's --horizon)
 
     def validate(self) -> "LearnedTrainConfig":
-        for field in ("num_episodes", "steps", "batch_size", "hidden", "layers", "members", "aggregation_episodes",
-                      "aggregation_particles", "aggregation_horizon"):
-            v = getattr(self, field)
-            if not isinstance(v, int) or isinstance(v, bool) or v < 1:
-                raise ValueError(f"{field}: expected a positive int, got {v!r}")
+        check_fields(self, positive_ints=("num_episodes", "steps", "batch_size", "hidden", "layers", "members",
+                                          "aggregation_episodes", "aggregation_particles", "aggregation_horizon"),
+                     nonnegative_ints=("aggregation_rounds",), ints=("seed",), positive_numbers=("learning_rate",),
+                     nonnegative_numbers=("weight_decay",))
         if self.num_episodes < 2:
             raise ValueError(f"num_episodes: expected >= 2 (some are held out), got {self.num_episodes!r}")
-        if not isinstance(self.seed, int) or isinstance(self.seed, bool):
-            raise ValueError(f"seed: expected an int, got {self.seed!r}")
         if not 0.0 < self.heldout_fraction < 1.0:
             raise ValueError(f"heldout_fraction: expected in (0, 1), got {self.heldout_fraction!r}")
-        if not (self.learning_rate > 0 and np.isfinite(self.learning_rate)):
-            raise ValueError(f"learning_rate: expected a finite number > 0, got {self.learning_rate!r}")
-        if not self.weight_decay >= 0:
-            raise ValueError(f"weight_decay: expected >= 0, got {self.weight_decay!r}")
         if self.setting != "training":
             raise ValueError(f"setting: the learned model is trained on the training setting only, got {self.setting!r}")
-        if not isinstance(self.aggregation_rounds, int) or isinstance(self.aggregation_rounds, bool) \
-                or self.aggregation_rounds < 0:
-            raise ValueError(f"aggregation_rounds: expected an int >= 0, got {self.aggregation_rounds!r}")
         self.exploration()  # validates the exploration fields
         return self
 

@@ -1,0 +1,43 @@
+"""One validator for the training configurations (toy / ManiSkill / Meta-World policies, the learned
+world model): each field is checked by kind, and the first offending field is named in the
+``ValueError`` before any work starts."""
+from __future__ import annotations
+
+import math
+from typing import Any, Iterable
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_ints: Iterable[str] = (),
+                 ints: Iterable[str] = (), nonnegative_numbers: Iterable[str] = (),
+                 positive_numbers: Iterable[str] = (), bools: Iterable[str] = ()) -> None:
+    """Checks the named fields of ``config`` (a dataclass instance): positive_ints >= 1,
+    nonnegative_ints >= 0, ints any int (never a bool), nonnegative_numbers finite >= 0,
+    positive_numbers finite > 0, bools a bool."""
+    for f in positive_ints:
+        v = getattr(config, f)
+        if not _is_int(v) or v < 1:
+            raise ValueError(f"{f}: expected a positive int, got {v!r}")
+    for f in nonnegative_ints:
+        v = getattr(config, f)
+        if not _is_int(v) or v < 0:
+            raise ValueError(f"{f}: expected an int >= 0, got {v!r}")
+    for f in ints:
+        v = getattr(config, f)
+        if not _is_int(v):
+            raise ValueError(f"{f}: expected an int, got {v!r}")
+    for f in nonnegative_numbers:
+        v = getattr(config, f)
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
+            raise ValueError(f"{f}: expected a finite number >= 0, got {v!r}")
+    for f in positive_numbers:
+        v = getattr(config, f)
+        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
+            raise ValueError(f"{f}: expected a finite number > 0, got {v!r}")
+    for f in bools:
+        v = getattr(config, f)
+        if not isinstance(v, bool):
+            raise ValueError(f"{f}: expected a bool, got {v!r}")
