@@ -16,6 +16,12 @@ object positions. Optimiser:
 optax AdamW with a cosine-decayed learning rate, minibatches drawn with replacement, the whole
 training one jitted ``lax.scan``; deterministic for ``LearnedTrainConfig.seed``.
 
+Ensemble (``members = K > 1``): K fits in one ``vmap``, member k with its own initial weights,
+minibatch stream and bootstrap resample of the training transitions (the displacement scales are
+the data's, shared). Aggregation (``aggregation_rounds = R``): after the fit, R rounds of
+``data.collect_planned_transitions`` (Power-SMC in the current model, acting in the real training
+setting) whose transitions join the training data, each followed by a refit from scratch.
+
 Cache: ``<cache_dir>/toy_learned_<digest>.npz`` (weights, scales) + ``.json`` (config, policy id,
 data hash, held-out metrics, seconds), keyed by the digest of the config and the policy id (the
 data depend on the policy's weights), written atomically, no pickle (``allow_pickle=False``).
