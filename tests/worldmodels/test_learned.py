@@ -140,9 +140,10 @@ def test_bad_input_is_refused_with_the_argument_named():
 
 
 # The quality test and the end-to-end run compute quality reports of models of the same shapes (one episode, 8
-# plans, an ensemble of 2 at the tiny preset's hidden 16 x 1 layer, a policy of MLPConfig()): on one worker, one
-# after the other, they share the compiled programs.
-SHARED_PROGRAMS = pytest.mark.xdist_group("learned-quality")
+# plans, an ensemble of 2 at the tiny preset's hidden 16 x 1 layer, a policy of MLPConfig()), and the end-to-end
+# run fits the tiny ensemble of 2 that test_learned_levers.py fits too: on one worker, one after the other, they
+# share the compiled programs (the same group there).
+SHARED_PROGRAMS = pytest.mark.xdist_group("learned-programs")
 
 
 @SHARED_PROGRAMS

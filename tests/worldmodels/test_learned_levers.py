@@ -19,6 +19,10 @@ from worldmodels.learned.data import collect_planned_transitions
 from worldmodels.learned.ensemble import EnsembleWorld, ensemble_size, member
 from worldmodels.learned.train import LearnedTrainConfig, load_or_train_learned_model, planner_models, preset
 
+# one xdist worker for this module and test_learned.py's end-to-end and quality tests: the same tiny ensemble,
+# planner and collection programs, compiled once
+pytestmark = pytest.mark.xdist_group("learned-programs")
+
 K = 3
 # the shapes of the tiny preset's ensemble below (hidden 16, one layer, 2 members) and one planner (N = 4, P = 2):
 # the three tests share their compiled programs
