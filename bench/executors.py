@@ -293,11 +293,12 @@ def compare_check(batched: Mapping, serial: Mapping) -> list[str]:
 def run_units(exp: Any, store: Any, pending: Mapping, session: dict, *, already: int, progress: bool = True,
               stop_after: int | None = None, log: Callable[[str], None] = lambda s: print(s, file=sys.stderr),
               on_episode: Callable[[dict], None] | None = None) -> dict:
-    """``bench.experiment.run_experiment`` for ``exp.execution``: units -> executor -> the same store."""
+    """``bench.experiment.run_experiment``'s driver: units -> executor -> the store, for every execution
+    (``exp.execution``; None: the default ``Execution()``, serial units in this process)."""
     import warnings
 
 
-    execution: Execution = exp.execution
+    execution: Execution = exp.execution or Execution()  # None: serial units, one per setting, in this process
     units = make_units(exp, pending, execution)
     total = sum(len(v) for v in pending.values())
     executor = make_executor(execution)

@@ -18,9 +18,7 @@ import sys
 import uuid
 from typing import Any, Callable, Mapping, Sequence
 
-from bench.episodes import StopRun, progress_bar, run_setting
 from bench.executors import latency_note, run_units, timing_markdown, timing_summary
-from bench.methods import make_planner
 from bench.metrics import CONVENTIONS, episode_arrays
 from bench.names import TRAINING_AXIS
 from bench.profiles import Profile
@@ -113,9 +111,10 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
     Episodes already in ``store`` are skipped (never repeated). ``stop_after``: stop cleanly after
     that many new episodes (time-boxed runs, and the tests' simulated kill). Returns counts and the
     warm-up seconds per (setting, method). ``on_episode(record)`` is called after each episode is on
-    disk (an exception raised there aborts the run like a crash would). With ``exp.execution`` set
-    (``bench.executors.Execution``: batched episodes, a Ray cluster) the work goes through
-    ``bench.executors.run_units`` into the same store.
+    disk (an exception raised there aborts the run like a crash would). Every run is a run of work
+    units (``bench.executors.run_units``): ``exp.execution`` (``bench.executors.Execution``: batched
+    episodes, a Ray cluster) says how; None is the default execution, one serial unit per setting in
+    this process (the methods interleaved per episode, ``bench.episodes.run_setting``).
     """
     pending = {(s, m): [e for e in range(exp.episodes) if e not in store.finished(s, m)]
                for s in exp.settings for m in exp.methods}
@@ -127,40 +126,8 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
                "warmup_s": {}, "written": 0}
     if already:
         log(f"resuming: {already} episodes already on disk are kept, {total} to run")
-    if getattr(exp, "execution", None) is not None:
-        return run_units(exp, store, pending, session, already=already, progress=progress,
-                         stop_after=stop_after, log=log, on_episode=on_episode)
-    planners = {m: make_planner(exp.profile.method(m)) for m in exp.methods}
-    written = 0
-    bar = progress_bar(total, f"{exp.run} {exp.profile.name}", progress)
-
-    def status(text):
-        if text is None:
-            bar.unpause()  # the ETA counts episodes only, not the warm-up compilation
-        else:
-            bar.set_postfix_str(text)
-
-    try:
-        for s in exp.settings:
-            todo = {m: pending[(s, m)] for m in exp.methods}
-            if not any(todo.values()):
-                continue
-            for record in run_setting(exp, s, todo, planners, session["warmup_s"], status):
-                record["session"] = session["session"]
-                store.write(record)
-                written += 1
-                if on_episode is not None:
-                    on_episode(record)
-                bar.update(1)
-                if stop_after is not None and written >= stop_after:
-                    raise StopRun
-    except StopRun:
-        log(f"stopped after {written} new episodes (--stop-after); rerun with --resume to continue")
-    finally:
-        bar.close()
-        session["written"] = written
-        store.log_session(session)
-    return {"written": written, "skipped": already, "pending": total - written, "warmup_s": session["warmup_s"]}
+    return run_units(exp, store, pending, session, already=already, progress=progress, stop_after=stop_after,
+                     log=log, on_episode=on_episode)
 
 
 # -- report ---------------------------------------------------------------------------------------
