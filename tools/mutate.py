@@ -353,7 +353,7 @@ PLANTED_BY_HAND = (
                'rng = np.random.default_rng(_setting_seed(seed, "all"))'),),
              ("tests/bench/test_bootstrap.py::test_settings_are_resampled_independently",),
              "the strata are tied: axis and OOD intervals come out too wide or too narrow"),
-    Mutation("resume: episode keys offset by the first pending index", "bench/experiment.py",
+    Mutation("resume: episode keys offset by the first pending index", "bench/episodes.py",
              (("        keys = episode_keys(exp.seed, setting, e, chunks)",
                "        keys = episode_keys(exp.seed, setting, e - min(i for m in exp.methods for i in pending.get(m, ())),"
                " chunks)"),),
