@@ -22,8 +22,8 @@ serial record (``session["batch_checks"]``; a difference is warned about, never 
 
 Executors:
 
-- :class:`LocalExecutor`: units run here, one after another; each episode is yielded as it finishes.
-- :class:`RayExecutor`: each unit is a Ray task (``ray.init()`` starts a local cluster, or joins
+- :class:`LocalUnitExecutor`: units run here, one after another; each episode is yielded as it finishes.
+- :class:`RayUnitExecutor`: each unit is a Ray task (``ray.init()`` starts a local cluster, or joins
   ``ray_address``); a unit's records come back when the unit is done, so a worker that dies loses only
   its unfinished unit, which Ray runs again (``max_retries``; system failures only). An exception raised
   by the unit's own code is not retried: the run stops with the worker's traceback (the finished units
@@ -36,7 +36,7 @@ import os
 import socket
 import sys
 import time
-from typing import Any, Callable, Iterator, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Iterator, Mapping, NamedTuple, Protocol, Sequence
 
 from bench.episodes import StopRun, environment_and_model, progress_bar, run_setting
 from worldmodels.ray_cluster import ensure_ray
@@ -199,7 +199,24 @@ def run_unit_remote(exp: Any, unit: WorkUnit) -> tuple[list[dict], dict, str]:
 
 # -- executors --------------------------------------------------------------------------------------
 
-class LocalExecutor:
+class UnitExecutor(Protocol):
+    """Where a run's work units go (``make_executor``): ``run`` yields (unit, record) for every
+    episode of ``units`` as it becomes available (``warmup_s`` collects compile seconds, ``status``
+    reports progress), ``describe`` a JSON dict for sessions.jsonl, ``close`` frees what it holds.
+    (The simulator bridges' executors, where one batch of particles is stepped, are another idea:
+    ``worldmodels.executors.SimulatorExecutor``.)"""
+
+    name: str
+
+    def run(self, exp: Any, units: Sequence[WorkUnit], warmup_s: dict, status: Callable[[str | None], None]
+            ) -> Iterator[tuple[WorkUnit, dict]]: ...
+
+    def describe(self) -> dict: ...
+
+    def close(self) -> None: ...
+
+
+class LocalUnitExecutor:
     """Runs the units in this process, one after another, yielding each episode as it finishes."""
 
     name = "local"
@@ -217,7 +234,7 @@ class LocalExecutor:
         pass
 
 
-class RayExecutor:
+class RayUnitExecutor:
     """Runs each unit as a Ray task; yields a unit's records when the unit is done (see the module doc).
 
     ``address=None`` starts a local cluster (``num_cpus`` CPUs, default all) unless Ray is already
@@ -274,10 +291,10 @@ class RayExecutor:
             self._started = False
 
 
-def make_executor(execution: Execution):
+def make_executor(execution: Execution) -> UnitExecutor:
     if execution.executor == "ray":
-        return RayExecutor(execution.ray_address, execution.ray_num_cpus, execution.max_retries)
-    return LocalExecutor()
+        return RayUnitExecutor(execution.ray_address, execution.ray_num_cpus, execution.max_retries)
+    return LocalUnitExecutor()
 
 
 # -- the driver -------------------------------------------------------------------------------------

@@ -10,7 +10,7 @@ is simulated. One interface, three places:
   slicing through ``ray.util.ActorPool``.
 
 Every executor has ``layout``, ``num_workers``, ``step(batch, actions, edit=None)``,
-``refresh(batch)``, ``reset(seed)``, ``reset_many(seeds)``, ``close()``. A *batch* is a dict of numpy
+``refresh(batch)``, ``reset(seed)``, ``reset_many(seeds)``, ``close()`` (:class:`SimulatorExecutor`). A *batch* is a dict of numpy
 arrays with a leading particle axis (a bridge's boundary record); ``actions`` float32[n, K, A];
 ``edit`` an optional dict of per-row arrays (``at``, ``values``) plus static entries, sliced with
 the rows. What is simulated comes from a *factory*: a picklable object with
@@ -40,10 +40,29 @@ import socket
 import time
 import traceback
 import warnings
+from typing import Any, Protocol
 
 import numpy as np
 
 from worldmodels.ray_cluster import ensure_ray
+
+
+class SimulatorExecutor(Protocol):
+    """The one interface of LocalExecutor, WorkerPool and RayActorExecutor (and the ManiSkill GPU
+    executor): where one batch of particles is simulated (see the module docstring for the shapes)."""
+
+    layout: Any
+    num_workers: int
+
+    def step(self, batch: dict, actions: np.ndarray, edit: dict | None = None) -> dict: ...
+
+    def refresh(self, batch: dict) -> dict: ...
+
+    def reset(self, seed: int, *extra) -> dict: ...
+
+    def reset_many(self, seeds, *extra) -> dict: ...
+
+    def close(self) -> None: ...
 
 
 class WorkerPoolError(RuntimeError):

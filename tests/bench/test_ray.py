@@ -1,4 +1,4 @@
-"""The Ray executor (bench.executors.RayExecutor) on the run's local Ray cluster of 2 CPUs (the session
+"""The Ray executor (bench.executors.RayUnitExecutor) on the run's local Ray cluster of 2 CPUs (the session
 fixture ``ray_cluster`` of tests/conftest.py: start-up costs seconds). The work units run in real Ray
 worker processes; the driver writes into the same run folder as a local run. Checked: the records equal
 a local run's, a worker killed with SIGKILL loses only its unfinished unit (which Ray runs again, once),
