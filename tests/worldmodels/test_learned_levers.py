@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 
 import psmc
-from policies import mlp
-from policies.binned import BinnedChunkPolicy
 from worldmodels import toy
 from worldmodels.clone import ClonableWorld
 from worldmodels.learned import init_params, predict
