@@ -177,12 +177,11 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
         raise SystemExit(f"bench compare --across: {folders[0]} has no episodes of method {method!r}")
     seed = runs[0].get("seed") or 0
     summary = summarize(cells, axes, labels, baseline=labels[0], num_resamples=num_resamples, seed=seed)
-    split_keys = [(axis_label(a), a) for a in summary.axis_settings] + [("OOD average", "ood_average")]
     lines = [f"{method_label(method)} across runs, paired by episode (run i - run 0; **bold**: excludes 0):", ""]
     lines += [f"- run {i}: {folder} ({r['label']})" for i, (folder, r) in enumerate(zip(folders, runs))]
     lines += ["", "| Split | Metric | " + " | ".join(f"run {i} - run 0" for i in range(1, len(runs))) + " |",
               "|---|---|" + "---|" * (len(runs) - 1)]
-    for label, key in split_keys:
+    for label, key in _splits(runs[0]):  # the first run's splits, in its report's order
         if splits and key not in splits:
             continue
         block = summary.differences["ood_average"] if key == "ood_average" else summary.differences["axes"].get(key, {})
