@@ -114,8 +114,8 @@ def differences_table(summary: Summary, header: str = "") -> str:
     lines = ["### Paired differences to the baseline (method - baseline)", ""]
     if header:
         lines += [header, ""]
-    lines += [f"Same episodes (initial states and environment noise) for every method; 95% paired "
-              f"bootstrap intervals; **bold**: the interval excludes 0. Actions: lower is better.", ""]
+    lines += ["Same episodes (initial states and environment noise) for every method; 95% paired "
+              "bootstrap intervals; **bold**: the interval excludes 0. Actions: lower is better.", ""]
     lines.append("| Split | Metric | " + " | ".join(f"{method_label(m)} - {base}" for m in methods) + " |")
     lines.append("|---|---|" + "---|" * len(methods))
     for split, by_method in blocks:

@@ -28,7 +28,6 @@ from pathlib import Path
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 
 from policies import mlp
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy

@@ -304,7 +304,6 @@ def section_resampling(env: dict) -> dict:
     """psmc.systematic_resample(key, log_w, N) against blackjax.smc.resampling.systematic(key, w, N)."""
     import blackjax
     import jax
-    import jax.numpy as jnp
     from blackjax.smc import resampling as bres
 
     import psmc

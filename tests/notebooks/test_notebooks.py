@@ -1,7 +1,6 @@
 """Every notebook in notebooks/ executes top to bottom at small sizes (its cells carry their own
 assertions), prints its key output line, and is stored in git with its outputs stripped, opening with
 what it shows and ending with what to try next."""
-import pathlib
 import re
 
 import nbformat

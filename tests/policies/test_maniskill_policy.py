@@ -4,7 +4,6 @@ deterministic fit that reproduces its labels. The closed-loop strength of the re
 benchmark result (docs/maniskill.md), not a unit test."""
 from __future__ import annotations
 
-import dataclasses
 
 import jax
 import jax.numpy as jnp

@@ -6,7 +6,6 @@ the static module, and runs the README's "bring your own torch VLA" section as w
 """
 from __future__ import annotations
 
-import pathlib
 import re
 import runpy
 from typing import NamedTuple

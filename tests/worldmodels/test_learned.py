@@ -17,7 +17,7 @@ from bench.store import ConfigMismatchError, RunStore
 from policies import mlp
 from policies.binned import BinnedChunkPolicy
 from worldmodels import toy
-from worldmodels.clone import ClonableWorld, CloneState, clonable
+from worldmodels.clone import ClonableWorld, clonable
 from worldmodels.learned import LearnedWorld, init_params
 from worldmodels.learned.ensemble import EnsembleWorld
 from worldmodels.learned.quality import quality_report

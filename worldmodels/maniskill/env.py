@@ -19,7 +19,7 @@ from typing import Callable, NamedTuple
 
 import numpy as np
 
-from worldmodels.executors import concat_records, row_slices, slice_edit, slice_rows  # noqa: F401  (shared)
+from worldmodels.executors import slice_edit
 from worldmodels.maniskill.headless import physics_only_render_stub
 
 BOUNDARY_FIELDS = ("physics", "controller", "elapsed", "task", "obs")
