@@ -19,7 +19,7 @@ import sys
 
 from bench.methods import MethodSpec
 from bench.options import add_policy_options, add_run_options, experiment_from_args
-from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders
+from bench.profiles import PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders, table_a1
 from worldmodels.maniskill.perf import measure  # noqa: F401  (the perf helper's entry point)
 
 from worldmodels.maniskill.settings import AXES  # noqa: E402  (training, execution, dynamics)
@@ -35,12 +35,8 @@ QUICK = Profile(
     note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc at Table A1 "
           f"(N={QUICK_PSMC['num_particles']}, P=10); no mh (serial, one simulator call per move)"),
 )
-FULL = Profile(
-    name="full", episodes=128,
-    methods=decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
-    replan_every=10,
-    note="full scale: 128 episodes per setting and method, Table A1 settings (N=64; mh M=64): hours on a CPU",
-)
+FULL = table_a1("full", 128, "full scale: 128 episodes per setting and method, Table A1 settings (N=64; mh M=64): "
+                "hours on a CPU")
 SMOKE = SIMULATOR_SMOKE
 PROFILES = {p.name: p for p in (QUICK, FULL, SMOKE)}
 

@@ -18,9 +18,8 @@ import argparse
 import os
 import sys
 
-from bench.methods import MethodSpec
 from bench.options import add_policy_options, add_run_options, experiment_from_args
-from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders
+from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 
 DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
 SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_object",
@@ -32,19 +31,10 @@ NO_FREE_OBJECT = ("drawer-open-v3", "button-press-topdown-v3")  # no mid-episode
 QUICK_EPISODES = 8
 
 
-QUICK = Profile(
-    name="quick", episodes=QUICK_EPISODES,
-    methods=decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
-    replan_every=10,
-    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), planners at Table A1 "
-          f"(psmc N={PAPER_PSMC['num_particles']}, P=10; mh M={PAPER_MH['num_steps']})"),
-)
-PAPER = Profile(
-    name="paper", episodes=128,
-    methods=decoders() + (MethodSpec.mh("mh", **PAPER_MH), MethodSpec.power_smc("psmc", **PAPER_PSMC)),
-    replan_every=10,
-    note="paper scale: 128 episodes per setting and method, Table A1 settings (psmc N=64, P=10; mh M=64)",
-)
+QUICK = table_a1("quick", QUICK_EPISODES, f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: "
+                 f"128), planners at Table A1 (psmc N={PAPER_PSMC['num_particles']}, P=10; mh M={PAPER_MH['num_steps']})")
+PAPER = table_a1("paper", 128, "paper scale: 128 episodes per setting and method, Table A1 settings (psmc N=64, P=10; "
+                 "mh M=64)")
 SMOKE = SIMULATOR_SMOKE
 PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}
 

@@ -39,11 +39,18 @@ def plot_summary(summary: Summary, path: str, title: str = "") -> str:
             ax.set_ylim(0.0, 1.05)
         ax.grid(axis="y", alpha=0.3)
     axs[0, 0].legend(fontsize=8)
+    return save_figure(fig, path, title, dpi=110)
+
+
+def save_figure(fig, path: str, title: str, dpi: int) -> str:
+    """Titles, lays out and writes ``fig`` to ``path`` atomically (a reader never sees half a PNG); closes it."""
+    import matplotlib.pyplot as plt
+
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
     tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=110)
+    fig.savefig(tmp, dpi=dpi)
     plt.close(fig)
     os.replace(tmp, path)
     return path

@@ -39,24 +39,20 @@ class Profile:
         """The profile with every planner's horizon set to ``horizon`` chunks (the rest of its
         configuration scaled with it): psmc's ramp ends at the same fraction of the plan,
         ``ramp_chunks = ceil(R * horizon / P)`` (the paper's 7 of 10), never more than R; mh's block
-        is the whole plan when it was (B = P), else ``min(B, horizon)``. Decoding is unchanged."""
-        import math
-
+        is the whole plan when it was (B = P), else ``min(B, horizon)`` (the configs' ``with_horizon``).
+        Decoding is unchanged."""
         if not isinstance(horizon, int) or isinstance(horizon, bool) or horizon < 1:
             raise ValueError(f"horizon: expected a positive int, got {horizon!r}")
 
         def replaced(m: MethodSpec) -> MethodSpec:
             if m.kind == "decode":
                 return m
-            f = dict(m.params)
-            p = m.config().horizon
-            f["horizon"] = horizon
+            scaled = m.config().with_horizon(horizon)
+            f = dict(m.params, horizon=horizon)
             if m.kind == "psmc":
-                r = m.config().ramp_chunks
-                f["ramp_chunks"] = min(r, math.ceil(r * horizon / p))
+                f["ramp_chunks"] = scaled.ramp_chunks
             else:
-                b = m.config().block_size
-                f["block_size"] = horizon if b == p else min(b, horizon)
+                f["block_size"] = scaled.block_size
             return dataclasses.replace(m, params=tuple(sorted(f.items())))
 
         return dataclasses.replace(self, methods=tuple(map(replaced, self.methods)),
@@ -99,25 +95,19 @@ def _optional(psmc_fields: dict, mh_fields: dict) -> tuple:
 
 OPTIONAL = _optional(PAPER_PSMC, PAPER_MH)
 
-PAPER = Profile(
-    name="paper",
-    episodes=128,
-    methods=_methods(PAPER_PSMC, PAPER_MH),
-    replan_every=10,
-    note="paper scale: 128 episodes per setting and method, Table A1 settings",
-    optional=OPTIONAL,
-)
+
+def table_a1(name: str, episodes: int, note: str, optional: tuple = ()) -> Profile:
+    """A profile of the five methods at Table A1's settings (decoding, mh, psmc), the planners replanning
+    every P = 10 chunks, at ``episodes`` per setting and method."""
+    return Profile(name=name, episodes=episodes, methods=_methods(PAPER_PSMC, PAPER_MH), replan_every=10, note=note,
+                   optional=optional)
+
+
+PAPER = table_a1("paper", 128, "paper scale: 128 episodes per setting and method, Table A1 settings", OPTIONAL)
 
 QUICK_EPISODES = 32
-QUICK = Profile(
-    name="quick",
-    episodes=QUICK_EPISODES,
-    methods=_methods(PAPER_PSMC, PAPER_MH),
-    replan_every=10,
-    note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), "
-          "methods at Table A1 settings"),
-    optional=OPTIONAL,
-)
+QUICK = table_a1("quick", QUICK_EPISODES, f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), "
+                 "methods at Table A1 settings", OPTIONAL)
 
 SMOKE_PSMC = dict(PAPER_PSMC, num_particles=8)
 SMOKE_MH = dict(PAPER_MH, num_steps=4)

@@ -36,6 +36,7 @@ from typing import Mapping, Sequence
 from bench.methods import MethodSpec
 from bench.options import (add_execution_options, add_output_options, add_policy_options, add_settings_option,
                            expand_names, positive_int)
+from bench.plot import save_figure
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile
 from bench.toy import toy_axes
 
@@ -321,14 +322,7 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
                 ax.set_ylim(top=min(ax.get_ylim()[1], 1.01))
             ax.grid(alpha=0.3)
     axs[0, 0].legend(fontsize=6, ncol=2)
-    if title:
-        fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=100)
-    plt.close(fig)
-    os.replace(tmp, path)
-    return path
+    return save_figure(fig, path, title, dpi=100)
 
 
 def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = True) -> str:

@@ -20,7 +20,7 @@ import optax
 from policies import mlp
 from policies.binned import actions_to_tokens, make_policy
 from policies.validate import check_fields
-from policies.toy_expert import ExpertConfig, chunk_dataset, generate_demonstrations
+from policies.toy_expert import ToyExpertConfig, chunk_dataset, generate_demonstrations
 
 # Bump when the world, the expert or the training code changes behaviour: it is part of the cache key.
 TRAINING_VERSION = "toy-bc-4"
@@ -41,9 +41,9 @@ class TrainConfig:
     num_bins: int = 256
     fine_features: bool = True
     setting: str = "training"
-    expert_noise: float = ExpertConfig().noise
-    expert_disturbance: float = ExpertConfig().disturbance
-    grip_flip: float = ExpertConfig().grip_flip
+    expert_noise: float = ToyExpertConfig().noise
+    expert_disturbance: float = ToyExpertConfig().disturbance
+    grip_flip: float = ToyExpertConfig().grip_flip
     version: str = TRAINING_VERSION
 
     def validate(self) -> "TrainConfig":
@@ -69,7 +69,7 @@ def make_dataset(config: TrainConfig):
 
     world = make_world(config.setting)
     key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
-    demos = generate_demonstrations(world, key, config.num_episodes, ExpertConfig(noise=config.expert_noise, disturbance=config.expert_disturbance, grip_flip=config.grip_flip))
+    demos = generate_demonstrations(world, key, config.num_episodes, ToyExpertConfig(noise=config.expert_noise, disturbance=config.expert_disturbance, grip_flip=config.grip_flip))
     obs, chunks = chunk_dataset(demos)
     flat = np.asarray(chunks).reshape(-1, chunks.shape[-1])
     # OpenVLA-OFT normalises with per-dimension statistics of the training actions; it offers q01/q99

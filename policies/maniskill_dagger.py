@@ -19,11 +19,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from policies.maniskill_expert import ExpertConfig, expert_action
+from policies.maniskill_expert import PickCubeExpertConfig, expert_action
 from psmc.decoding import sample_chunk
 
 
-def expert_plan(world1, state, key, chunk_len: int, config: ExpertConfig = ExpertConfig()):
+def expert_plan(world1, state, key, chunk_len: int, config: PickCubeExpertConfig = PickCubeExpertConfig()):
     """float32[K, 4]: the clean expert's next ``chunk_len`` actions from ``state`` on the chunk_len=1
     world ``world1`` (the state copy it steps is discarded)."""
 
@@ -36,7 +36,7 @@ def expert_plan(world1, state, key, chunk_len: int, config: ExpertConfig = Exper
     return plan
 
 
-def learner_episodes(world1, policy, steps: int, chunk_len: int, config: ExpertConfig = ExpertConfig()):
+def learner_episodes(world1, policy, steps: int, chunk_len: int, config: PickCubeExpertConfig = PickCubeExpertConfig()):
     """jit(vmap) learner episodes labelled by the expert: (key[E], temperature) -> obs float32[E, C, D],
     plan float32[E, C, K, 4] (the expert's plan from each chunk boundary), executed float32[E, C, K, 4]
     (the learner's decoded chunk, which is what moves the episode on); C = steps // K.
@@ -69,7 +69,7 @@ def learner_episodes(world1, policy, steps: int, chunk_len: int, config: ExpertC
 
 
 def dagger_examples(world1, policy, key, num_episodes: int, steps: int, chunk_len: int, temperature: float,
-                    config: ExpertConfig = ExpertConfig(), batch: int = 64):
+                    config: PickCubeExpertConfig = PickCubeExpertConfig(), batch: int = 64):
     """One DAgger round on ``world1`` (a chunk_len=1 world of the TRAINING setting).
 
     Returns obs float32[S, D] and expert-plan labels float32[S, K, 4], S = num_episodes * (steps // K),

@@ -35,7 +35,7 @@ QPOS, IS_GRASPED, TCP, GOAL, OBJ = slice(0, 9), 18, slice(19, 22), slice(26, 29)
 
 
 @dataclasses.dataclass(frozen=True)
-class ExpertConfig:
+class PickCubeExpertConfig:
     gain: float = 1.0          # action = clip(gain * error / 0.1)
     hover: float = 0.05        # approach height above the cube centre when misaligned (m)
     xy_tol: float = 0.006      # xy misalignment below which the tcp descends to the cube centre (m)
@@ -46,7 +46,7 @@ class ExpertConfig:
     noise_every: int = 1       # 1: noise at every step; P > 1: one kick every P steps (random phase)
 
 
-def expert_action(obs: jax.Array, config: ExpertConfig = ExpertConfig()) -> jax.Array:
+def expert_action(obs: jax.Array, config: PickCubeExpertConfig = PickCubeExpertConfig()) -> jax.Array:
     """float32[4] clean expert action for a PickCube state observation float32[42]."""
     obs = jnp.asarray(obs, jnp.float32)
     tcp, goal, cube = obs[TCP], obs[GOAL], obs[OBJ]
@@ -71,7 +71,7 @@ def expert_action(obs: jax.Array, config: ExpertConfig = ExpertConfig()) -> jax.
     return jnp.concatenate([xyz, grip[None]]).astype(jnp.float32)
 
 
-def _rollout(world1, config: ExpertConfig, steps: int):
+def _rollout(world1, config: PickCubeExpertConfig, steps: int):
     """jit(vmap) closed-loop expert episodes on a chunk_len=1 world: (key[E]) -> obs, clean, success."""
 
     every = int(config.noise_every)
@@ -98,7 +98,7 @@ def _rollout(world1, config: ExpertConfig, steps: int):
 
 
 def collect_demonstrations(world1, key, num_episodes: int, steps: int = 80,
-                           config: ExpertConfig = ExpertConfig(), batch: int = 32):
+                           config: PickCubeExpertConfig = PickCubeExpertConfig(), batch: int = 32):
     """Closed-loop expert episodes on ``world1`` (a chunk_len=1 world of the TRAINING setting).
 
     Returns numpy obs float32[E, T, D], clean actions float32[E, T, 4], success bool[E, T] and

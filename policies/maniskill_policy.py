@@ -34,7 +34,7 @@ from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
 from policies.bc import cross_entropy, data_hash
 from policies.cache import ensure_cache_dir, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
-from policies.maniskill_expert import ExpertConfig, chunk_examples, collect_demonstrations
+from policies.maniskill_expert import PickCubeExpertConfig, chunk_examples, collect_demonstrations
 from policies.validate import check_fields
 
 TRAINING_VERSION = "maniskill-pickcube-bc-3"
@@ -107,7 +107,7 @@ def make_dataset(config: ManiSkillTrainConfig, world1):
     key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
     obs, act, succ, kicked = collect_demonstrations(
         world1, key, config.num_episodes, config.episode_steps,
-        ExpertConfig(noise=config.expert_noise, noise_every=config.noise_every), batch=64)
+        PickCubeExpertConfig(noise=config.expert_noise, noise_every=config.noise_every), batch=64)
     x, chunks = chunk_examples(obs, act, config.chunk_len, kicked if config.plan_labels else None)
     stats = {"expert_success_once": float(succ.any(1).mean()),
              "expert_success_at_end": float(succ[:, -1].mean()),

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 from worldmodels.toy import ToyState, ToyWorld
 
 
-class ExpertConfig(NamedTuple):
+class ToyExpertConfig(NamedTuple):
     carry_speed: float = 0.5
     approach_speed: float = 1.0
     close_tol: float = 0.03
@@ -46,7 +46,8 @@ def _towards(delta: jax.Array, v_max: jax.Array, speed: float) -> jax.Array:
     return a * jnp.minimum(1.0, speed / jnp.maximum(n, 1e-9))
 
 
-def expert_action(world: ToyWorld, state: ToyState, key: jax.Array, config: ExpertConfig = ExpertConfig()) -> jax.Array:
+def expert_action(world: ToyWorld, state: ToyState, key: jax.Array,
+                  config: ToyExpertConfig = ToyExpertConfig()) -> jax.Array:
     """float[3] noisy expert action (dx, dy, grip) in [-1, 1] for one low-level step."""
     tgt = state.target_obj
     g = state.gripper
@@ -75,7 +76,8 @@ def expert_action(world: ToyWorld, state: ToyState, key: jax.Array, config: Expe
     return jnp.clip(a, -1.0, 1.0)
 
 
-def expert_chunk(world: ToyWorld, state: ToyState, key: jax.Array, config: ExpertConfig = ExpertConfig()) -> jax.Array:
+def expert_chunk(world: ToyWorld, state: ToyState, key: jax.Array,
+                 config: ToyExpertConfig = ToyExpertConfig()) -> jax.Array:
     """float[K, 3]: the expert's open-loop plan for the next chunk from ``state``.
 
     The reactive expert is rolled out for K steps in imagination (the same world with fresh
@@ -102,7 +104,7 @@ class Demonstrations(NamedTuple):
     success: jax.Array
 
 
-def rollout_expert(world: ToyWorld, key: jax.Array, config: ExpertConfig = ExpertConfig()) -> Demonstrations:
+def rollout_expert(world: ToyWorld, key: jax.Array, config: ToyExpertConfig = ToyExpertConfig()) -> Demonstrations:
     """One episode (unbatched leaves [T, ...]) executed the way a chunk policy acts: at every
     boundary the expert's plan is fixed and executed open loop for K steps, with unrecorded
     disturbances (``disturbance`` on (dx, dy), grip flips with probability ``grip_flip``). Every
@@ -130,7 +132,8 @@ def rollout_expert(world: ToyWorld, key: jax.Array, config: ExpertConfig = Exper
     return Demonstrations(obs, chunks, ok)
 
 
-def generate_demonstrations(world: ToyWorld, key: jax.Array, num_episodes: int, config: ExpertConfig = ExpertConfig()) -> Demonstrations:
+def generate_demonstrations(world: ToyWorld, key: jax.Array, num_episodes: int,
+                            config: ToyExpertConfig = ToyExpertConfig()) -> Demonstrations:
     """``num_episodes`` expert episodes, vmapped (deterministic for ``key``)."""
     if not isinstance(num_episodes, int) or isinstance(num_episodes, bool) or num_episodes < 1:
         raise ValueError(f"num_episodes: expected a positive int, got {num_episodes!r}")
@@ -138,7 +141,7 @@ def generate_demonstrations(world: ToyWorld, key: jax.Array, num_episodes: int, 
 
 
 @partial(jax.jit, static_argnames="config")
-def _generate(world: ToyWorld, keys: jax.Array, config: ExpertConfig) -> Demonstrations:
+def _generate(world: ToyWorld, keys: jax.Array, config: ToyExpertConfig) -> Demonstrations:
     # module-level and jitted with the world traced: one compilation per (num_episodes, config)
     return jax.vmap(lambda k: rollout_expert(world, k, config))(keys)
 

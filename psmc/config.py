@@ -120,6 +120,13 @@ class PowerSMCConfig:
         _check_choice("schedule", self.schedule, SCHEDULES)
         _check_real("adaptive_ess", self.adaptive_ess, 0.0, 1.0, low_open=True, high_open=True)
 
+    def with_horizon(self, horizon: int) -> "PowerSMCConfig":
+        """This configuration over ``horizon`` chunks, its ramp ending at the same fraction of the plan:
+        ramp_chunks = min(R, ceil(R * horizon / P)) (Table A1's 7 of 10 chunks: ceil(0.7 horizon))."""
+        _check_int("horizon", horizon, 1)
+        ramp = min(self.ramp_chunks, math.ceil(self.ramp_chunks * horizon / self.horizon))
+        return dataclasses.replace(self, horizon=horizon, ramp_chunks=ramp)
+
 
 @dataclasses.dataclass(frozen=True)
 class MHConfig:
@@ -146,6 +153,13 @@ class MHConfig:
         _check_real("temperature", self.temperature, 0.0, math.inf, low_open=True, high_open=True)
         _check_choice("target", self.target, TARGETS)
         _check_top_k(self.top_k)
+
+    def with_horizon(self, horizon: int) -> "MHConfig":
+        """This configuration over ``horizon`` chunks: the block is the whole plan if it was (B = P),
+        else min(B, horizon)."""
+        _check_int("horizon", horizon, 1)
+        block = horizon if self.block_size == self.horizon else min(self.block_size, horizon)
+        return dataclasses.replace(self, horizon=horizon, block_size=block)
 
 
 _register_config(PowerSMCConfig, ("alpha", "ess_threshold", "adaptive_ess"))

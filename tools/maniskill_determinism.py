@@ -27,7 +27,7 @@ import json
 import jax
 import numpy as np
 
-from policies.maniskill_expert import ExpertConfig, collect_demonstrations
+from policies.maniskill_expert import PickCubeExpertConfig, collect_demonstrations
 
 
 def first_difference(a: np.ndarray, b: np.ndarray) -> list[int]:
@@ -38,7 +38,7 @@ def first_difference(a: np.ndarray, b: np.ndarray) -> list[int]:
 
 def expert_rollouts(world1, key, episodes: int, steps: int, batch: int) -> np.ndarray:
     """obs float32[E, T, D] of kicked expert episodes (the demonstrations' noise) on ``world1``."""
-    return collect_demonstrations(world1, key, episodes, steps, ExpertConfig(noise=0.4, noise_every=16), batch)[0]
+    return collect_demonstrations(world1, key, episodes, steps, PickCubeExpertConfig(noise=0.4, noise_every=16), batch)[0]
 
 
 def measure(episodes: int = 8, steps: int = 40, workers: int = 2, seed: int = 7) -> dict:

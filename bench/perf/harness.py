@@ -439,27 +439,23 @@ def section_appendix_i(env: dict, limit_result: dict | None) -> dict:
 
 def section_metaworld(env: dict) -> dict:
     """worldmodels.metaworld.perf.measure(): bridge steps/s against raw mj_step, one psmc plan."""
-    try:
-        from worldmodels.metaworld import perf as metaworld_perf
-    except ImportError as err:
-        return {"available": False, "reason": f"worldmodels.metaworld.perf not importable: {err}"}
-    try:
-        return {"available": True, **metaworld_perf.measure()}
-    except Exception as err:  # noqa: BLE001 - report, never break the perf run
-        return {"available": False, "reason": f"{type(err).__name__}: {err}",
-                "traceback": traceback.format_exc(limit=3)}
+    return _simulator_bridge("worldmodels.metaworld.perf")
 
 
 def section_maniskill(env: dict) -> dict:
-    """worldmodels.maniskill.perf.measure() when the maniskill helper's module is there."""
+    """worldmodels.maniskill.perf.measure(): the ManiSkill bridge's steps/s and one psmc plan."""
+    return _simulator_bridge("worldmodels.maniskill.perf")
+
+
+def _simulator_bridge(module: str) -> dict:
+    """{"available": True, **module.measure()}, or why not (the simulator's extra not installed, or it
+    failed): reported, never breaking the perf run."""
+    import importlib
+
     try:
-        from worldmodels.maniskill import perf as maniskill_perf
-    except ImportError as err:
-        return {"available": False, "reason": f"worldmodels.maniskill.perf not importable: {err}"}
-    try:
-        return {"available": True, **maniskill_perf.measure()}
+        return {"available": True, **importlib.import_module(module).measure()}
     except Exception as err:  # noqa: BLE001 - report, never break the perf run
-        return {"available": False, "reason": f"{type(err).__name__}: {err}",
+        return {"available": False, "reason": f"{module}: {type(err).__name__}: {err}",
                 "traceback": traceback.format_exc(limit=3)}
 
 

@@ -129,19 +129,16 @@ def _appendix_md(r: dict) -> list[str]:
 
 
 def _maniskill_md(r: dict) -> list[str]:
-    lines = ["## 5. ManiSkill bridge", ""]
-    if not r.get("available"):
-        return lines + [f"Not measured: {r.get('reason', 'unavailable')}.", ""]
-    keys = [k for k in r if k not in ("available", "section_seconds") and not isinstance(r[k], (dict, list))]
-    lines += ["| quantity | value |", "|---|---|"]
-    for k in keys:
-        v = r[k]
-        lines.append(f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |")
-    return lines + [""]
+    return _bridge_md("## 5. ManiSkill bridge", r)
 
 
 def _metaworld_md(r: dict) -> list[str]:
-    lines = ["## 7. Meta-World bridge (MuJoCo)", ""]
+    return _bridge_md("## 7. Meta-World bridge (MuJoCo)", r)
+
+
+def _bridge_md(title: str, r: dict) -> list[str]:
+    """A simulator bridge's section: its scalar quantities in one table (or why it was not measured)."""
+    lines = [title, ""]
     if not r.get("available"):
         return lines + [f"Not measured: {r.get('reason', 'unavailable')}.", ""]
     keys = [k for k in r if k not in ("available", "section_seconds") and not isinstance(r[k], (dict, list))]
@@ -197,10 +194,7 @@ def _plot_all(results: dict, out_dir: Path) -> list[str]:
         ax.set_ylabel("ms per plan (median)")
         ax.set_title(f"Power-SMC vs propagation limit, N={lim['num_particles']}, P={lim['horizon']}")
         ax.legend()
-        fig.tight_layout()
-        fig.savefig(out_dir / "limit.png", dpi=110)
-        plt.close(fig)
-        written.append("limit.png")
+        written.append(_saved(fig, out_dir, "limit.png"))
     sc = results.get("scaling")
     if sc and "rows" in sc:
         fig, axes = plt.subplots(1, 3, figsize=(12, 3.6))
@@ -219,10 +213,7 @@ def _plot_all(results: dict, out_dir: Path) -> list[str]:
         axes[2].set_xlabel(f"N (P={by_n})")
         axes[2].set_ylabel("XLA temp MiB")
         fig.suptitle("psmc.power_smc scaling")
-        fig.tight_layout()
-        fig.savefig(out_dir / "scaling.png", dpi=110)
-        plt.close(fig)
-        written.append("scaling.png")
+        written.append(_saved(fig, out_dir, "scaling.png"))
     rs = results.get("resampling")
     if rs and "rows" in rs:
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -235,10 +226,7 @@ def _plot_all(results: dict, out_dir: Path) -> list[str]:
         ax.set_ylabel("ms")
         ax.set_title("systematic resampling")
         ax.legend()
-        fig.tight_layout()
-        fig.savefig(out_dir / "resampling.png", dpi=110)
-        plt.close(fig)
-        written.append("resampling.png")
+        written.append(_saved(fig, out_dir, "resampling.png"))
     ap = results.get("appendix_i")
     if ap and "measured_over_baseline" in ap:
         fig, ax = plt.subplots(figsize=(5, 4))
@@ -248,11 +236,16 @@ def _plot_all(results: dict, out_dir: Path) -> list[str]:
         ax.set_xticks([0.175, 1.175], ["MH", "Power-SMC"])
         ax.set_ylabel("planner time / baseline")
         ax.legend()
-        fig.tight_layout()
-        fig.savefig(out_dir / "appendix_i.png", dpi=110)
-        plt.close(fig)
-        written.append("appendix_i.png")
+        written.append(_saved(fig, out_dir, "appendix_i.png"))
     return written
+
+
+def _saved(fig, out_dir: Path, name: str) -> str:
+    """Writes ``fig`` to out_dir/name (bench.plot.save_figure: atomically, then closed); returns ``name``."""
+    from bench.plot import save_figure
+
+    save_figure(fig, str(out_dir / name), "", dpi=110)
+    return name
 
 
 def write_report(results: dict, out_dir: Path) -> Path:

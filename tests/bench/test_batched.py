@@ -6,7 +6,6 @@ path through run_experiment: same records as a serial run, latency from the seri
 resume switching between serial and batched, and the driver's check that catches a batched episode
 that differs from its serial record."""
 import json
-import os
 import warnings
 
 import jax.numpy as jnp
@@ -15,13 +14,14 @@ import pytest
 
 import bench.batched as batched
 from bench.executors import Execution
-from bench.experiment import Experiment, build_report, run_config, run_experiment
+from bench.experiment import Experiment, build_report
 from bench.methods import MethodSpec, make_planner
 from bench.profiles import Profile
 from bench.runner import episode_keys, run_episode
 from bench.store import RunStore
 from policies.tabular import TabularPolicy
 from worldmodels.clone import clonable, planner_world
+from tests.helpers.runs import load, run
 from worldmodels.discrete import TabularWorld
 
 STEPS = 10
@@ -137,20 +137,6 @@ def make_experiment(execution=None, episodes=12):
                       axes={"training": ["a"], "shift": ["b"]}, episodes=episodes, seed=0, replan_every=3,
                       world_for_setting=lambda s: world, policy=policy, world_info={"name": "random", "chunk_len": 1},
                       policy_info={"name": "tabular"}, episode_steps=STEPS, chunk_len=1, execution=execution)
-
-
-def run(exp, out, resume=False, **kw):
-    with RunStore.open(str(out), run_config(exp), resume=resume) as store:
-        return run_experiment(exp, store, progress=False, log=lambda s: None, **kw)
-
-
-def load(out):
-    found = {}
-    for root, _, names in os.walk(os.path.join(out, "episodes")):
-        for n in names:
-            r = json.load(open(os.path.join(root, n)))
-            found[(r["setting"], r["method"], r["episode"])] = r
-    return found
 
 
 FIELDS = ("success", "num_plans", "diagnostics")

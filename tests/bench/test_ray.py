@@ -4,7 +4,6 @@ worker processes; the driver writes into the same run folder as a local run. Che
 a local run's, a worker killed with SIGKILL loses only its unfinished unit (which Ray runs again, once),
 an exception inside a unit is not retried and names the unit, batched units run on the workers too, and
 an address where no cluster listens is refused within seconds, named."""
-import json
 import os
 import signal
 import sys
@@ -16,11 +15,11 @@ import pytest
 ray = pytest.importorskip("ray")
 
 from bench.executors import Execution  # noqa: E402
-from bench.experiment import Experiment, run_config, run_experiment  # noqa: E402
+from bench.experiment import Experiment  # noqa: E402
 from bench.methods import MethodSpec  # noqa: E402
 from bench.profiles import Profile  # noqa: E402
-from bench.store import RunStore  # noqa: E402
 from policies.tabular import TabularPolicy  # noqa: E402
+from tests.helpers.runs import load, run  # noqa: E402
 from worldmodels.discrete import TabularWorld  # noqa: E402
 
 pytestmark = pytest.mark.xdist_group("ray")  # the run's Ray cluster (tests/conftest.py): one xdist worker
@@ -74,20 +73,6 @@ def make_experiment(world_for_setting, execution=None, episodes=8):
                       axes={"training": ["a"], "shift": ["b"]}, episodes=episodes, seed=0, replan_every=2,
                       world_for_setting=world_for_setting, policy=policy, world_info={"name": "random"},
                       policy_info={"name": "tabular"}, episode_steps=STEPS, chunk_len=1, execution=execution)
-
-
-def run(exp, out, resume=False, **kw):
-    with RunStore.open(str(out), run_config(exp), resume=resume) as store:
-        return run_experiment(exp, store, progress=False, log=lambda s: None, **kw)
-
-
-def load(out):
-    found = {}
-    for root, _, names in os.walk(os.path.join(out, "episodes")):
-        for n in names:
-            r = json.load(open(os.path.join(root, n)))
-            found[(r["setting"], r["method"], r["episode"])] = r
-    return found
 
 
 def calls(log_dir):

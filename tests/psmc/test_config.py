@@ -44,6 +44,21 @@ def test_defaults_are_table_a1():
     assert (m.horizon, m.block_size, m.num_steps, m.alpha, m.temperature) == (10, 10, 64, 2.5, 0.6)
 
 
+def test_with_horizon_scales_the_ramp_and_keeps_a_whole_plan_block():
+    # Table A1's ramp ends after 7 of 10 chunks: over P chunks after ceil(0.7 P), never after more than 7
+    ramps = {p: psmc.PowerSMCConfig().with_horizon(p).ramp_chunks for p in (1, 2, 3, 5, 10, 12)}
+    assert ramps == {1: 1, 2: 2, 3: 3, 5: 4, 10: 7, 12: 7}
+    short = psmc.PowerSMCConfig(num_particles=8, alpha=4.0, ramp_chunks=2).with_horizon(3)
+    assert (short.num_particles, short.horizon, short.alpha, short.ramp_chunks) == (8, 3, 4.0, 1)  # ceil(2 * 3 / 10)
+    assert psmc.PowerSMCConfig(ramp_chunks=0).with_horizon(4).ramp_chunks == 0  # no ramp stays no ramp
+    # mh: the block stays the whole plan (B = P), or is cut to the plan
+    assert (psmc.MHConfig().with_horizon(3).block_size, psmc.MHConfig().with_horizon(12).block_size) == (3, 12)
+    assert psmc.MHConfig(block_size=4).with_horizon(3).block_size == 3
+    assert psmc.MHConfig(block_size=4).with_horizon(12).block_size == 4
+    with pytest.raises(ValueError, match="horizon"):
+        psmc.PowerSMCConfig().with_horizon(0)
+
+
 def test_config_is_a_pytree_with_traced_alpha_and_static_shapes():
     c = psmc.PowerSMCConfig(alpha=3.0, ess_threshold=0.4)
     leaves, treedef = jax.tree_util.tree_flatten(c)

@@ -94,16 +94,12 @@ class LearnedTrainConfig:
         return self
 
     def aggregation_planner(self):
-        """The psmc.PowerSMCConfig of the aggregation rounds: N = aggregation_particles, P =
-        aggregation_horizon, Table A1's alpha 2.5, kappa 0.5, ESS check every 2, the ramp's 7 of 10
-        chunks scaled to P (ceil(0.7 P))."""
-        import math
-
+        """The psmc.PowerSMCConfig of the aggregation rounds: Table A1's (the config's defaults) with
+        N = aggregation_particles, over P = aggregation_horizon chunks (``with_horizon``: the ramp's 7 of
+        10 chunks scaled to ceil(0.7 P))."""
         import psmc
 
-        p = self.aggregation_horizon
-        return psmc.PowerSMCConfig(num_particles=self.aggregation_particles, horizon=p, alpha=2.5, ess_threshold=0.5,
-                                   ramp_chunks=min(7, math.ceil(7 * p / 10)), resample_every=2)
+        return psmc.PowerSMCConfig(num_particles=self.aggregation_particles).with_horizon(self.aggregation_horizon)
 
     def exploration(self) -> Exploration:
         e = Exploration(tuple(self.temperatures), self.noisy_chunk_prob, self.action_noise, self.grip_flip)

@@ -43,7 +43,7 @@ def gpu_physx_available() -> bool:
 
 
 class GpuExecutor:
-    """N particles as the N rows of one physx_cuda env (same interface as ``LocalExecutor``)."""
+    """N particles as the N rows of one physx_cuda env (the interface of ``worldmodels.executors.LocalExecutor``)."""
 
     def __init__(self, spec: EnvSpec, num_envs: int, seed: int = 0):
         import dataclasses

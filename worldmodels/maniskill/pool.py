@@ -5,10 +5,10 @@ ManiSkill and Meta-World bridges); this module supplies what they simulate, :cla
 (a picklable factory of :class:`ManiSkillOps`: one ``SimEnv`` and the record ops of
 :mod:`worldmodels.maniskill.env`), and keeps the ManiSkill constructors:
 
-* :class:`LocalExecutor`: one env in this process; particles stepped one after another.
-* :class:`WorkerPool`: W worker processes (multiprocessing, ``spawn``), each with its own env. A batch
+* :class:`ManiSkillLocalExecutor`: one env in this process; particles stepped one after another.
+* :class:`ManiSkillWorkerPool`: W worker processes (multiprocessing, ``spawn``), each with its own env. A batch
   of N particles is cut into contiguous slices (up to 4 per worker) that idle workers take in turn,
-  and the answers are concatenated back in order, so results are identical to :class:`LocalExecutor`
+  and the answers are concatenated back in order, so results are identical to :class:`ManiSkillLocalExecutor`
   (restores are bit-exact on CPU away from contact; docs/maniskill.md, "Determinism").
 
 Fault handling (crash / hang / exception inside a worker) is the shared pool's:
@@ -70,7 +70,7 @@ class ManiSkillSims:
         return ManiSkillOps(SimEnv(self.spec, num_envs=1, seed=seed))
 
 
-class LocalExecutor(executors.LocalExecutor):
+class ManiSkillLocalExecutor(executors.LocalExecutor):
     """One physx_cpu env in the calling process (the single-process reference); ``sim`` is its SimEnv."""
 
     def __init__(self, spec: EnvSpec, seed: int = 0):
@@ -79,7 +79,7 @@ class LocalExecutor(executors.LocalExecutor):
         self.sim = self.ops.sim
 
 
-class WorkerPool(executors.WorkerPool):
+class ManiSkillWorkerPool(executors.WorkerPool):
     """W spawned worker processes, one physx_cpu env each (:class:`worldmodels.executors.WorkerPool`).
 
     Args: spec (the env every worker builds), num_workers, step_timeout, start_timeout, max_retries,

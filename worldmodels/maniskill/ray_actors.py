@@ -23,20 +23,11 @@ an actor that died more than ``max_retries`` times. No particle is ever silently
 from __future__ import annotations
 
 from worldmodels import executors
-from worldmodels.executors import SimActor as _SharedActor
 from worldmodels.maniskill.env import EnvSpec
 from worldmodels.maniskill.pool import ManiSkillSims, WorkerPoolError  # noqa: F401  (re-exported)
 
 
-class SimActor(_SharedActor):
-    """The body of one Ray actor: one physx_cpu env (``SimEnv``, num_envs=1) and the pool's ops."""
-
-    def __init__(self, spec: EnvSpec, seed: int, hook_modules: tuple = ()):
-        super().__init__(ManiSkillSims(spec, tuple(hook_modules)), seed)
-        self.sim = self.ops.sim
-
-
-class RayActorExecutor(executors.RayActorExecutor):
+class ManiSkillRayExecutor(executors.RayActorExecutor):
     """physx_cpu simulators as Ray actors (see the module doc and :class:`worldmodels.executors.RayActorExecutor`).
 
     Args: spec (the env every actor builds), num_actors, address, max_retries, slices_per_actor,

@@ -9,7 +9,7 @@ and ``info = {"success": bool[K], "reward": float32[K], "log_prob": float32[]}``
 The simulator runs on the host through ``jax.pure_callback(..., vmap_method="expand_dims")``: under
 ``jax.vmap`` over N particles (as ``psmc.power_smc`` calls it) the callback receives the whole batch,
 so one chunk of N particles is ONE host call, which the executor spreads over its worker processes
-(:class:`worldmodels.maniskill.pool.WorkerPool`) or the rows of one GPU env
+(:class:`worldmodels.maniskill.pool.ManiSkillWorkerPool`) or the rows of one GPU env
 (:class:`worldmodels.maniskill.gpu.GpuExecutor`).
 
 Randomness: ManiSkill physics is deterministic. With ``action_noise > 0`` the world perturbs each
@@ -237,9 +237,9 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
                    sim_backend="physx_cuda" if backend == "gpu" else "physx_cpu",
                    task_hook=task_hook, env_kwargs=tuple(sorted((env_kwargs or {}).items())))
     if backend == "local":
-        from worldmodels.maniskill.pool import LocalExecutor
+        from worldmodels.maniskill.pool import ManiSkillLocalExecutor
 
-        executor = LocalExecutor(spec, seed=seed)
+        executor = ManiSkillLocalExecutor(spec, seed=seed)
     elif backend in ("pool", "ray"):
         if task_hook is not None:  # workers import the module that registered the hook
             from worldmodels.maniskill.env import TASK_HOOKS
@@ -248,13 +248,13 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
             mods = tuple(pool_kwargs.pop("hook_modules", ()))
             pool_kwargs["hook_modules"] = mods + ((module,) if module not in mods else ())
         if backend == "ray":  # one simulator per Ray actor (worldmodels.maniskill.ray_actors), local or on a cluster
-            from worldmodels.maniskill.ray_actors import RayActorExecutor
+            from worldmodels.maniskill.ray_actors import ManiSkillRayExecutor
 
-            executor = RayActorExecutor(spec, num_actors=num_workers or 1, **pool_kwargs)
+            executor = ManiSkillRayExecutor(spec, num_actors=num_workers or 1, **pool_kwargs)
         else:
-            from worldmodels.maniskill.pool import WorkerPool
+            from worldmodels.maniskill.pool import ManiSkillWorkerPool
 
-            executor = WorkerPool(spec, num_workers=num_workers, **pool_kwargs)
+            executor = ManiSkillWorkerPool(spec, num_workers=num_workers, **pool_kwargs)
     elif backend == "gpu":
         from worldmodels.maniskill.gpu import GpuExecutor
 

@@ -22,13 +22,6 @@ from worldmodels.clone import ClonableWorld, planner_world  # noqa: E402
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 
-@pytest.fixture(scope="module")
-def base():
-    w = ms.make_base_world(backend="local", chunk_len=8)
-    yield w
-    w.close()
-
-
 def _policy(base):
     return random_chunk_policy(base.layout.obs_dim, 0, hidden=32, slot_embed=8, num_bins=16)
 

@@ -15,13 +15,6 @@ from worldmodels.maniskill import settings as ms  # noqa: E402
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 
-@pytest.fixture(scope="module")
-def base():
-    w = ms.make_base_world(backend="local", chunk_len=8)
-    yield w
-    w.close()
-
-
 def _cube_xy(world, state):
     return np.asarray(state.physics[world.layout.slice_of("cube")][:2])
 
