@@ -280,11 +280,19 @@ class RayUnitExecutor:
             self._inflight = list(refs)
 
     def close(self) -> None:
-        for ref in self._inflight:  # a stopped run (--stop-after, Ctrl-C) leaves nothing running
-            try:
-                self._ray.cancel(ref, force=True)
-            except Exception:  # noqa: BLE001 - already finished or gone
-                pass
+        """A stopped run (--stop-after, Ctrl-C, a failed unit) leaves nothing running: a cluster this
+        executor started is shut down (which ends its tasks); on another cluster the units still
+        running are cancelled, and only those. Cancelling a task that is completing at that moment
+        can abort the driver (Ray 2.61, "Tried to complete task that was not pending": a race of
+        cancellation and the task's reply in Ray's task manager, seen once in the suite), so finished
+        units are left alone and a started cluster is not cancelled into at all."""
+        if self._inflight and not self._started:
+            _, running = self._ray.wait(self._inflight, num_returns=len(self._inflight), timeout=0)
+            for ref in running:
+                try:
+                    self._ray.cancel(ref, force=True)
+                except Exception:  # noqa: BLE001 - finished or gone in the meantime
+                    pass
         self._inflight = []
         if self._started:
             self._ray.shutdown()

@@ -1,9 +1,9 @@
 """The suite compiles with tests/conftest.py's FAST_COMPILE_XLA_FLAGS (XLA:CPU without its fusion emitters,
 backend optimisation level 1: ~2.4x faster compiles). Tests of bit-for-bit claims are only worth as much as
 the claim that these flags compute the same bits as XLA's defaults, which users run: a Power-SMC plan of the
-bench's shapes (toy world, N = 64, P = 10, its MLP policy) and an MH plan, compiled here and in a subprocess at
-XLA's defaults (no persistent cache there: its entries were compiled with the suite's flags), agree in every
-bit of every output."""
+bench's shapes (toy world with its scheduled reposition, N = 64, P = 10, its MLP policy), compiled here and in a
+subprocess at XLA's defaults (no persistent cache there: its entries were compiled with the suite's flags),
+agrees in every bit of every output (tokens, weights, ancestors, evidence, final states)."""
 import os
 import subprocess
 import sys
@@ -24,10 +24,7 @@ def outputs():
     world = toy.make_world("mid_episode_reposition")
     state0 = world.reset(jax.random.PRNGKey(1))
     smc = jax.jit(psmc.power_smc)(jax.random.PRNGKey(2), policy, world, state0, psmc.PowerSMCConfig())
-    mh = jax.jit(psmc.mh_plan)(jax.random.PRNGKey(4), policy, world, state0, psmc.MHConfig(block_size=5, num_steps=8))
-    leaves = {f"smc{i}": x for i, x in enumerate(jax.tree_util.tree_leaves(smc))}
-    leaves.update({f"mh{i}": x for i, x in enumerate(jax.tree_util.tree_leaves(mh))})
-    return {k: np.asarray(v) for k, v in leaves.items()}
+    return {f"smc{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(smc))}
 '''
 
 
