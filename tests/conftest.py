@@ -110,9 +110,11 @@ def ray_cluster():
 
 
 # The longest modules (measured: docs/testing.md) start first, so that the two xdist workers finish together
-# instead of one working through them alone at the end.
-HEAVY_FIRST = ("worldmodels/test_learned.py", "notebooks/test_notebooks.py", "psmc/test_exact_agreement.py",
-               "bench/test_crash.py", "worldmodels/test_clone_identity.py")
+# instead of one working through them alone at the end; the long ones that need no trained toy policy lead, so that
+# the worker that does not train it (the first to need it does, ~45 s) has work meanwhile instead of waiting.
+HEAVY_FIRST = ("psmc/test_exact_agreement.py", "suite/test_compiler_flags.py", "bench/test_crash.py",
+               "worldmodels/maniskill/test_determinism.py", "worldmodels/test_learned.py", "notebooks/test_notebooks.py",
+               "worldmodels/test_clone_identity.py")
 
 
 def pytest_collection_modifyitems(config, items):
