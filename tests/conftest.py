@@ -98,15 +98,30 @@ def toy_policy(policy_cache):
         return load_or_train_toy_policy(policy_cache, seed=0)
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="module")
 def ray_cluster():
-    """One local Ray cluster (2 CPUs) per test run (per xdist worker: the modules that use it share the
-    ``ray`` xdist group, so they run on one worker); shut down at the end of the run."""
+    """One local Ray cluster (2 CPUs) for the modules that use it, one after another (they share the ``ray``
+    xdist group, so they run on one worker, consecutively): started by the first, shut down after the last
+    test that uses it (``pytest_runtest_teardown`` below), since an idle cluster's nine processes cost ~4% of
+    a core (2.2 s of CPU a minute, measured) for the rest of the run."""
     from worldmodels.ray_cluster import ensure_ray
 
     ray, _ = ensure_ray(num_cpus=2)  # the project's one way to start Ray (the same options as the executors)
     yield ray
-    ray.shutdown()
+
+
+def _in_ray_group(item) -> bool:
+    group = item.get_closest_marker("xdist_group")
+    return "ray_cluster" in item.fixturenames or bool(group and group.args and group.args[0] == "ray")
+
+
+@pytest.hookimpl(trylast=True)  # after the item's own fixtures are torn down (actors closed first)
+def pytest_runtest_teardown(item, nextitem):
+    if _in_ray_group(item) and (nextitem is None or not _in_ray_group(nextitem)):
+        import ray
+
+        if ray.is_initialized():
+            ray.shutdown()
 
 
 # The longest modules (measured: docs/testing.md) start first, so that the two xdist workers finish together
