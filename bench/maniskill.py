@@ -53,7 +53,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="maniskill", profiles=PROFILES, default_profile="quick", axes=AXES)
     add_policy_options(parser, what="PickCube policy", trained_where="collected and trained there (~20 min on 2 loaded cores)")
     parser.add_argument("--backend", choices=("pool", "local", "ray", "gpu"), default="pool",
-                        help="simulator executor: pool = physx_cpu worker processes (default), local = one "
+                        help="where the simulators step (make_world's backend; where the episodes run is --executor): "
+                             "pool = physx_cpu worker processes (default), local = one "
                              "physx_cpu env in this process, ray = --workers Ray actors with one physx_cpu env "
                              "each (worldmodels.maniskill.ray_actors; a local Ray cluster, or the one RAY_ADDRESS names), "
                              "gpu = one physx_cuda env with --num-envs rows (needs a GPU and the PhysX GPU library).")

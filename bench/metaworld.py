@@ -82,7 +82,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "--settings then takes setting names (training, unseen_position, ...), axis names or "
                              "task/setting keys.")
     parser.add_argument("--backend", choices=("pool", "local", "ray"), default="pool",
-                        help="simulator executor (worldmodels.executors): pool = --workers processes per task "
+                        help="where the simulators step (make_world's backend, worldmodels.executors; where the episodes run is "
+                             "--executor): pool = --workers processes per task "
                              "(default), local = one env per task in this process, ray = --workers Ray actors per task.")
     parser.add_argument("--workers", type=int, default=2, metavar="W", help="simulators per task (default 2).")
     parser.set_defaults(_parser=parser)

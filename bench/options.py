@@ -111,7 +111,8 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
     switch between resumes): --executor, --ray-address, --batch-episodes, --batch-mode, --latency-episodes."""
     group = parser.add_argument_group("execution (results do not depend on these; a resumed run may change them)")
     group.add_argument("--executor", choices=("local", "ray"), default="local",
-                       help="local: this process (default). ray: every work unit (setting x episode shard for "
+                       help="where the episodes run (where a simulator benchmark's simulators step is its --backend). "
+                            "local: this process (default). ray: every work unit (setting x episode shard for "
                             "serial episodes, setting x method x batch for batched ones) is a Ray task; ray.init() "
                             "starts a local cluster unless --ray-address names one. The driver writes every "
                             "episode into --out as it arrives; a unit whose worker dies is retried.")
