@@ -19,11 +19,12 @@ import argparse
 import json
 import os
 import sys
-from typing import Mapping, Sequence
+from typing import NamedTuple, Sequence
 
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS
 from bench.names import axis_label, method_label, setting_label
+from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import format_difference
 
 DESCRIPTION = __doc__ + """
@@ -34,113 +35,105 @@ Example:
 SPLIT_METRICS = ("success_once", "success_at_end", "actions")
 
 
-def load_run(folder: str) -> dict:
+class Run(NamedTuple):
+    """One run folder's report: its summary (read back from summary.json), a label naming its setting,
+    and the rest of summary.json (world_model, replan_every, profile, seed, diagnostics)."""
+
+    label: str
+    summary: Summary
+    meta: dict
+
+
+def load_run(folder: str) -> Run:
     """The summary.json of a run folder, with a readable label; a clear error if it is missing."""
     path = os.path.join(folder, "summary.json")
     if not os.path.isfile(path):
         raise SystemExit(f"bench compare: {path} not found: run the benchmark (or --report-only) there first")
     with open(path) as f:
-        summary = json.load(f)
-    cells = [n for by_m in summary.get("counts", {}).values() for n in by_m.values()]
+        meta = json.load(f)
+    summary = Summary.from_json(meta)
+    cells = [n for by_m in summary.counts.values() for n in by_m.values()]
     episodes = f"{min(cells)}-{max(cells)}" if cells and min(cells) != max(cells) else (str(cells[0]) if cells else "0")
-    summary["label"] = (f"`{summary.get('world_model') or 'resampled'}`, replan every {summary.get('replan_every', '?')}"
-                        f" ({summary.get('profile', '?')}, {episodes} ep.)")
-    return summary
+    label = (f"`{meta.get('world_model') or 'resampled'}`, replan every {meta.get('replan_every', '?')}"
+             f" ({meta.get('profile', '?')}, {episodes} ep.)")
+    return Run(label, summary, meta)
 
 
-def _splits(summary: Mapping) -> list[tuple[str, str]]:
+def _splits(summary: Summary) -> list[tuple[str, str]]:
     """(label, key) of the training axis, each OOD axis and the OOD average present in a run."""
-    axes = summary.get("axis_order") or sorted(summary.get("axis_settings", {}),
-                                               key=lambda a: a != summary.get("training_axis"))
-    out = [(axis_label(a), a) for a in axes]
-    if any(a != summary.get("training_axis") for a in axes):
-        out.append(("OOD average", "ood_average"))
-    return out
+    return [("OOD average" if k == OOD_AVERAGE else axis_label(k), k) for k in summary.split_keys()]
 
 
-def _block(summary: Mapping, key: str) -> Mapping:
-    return summary["ood_average"] if key == "ood_average" else summary["axes"].get(key, {})
+def _value(est: Estimate | None, decimals: int) -> str:
+    return "—" if not est else f"{est.value:.{decimals}f}"
 
 
-def _diff_block(summary: Mapping, key: str) -> Mapping:
-    diffs = summary.get("differences_to_baseline", {})
-    return diffs.get("ood_average", {}) if key == "ood_average" else diffs.get("axes", {}).get(key, {})
-
-
-def _value(est: Mapping | None, decimals: int) -> str:
-    return "—" if not est else f"{est['value']:.{decimals}f}"
-
-
-def values_table(runs: Sequence[Mapping], splits: Sequence[str] | None = None) -> str:
-    methods = list(dict.fromkeys(m for r in runs for m in r["methods"]))
+def values_table(runs: Sequence[Run], splits: Sequence[str] | None = None) -> str:
+    methods = list(dict.fromkeys(m for r in runs for m in r.summary.methods))
     lines = ["| Run | Split | " + " | ".join(method_label(m) for m in methods) + " |",
              "|---|---|" + "---|" * len(methods)]
     for r in runs:
-        for j, (label, key) in enumerate(_splits(r)):
+        s = r.summary
+        for j, (label, key) in enumerate(_splits(s)):
             if splits and key not in splits:
                 continue
-            block = _block(r, key)
+            block = s.values(key)
             cells = []
             for m in methods:
                 e = block.get(m) or {}
                 cells.append(" / ".join([_value(e.get("success_once"), 3), _value(e.get("success_at_end"), 3),
                                          _value(e.get("actions"), 1)]))
-            lines.append(f"| {r['label'] if j == 0 else ''} | {label} | " + " | ".join(cells) + " |")
+            lines.append(f"| {r.label if j == 0 else ''} | {label} | " + " | ".join(cells) + " |")
         cost = []
         for m in methods:
-            lat = (r["ood_average"].get(m) or {}).get("latency") or next(
-                ((r["axes"][a].get(m) or {}).get("latency") for a in r["axes"]), None)
-            plans = r.get("diagnostics", {}).get(m, {}).get("plans per episode")
-            cost.append(("—" if not lat else f"{lat['value']:.2f}x") + ("" if plans is None else f", {plans:.3g} plans"))
+            lat = (s.ood_average.get(m) or {}).get("latency") or next(
+                ((s.axes[a].get(m) or {}).get("latency") for a in s.axes), None)
+            plans = r.meta.get("diagnostics", {}).get(m, {}).get("plans per episode")
+            cost.append(("—" if not lat else f"{lat.value:.2f}x") + ("" if plans is None else f", {plans:.3g} plans"))
         lines.append("|  | cost: latency, plans/episode | " + " | ".join(cost) + " |")
     return "\n".join(lines) + "\n"
 
 
-def differences_table(runs: Sequence[Mapping], splits: Sequence[str] | None = None) -> str:
-    methods = list(dict.fromkeys(m for r in runs for m in r["methods"] if m != r.get("baseline")))
-    base = method_label(runs[0].get("baseline") or "baseline")
+def differences_table(runs: Sequence[Run], splits: Sequence[str] | None = None) -> str:
+    methods = list(dict.fromkeys(m for r in runs for m in r.summary.methods if m != r.summary.baseline))
+    base = method_label(runs[0].summary.baseline or "baseline")
     lines = ["| Run | Split | Metric | " + " | ".join(f"{method_label(m)} - {base}" for m in methods) + " |",
              "|---|---|---|" + "---|" * len(methods)]
     for r in runs:
         first = True
-        for label, key in _splits(r):
+        for label, key in _splits(r.summary):
             if splits and key not in splits:
                 continue
-            block = _diff_block(r, key)
+            block = r.summary.paired(key)
             for j, metric in enumerate(SPLIT_METRICS):
-                cells = []
-                for m in methods:
-                    e = (block.get(m) or {}).get(metric)
-                    cells.append(format_difference(metric, Estimate(e["value"], e["low"], e["high"], e["n"]) if e else None))
-                lines.append(f"| {r['label'] if first else ''} | {label if j == 0 else ''} | "
+                cells = [format_difference(metric, (block.get(m) or {}).get(metric)) for m in methods]
+                lines.append(f"| {r.label if first else ''} | {label if j == 0 else ''} | "
                              f"{METRIC_LABELS[metric]} | " + " | ".join(cells) + " |")
                 first = False
     return "\n".join(lines) + "\n"
 
 
-def settings_table(run: Mapping, metric: str = "success_once") -> str:
+def settings_table(run: Run, metric: str = "success_once") -> str:
     """One row per setting of one run: each method's ``metric`` and the paired differences to the
     baseline with their intervals (the per-setting view of Tables A3-A5)."""
-    base = run.get("baseline") or "baseline"
-    others = [m for m in run["methods"] if m != base]
+    s = run.summary
+    base = s.baseline or "baseline"
+    others = [m for m in s.methods if m != base]
     decimals = 1 if metric == "actions" else 3
-    lines = [f"{METRIC_LABELS[metric]} per setting, {run['label']}", "",
-             "| Setting | " + " | ".join(method_label(m) for m in run["methods"]) + " | "
+    lines = [f"{METRIC_LABELS[metric]} per setting, {run.label}", "",
+             "| Setting | " + " | ".join(method_label(m) for m in s.methods) + " | "
              + " | ".join(f"{method_label(m)} - {method_label(base)}" for m in others) + " |",
-             "|---|" + "---|" * (len(run["methods"]) + len(others))]
-    diffs = run.get("differences_to_baseline", {}).get("settings", {})
-    for axis in run.get("axis_order") or run["axis_settings"]:
-        for setting in run["axis_settings"][axis]:
-            values = [_value((run["settings"][setting].get(m) or {}).get(metric), decimals) for m in run["methods"]]
-            cells = []
-            for m in others:
-                e = (diffs.get(setting, {}).get(m) or {}).get(metric)
-                cells.append(format_difference(metric, Estimate(e["value"], e["low"], e["high"], e["n"]) if e else None))
+             "|---|" + "---|" * (len(s.methods) + len(others))]
+    diffs = (s.differences or {}).get("settings", {})
+    for settings in s.axis_settings.values():
+        for setting in settings:
+            values = [_value((s.settings[setting].get(m) or {}).get(metric), decimals) for m in s.methods]
+            cells = [format_difference(metric, (diffs.get(setting, {}).get(m) or {}).get(metric)) for m in others]
             lines.append(f"| {setting_label(setting)} | " + " | ".join(values + cells) + " |")
     return "\n".join(lines) + "\n"
 
 
-def compare_markdown(runs: Sequence[Mapping], splits: Sequence[str] | None = None,
+def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
                      per_setting: str | None = None) -> str:
     detail = "".join("\n" + settings_table(r, per_setting) for r in runs) if per_setting else ""
     return ("### Values: Success@once / Success@end / Actions (lower is better) per split\n\n"
@@ -155,16 +148,14 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     (setting, episode), per split (see the module docstring)."""
     from bench.metrics import episode_arrays
     from bench.store import RunStore
-    from bench.summary import summarize
 
     runs = [load_run(f) for f in folders]
-    seeds = {r.get("seed") for r in runs}
+    seeds = {r.meta.get("seed") for r in runs}
     if len(seeds) > 1:
         raise SystemExit(f"bench compare --across: the runs' seeds differ ({sorted(map(str, seeds))}): their episodes "
                          "are not the same ones")
     labels = [f"run {i}" for i in range(len(runs))]
-    order = runs[0].get("axis_order") or list(runs[0]["axis_settings"])
-    axes = {a: list(runs[0]["axis_settings"][a]) for a in order}
+    axes = {a: list(ss) for a, ss in runs[0].summary.axis_settings.items()}
     cells = {}
     for label, folder in zip(labels, folders):
         store = RunStore.open_readonly(folder)
@@ -175,16 +166,16 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
                     cells[(setting, label)] = episode_arrays(records)
     if not any(k[1] == labels[0] for k in cells):
         raise SystemExit(f"bench compare --across: {folders[0]} has no episodes of method {method!r}")
-    seed = runs[0].get("seed") or 0
+    seed = runs[0].meta.get("seed") or 0
     summary = summarize(cells, axes, labels, baseline=labels[0], num_resamples=num_resamples, seed=seed)
     lines = [f"{method_label(method)} across runs, paired by episode (run i - run 0; **bold**: excludes 0):", ""]
-    lines += [f"- run {i}: {folder} ({r['label']})" for i, (folder, r) in enumerate(zip(folders, runs))]
+    lines += [f"- run {i}: {folder} ({r.label})" for i, (folder, r) in enumerate(zip(folders, runs))]
     lines += ["", "| Split | Metric | " + " | ".join(f"run {i} - run 0" for i in range(1, len(runs))) + " |",
               "|---|---|" + "---|" * (len(runs) - 1)]
-    for label, key in _splits(runs[0]):  # the first run's splits, in its report's order
+    for label, key in _splits(runs[0].summary):  # the first run's splits, in its report's order
         if splits and key not in splits:
             continue
-        block = summary.differences["ood_average"] if key == "ood_average" else summary.differences["axes"].get(key, {})
+        block = summary.paired(key)
         for j, metric in enumerate(SPLIT_METRICS):
             cells_md = [format_difference(metric, (block.get(lab) or {}).get(metric)) for lab in labels[1:]]
             lines.append(f"| {label if j == 0 else ''} | {METRIC_LABELS[metric]} | " + " | ".join(cells_md) + " |")

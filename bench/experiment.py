@@ -20,7 +20,6 @@ from typing import Any, Callable, Mapping, Sequence
 
 from bench.executors import latency_note, run_units, timing_markdown, timing_summary
 from bench.metrics import CONVENTIONS, episode_arrays
-from bench.names import TRAINING_AXIS
 from bench.profiles import Profile
 from bench.store import RunStore, normalise, write_json_atomic
 
@@ -274,27 +273,5 @@ def diagnostics_markdown(diagnostics: Mapping[str, Mapping[str, list]]) -> str:
 
 
 def summary_to_json(summary, world_model: str | None = None) -> dict:
-    def est(e):
-        return None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
-
-    def block(by_method):
-        return {m: {k: est(v) for k, v in d.items()} for m, d in by_method.items()}
-
-    diffs = summary.differences or {}
-    return {
-        "world_model": world_model,
-        "methods": list(summary.methods),
-        "baseline": summary.baseline,
-        "axis_settings": {a: list(ss) for a, ss in summary.axis_settings.items()},
-        "axis_order": list(summary.axis_settings),  # the table order (JSON objects are written sorted)
-        "settings": {s: block(d) for s, d in summary.settings.items()},
-        "axes": {a: block(d) for a, d in summary.axes.items()},
-        "ood_average": block(summary.ood_average),
-        "counts": summary.counts,
-        "training_axis": TRAINING_AXIS,
-        "differences_to_baseline": {
-            "settings": {s: block(d) for s, d in diffs.get("settings", {}).items()},
-            "axes": {a: block(d) for a, d in diffs.get("axes", {}).items()},
-            "ood_average": block(diffs.get("ood_average", {})),
-        },
-    }
+    """summary.json's estimates (``Summary.to_json``) and the run's world model."""
+    return {"world_model": world_model, **summary.to_json()}

@@ -33,6 +33,70 @@ class Summary(NamedTuple):
     # metric, "ood_average": m -> metric} -> Estimate | None (None: the episodes are not the same ones)
     differences: dict = {}
 
+    def split_keys(self) -> list[str]:
+        """The report's splits, in table order: each axis (the training axis as the run lists it), then
+        ``OOD_AVERAGE`` when there is an OOD axis."""
+        keys = list(self.axis_settings)
+        return keys + [OOD_AVERAGE] if any(a != TRAINING_AXIS for a in keys) else keys
+
+    def values(self, split: str) -> dict:
+        """method -> metric -> Estimate | None of one split (an axis or ``OOD_AVERAGE``)."""
+        return self.ood_average if split == OOD_AVERAGE else self.axes.get(split, {})
+
+    def paired(self, split: str) -> dict:
+        """method -> metric -> Estimate | None of method - baseline on one split (empty: no baseline)."""
+        diffs = self.differences or {}
+        return diffs.get(OOD_AVERAGE, {}) if split == OOD_AVERAGE else diffs.get("axes", {}).get(split, {})
+
+    def to_json(self) -> dict:
+        """The summary as JSON (summary.json's estimates, with the axis order kept: JSON objects are
+        written with sorted keys); ``from_json`` reads it back."""
+        diffs = self.differences or {}
+        return {
+            "methods": list(self.methods),
+            "baseline": self.baseline,
+            "axis_settings": {a: list(ss) for a, ss in self.axis_settings.items()},
+            "axis_order": list(self.axis_settings),
+            "settings": {s: _block_json(d) for s, d in self.settings.items()},
+            "axes": {a: _block_json(d) for a, d in self.axes.items()},
+            "ood_average": _block_json(self.ood_average),
+            "counts": self.counts,
+            "training_axis": TRAINING_AXIS,
+            "differences_to_baseline": {
+                "settings": {s: _block_json(d) for s, d in diffs.get("settings", {}).items()},
+                "axes": {a: _block_json(d) for a, d in diffs.get("axes", {}).items()},
+                "ood_average": _block_json(diffs.get(OOD_AVERAGE, {})),
+            },
+        }
+
+    @classmethod
+    def from_json(cls, data: Mapping) -> "Summary":
+        """The Summary of a summary.json (``to_json``'s keys; other keys, e.g. the run's profile, are ignored)."""
+        order = data.get("axis_order") or list(data["axis_settings"])
+        diffs = data.get("differences_to_baseline") or {}
+        return cls(
+            methods=tuple(data["methods"]),
+            settings={s: _block_from_json(d) for s, d in data["settings"].items()},
+            axes={a: _block_from_json(data["axes"][a]) for a in order if a in data["axes"]},
+            ood_average=_block_from_json(data.get("ood_average", {})),
+            axis_settings={a: tuple(data["axis_settings"][a]) for a in order},
+            counts={s: dict(by_m) for s, by_m in data.get("counts", {}).items()},
+            baseline=data.get("baseline"),
+            differences={"settings": {s: _block_from_json(d) for s, d in diffs.get("settings", {}).items()},
+                         "axes": {a: _block_from_json(d) for a, d in diffs.get("axes", {}).items()},
+                         OOD_AVERAGE: _block_from_json(diffs.get("ood_average", {}))} if diffs else {},
+        )
+
+
+def _block_json(by_method: Mapping) -> dict:
+    return {m: {k: None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
+                for k, e in d.items()} for m, d in by_method.items()}
+
+
+def _block_from_json(by_method: Mapping) -> dict:
+    return {m: {k: None if e is None else Estimate(e["value"], e["low"], e["high"], e["n"]) for k, e in d.items()}
+            for m, d in by_method.items()}
+
 
 def _setting_seed(seed: int, setting: str) -> list[int]:
     return [int(seed), zlib.crc32(setting.encode())]

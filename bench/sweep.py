@@ -198,9 +198,7 @@ def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) 
                "schedule": spec.get("schedule", "ramp") if spec["kind"] == "psmc" else None,
                **costs[m], "values": {}, "differences": {}}
         for split in splits:
-            vals = summary.ood_average if split == "ood_average" else summary.axes.get(split, {})
-            diffs = (summary.differences["ood_average"] if split == "ood_average"
-                     else summary.differences["axes"].get(split, {}))
+            vals, diffs = summary.values(split), summary.paired(split)
             row["values"][split] = {k: _est(vals.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
             row["differences"][split] = {k: _est(diffs.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
         rows.append(row)
@@ -334,7 +332,7 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
     from bench.metrics import episode_arrays
     from bench.names import TRAINING_AXIS
     from bench.store import write_json_atomic
-    from bench.summary import summarize
+    from bench.summary import OOD_AVERAGE, summarize
 
     build_report(exp, store, num_resamples=num_resamples, make_plot=False)
     cells, costs = {}, {}
@@ -348,9 +346,7 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
         costs[m] = planner_cost(store.config["methods"][m], records)
     axes = exp.selected_axes()
     summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples, seed=exp.seed)
-    splits = [a for a in summary.axis_settings if a == TRAINING_AXIS]
-    if any(a != TRAINING_AXIS for a in summary.axis_settings):
-        splits.append("ood_average")
+    splits = [k for k in summary.split_keys() if k in (TRAINING_AXIS, OOD_AVERAGE)]
     rows = sweep_rows(summary, store.config, costs, splits)
     counts = sorted({n for by_m in summary.counts.values() for n in by_m.values()})
     header = (f"World `toy`, world model `{store.config['world_model']}`, replan every {store.config['replan_every']} "

@@ -13,7 +13,7 @@ from typing import Sequence
 from bench.bootstrap import Estimate
 from bench.metrics import HIGHER_IS_BETTER, METRIC_LABELS, METRICS
 from bench.names import TRAINING_AXIS, axis_label, axis_short_label, method_label, setting_label
-from bench.summary import Summary
+from bench.summary import OOD_AVERAGE, Summary
 
 DECIMALS = {"success_once": 3, "success_at_end": 3, "actions": 2, "latency": 3}
 MISSING = "—"
@@ -65,13 +65,16 @@ def _table(title: str, header: str, blocks: list[tuple[str, dict]], methods: Seq
     return "\n".join(lines) + "\n"
 
 
+def _split_label(key: str, ood_label: str) -> str:
+    return ood_label if key == OOD_AVERAGE else axis_label(key)
+
+
 def axis_summary_table(summary: Summary, header: str = "", intervals: bool = True) -> str:
     """Table A2: the training setting, each OOD axis, and the axis-balanced OOD average."""
-    blocks = [(axis_label(a), summary.axes[a]) for a in summary.axis_settings]
-    if any(a != TRAINING_AXIS for a in summary.axis_settings):
-        ood = [a for a in summary.axis_settings if a != TRAINING_AXIS]
-        axes_text = f"{len(ood)} axes" if len(ood) != 1 else "1 axis"
-        blocks.append((f"OOD average ({axes_text}, axis-balanced)", summary.ood_average))
+    ood = [a for a in summary.axis_settings if a != TRAINING_AXIS]
+    axes_text = f"{len(ood)} axes" if len(ood) != 1 else "1 axis"
+    blocks = [(_split_label(k, f"OOD average ({axes_text}, axis-balanced)"), summary.values(k))
+              for k in summary.split_keys()]
     return _table("Table A2. Summary over the training setting and the OOD axes", header, blocks,
                   summary.methods, intervals)
 
@@ -107,9 +110,7 @@ def differences_table(summary: Summary, header: str = "") -> str:
         return ""
     from bench.summary import DIFFERENCE_METRICS
 
-    blocks = [(axis_label(a), diffs["axes"].get(a, {})) for a in summary.axis_settings]
-    if any(a != TRAINING_AXIS for a in summary.axis_settings):
-        blocks.append(("OOD average (axis-balanced)", diffs["ood_average"]))
+    blocks = [(_split_label(k, "OOD average (axis-balanced)"), summary.paired(k)) for k in summary.split_keys()]
     base = method_label(summary.baseline)
     lines = ["### Paired differences to the baseline (method - baseline)", ""]
     if header:

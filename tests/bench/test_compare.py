@@ -126,7 +126,7 @@ def test_compare_tables_print_the_run_values_costs_and_differences_of_a_hand_bui
     (tmp_path / "summary.json").write_text(json.dumps(_summary()))
     run = load_run(str(tmp_path))
     label = "`clone`, replan every 2 (quick, 8-10 ep.)"
-    assert run["label"] == label
+    assert run.label == label
     assert _rows(values_table([run]))[1:] == [
         [label, "Training (IND)", "0.500 / 0.250 / 40.0", "0.625 / 0.375 / 35.5"],
         ["", "Vision (OOD)", "0.125 / 0.070 / 70.0", "0.300 / 0.200 / 60.4"],

@@ -99,3 +99,25 @@ def test_latency_is_a_paired_ratio():
     # the counts behind the axis and OOD rows are the settings' episodes
     assert summ.axes["vision"]["psmc"]["latency"].n == 200
     assert summ.ood_average["psmc"]["latency"].n == 260
+
+
+def test_summary_json_round_trip_and_its_splits():
+    """summary.json is the Summary (``to_json``) and reads back as the same Summary (``from_json``:
+    the same estimates, the axis order kept although JSON objects are written with sorted keys); its
+    splits are each axis in order, then the OOD average, whose values and paired differences are the
+    Summary's own blocks."""
+    import json
+
+    from bench.summary import OOD_AVERAGE, Summary
+
+    summ = summarize(_cells(np.random.default_rng(1), noise=0.3), AXES, ["baseline", "psmc"], num_resamples=50)
+    text = json.dumps(summ.to_json(), sort_keys=True)
+    back = Summary.from_json(json.loads(text))
+    assert back == summ
+    assert list(back.axis_settings) == ["training", "vision", "semantic"]
+    assert back.split_keys() == ["training", "vision", "semantic", OOD_AVERAGE]
+    assert back.values(OOD_AVERAGE) is back.ood_average and back.values("vision") is back.axes["vision"]
+    assert back.paired(OOD_AVERAGE)["psmc"]["success_once"] == summ.differences["ood_average"]["psmc"]["success_once"]
+    training_only = summarize({k: v for k, v in _cells(np.random.default_rng(1), 0.3).items() if k[0] == "t"},
+                              {"training": ["t"]}, ["baseline", "psmc"], num_resamples=20)
+    assert training_only.split_keys() == ["training"]  # no OOD axis: no OOD average
