@@ -83,7 +83,8 @@ def world_info() -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.experiment import pytree_fingerprint, run_config, run_experiment
+    from bench.report import build_report
     from bench.store import RunStore
 
     parser = args._parser

@@ -162,7 +162,7 @@ def world_info(tasks, layouts) -> dict:
 
 def per_task_reports(exp, store, tasks, num_resamples: int) -> tuple[str, dict]:
     """One table per task (its settings, axes within the task) and their summary blocks."""
-    from bench.experiment import summary_to_json
+    from bench.report import summary_to_json
     from bench.metrics import episode_arrays
     from bench.summary import summarize
     from bench.tables import report_markdown
@@ -208,7 +208,8 @@ def _finish_report(exp, store, out, tasks, markdown: str, num_resamples: int, pe
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.experiment import pytree_fingerprint, run_config, run_experiment
+    from bench.report import build_report
     from bench.store import RunStore
 
     parser = args._parser

@@ -183,7 +183,8 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     With ``--report-only`` the report of the episodes already in ``--out`` is printed (under the
     profile recorded there) and nothing runs.
     """
-    from bench.experiment import Experiment, build_report
+    from bench.experiment import Experiment
+    from bench.report import build_report
     from bench.store import RunStore
 
     profile, methods, settings, episodes, replan, out = resolve_run_options(

@@ -328,7 +328,7 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
     sweep.json and sweep.png in the run folder; returns sweep.md's text."""
     import datetime
 
-    from bench.experiment import build_report, machine_line
+    from bench.report import build_report, machine_line
     from bench.metrics import episode_arrays
     from bench.names import TRAINING_AXIS
     from bench.store import write_json_atomic

@@ -121,7 +121,8 @@ def attach_toy_world(exp, policy, args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import build_report, pytree_fingerprint, run_config, run_experiment
+    from bench.experiment import pytree_fingerprint, run_config, run_experiment
+    from bench.report import build_report
     from bench.store import RunStore
 
     parser = args._parser

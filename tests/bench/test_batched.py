@@ -14,7 +14,8 @@ import pytest
 
 import bench.batched as batched
 from bench.executors import Execution
-from bench.experiment import Experiment, build_report
+from bench.experiment import Experiment
+from bench.report import build_report
 from bench.methods import MethodSpec, make_planner
 from bench.profiles import Profile
 from bench.runner import episode_keys, run_episode

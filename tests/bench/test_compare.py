@@ -5,7 +5,8 @@ import json
 import numpy as np
 
 import bench.__main__ as cli
-from bench.experiment import Experiment, build_report, run_config, run_experiment
+from bench.experiment import Experiment, run_config, run_experiment
+from bench.report import build_report
 from bench.methods import MethodSpec
 from bench.profiles import Profile
 from bench.store import RunStore

@@ -8,7 +8,8 @@ import types
 
 import pytest
 
-from bench.executors import Execution, make_units, timing_markdown, timing_summary
+from bench.executors import Execution, make_units
+from bench.report import timing_markdown, timing_summary
 
 EXP = types.SimpleNamespace(settings=("a", "b"), methods=("baseline", "psmc"), episodes=12)
 

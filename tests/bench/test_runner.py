@@ -9,7 +9,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from bench.experiment import Experiment, build_report, run_config, run_experiment
+from bench.experiment import Experiment, run_config, run_experiment
+from bench.report import build_report
 from bench.methods import MethodSpec, make_planner
 from bench.metrics import episode_arrays
 from bench.profiles import Profile
@@ -228,7 +229,7 @@ def test_report_header_states_scale_methods_and_chunks_by_hand():
     """The paragraph above every table, on a hand-written config: 81 low-level steps in chunks of 8
     are ceil(81 / 8) = 11 chunks; each method's parameters as configured; 3 sessions are named as a
     resumed run; the bootstrap's resample count and the replanning interval as given."""
-    from bench.experiment import report_header
+    from bench.report import report_header
 
     config = {"run": "toy", "profile": "quick", "profile_note": "a note", "seed": 3, "replan_every": 2,
               "world_model": "clone",

@@ -1,0 +1,209 @@
+"""The report of a closed-loop run: results.md (the header paragraph, Tables A2-A5, the paired
+differences, planner diagnostics, the execution section of batched runs), summary.json
+(``bench.summary.Summary.to_json`` plus the run's world model, diagnostics and timing) and summary.png,
+built from a run folder's episodes (``build_report``)."""
+from __future__ import annotations
+
+import datetime
+import os
+import platform
+from typing import Mapping, Sequence
+
+from bench.metrics import CONVENTIONS, episode_arrays
+from bench.store import RunStore, write_json_atomic
+
+
+def describe_method(name: str, spec: Mapping) -> str:
+    kind = spec.get("kind")
+    if kind == "decode":
+        return f"{name}: T={spec['temperature']:g}"
+    if kind == "psmc":
+        schedule = (f"adaptive schedule (CESS >= {spec['adaptive_ess']:g} N)" if spec.get("schedule") == "adaptive"
+                    else f"{spec['ramp_chunks']} ramp chunks")
+        return (f"{name}: N={spec['num_particles']}, P={spec['horizon']}, alpha={spec['alpha']:g}, "
+                f"kappa={spec['ess_threshold']:g}, {schedule}, "
+                f"ESS check every {spec['resample_every']}, target={spec['target']}")
+    if kind == "mh":
+        return (f"{name}: P={spec['horizon']}, B={spec['block_size']}, M={spec['num_steps']}, "
+                f"alpha={spec['alpha']:g}, T={spec['temperature']:g}")
+    return f"{name}: {dict(spec)}"
+
+
+def machine_line() -> str:
+    try:
+        import jax
+
+        backend = f"jax {jax.__version__} on {jax.default_backend()}"
+    except Exception:  # noqa: BLE001 - the report must still render
+        backend = "jax unavailable"
+    return f"{os.cpu_count()}-core {platform.machine()} {platform.system()}, {backend}"
+
+
+WORLD_MODEL_TEXT = {
+    "clone": "the environment itself, state and random stream copied: an executed plan unfolds as imagined",
+    "resampled": "the same simulator, its random draws redrawn from the planner's keys",
+    "learned": "a dynamics model learned from logged transitions, executed in the true environment",
+}
+
+
+def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, sessions: int,
+                  horizon: int | None, chunk_len: int | None) -> str:
+    """The paragraph printed above every table: scale, protocol, intervals, conventions, machine."""
+    methods = [m for m in methods if m in config.get("methods", {})]
+    replan = config["replan_every"]
+    horizon_text = f"{horizon} low-level steps" if horizon else "the world's horizon"
+    chunk_text = f" ({-(-horizon // chunk_len)} chunks of {chunk_len})" if horizon and chunk_len else ""
+    planners = [m for m in methods if config["methods"][m]["kind"] != "decode"]
+    decoders = [m for m in methods if config["methods"][m]["kind"] == "decode"]
+    world_model = config.get("world_model", "resampled")  # folders written before the axis existed
+    lines = [
+        f"**Run** `{config['run']}`, profile `{config['profile']}` ({config['profile_note']}); seed {config['seed']}.",
+        "**Methods**: " + "; ".join(describe_method(m, config["methods"][m]) for m in methods) + ".",
+        f"**Protocol**: closed loop, episode horizon {horizon_text}{chunk_text}. "
+        + (f"Planners ({', '.join(planners)}) plan from the true state in the world model below and replan "
+           f"every {replan} chunk{'s' if replan != 1 else ''}; " if planners else "")
+        + (f"decoding methods ({', '.join(decoders)}) sample one chunk from the real observation at every "
+           "chunk boundary. " if decoders else "")
+        + "Episode i has the same initial state and environment noise for every method.",
+        f"**World model** of the planners: `{world_model}` ({WORLD_MODEL_TEXT.get(world_model, world_model)}).",
+        f"**Intervals**: 95% percentile bootstrap over episodes ({num_resamples} resamples, paired across "
+        "methods within a setting, stratified over settings); axis rows are means over their settings, "
+        "the OOD average is axis-balanced.",
+        "**Conventions**: " + CONVENTIONS.format(horizon=horizon or "T") + " Latency is measured in one "
+        "process per run" + (f"; these results come from {sessions} processes (resumed)" if sessions > 1 else "")
+        + ".",
+        f"**Machine**: {machine_line()}; {datetime.date.today().isoformat()}.",
+    ]
+    return "\n".join(lines)
+
+
+def build_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool = True,
+                 level: float = 0.95) -> str:
+    """Reads the selection's episodes from ``store`` and writes DIR/results.md, DIR/summary.json and
+    DIR/summary.png; returns the markdown."""
+    from bench.summary import summarize
+    from bench.tables import report_markdown
+
+    cells = {}
+    horizon = chunk_len = None
+    sessions = set()
+    diagnostics: dict = {}
+    by_method: dict = {}
+    for s in exp.settings:
+        for m in exp.methods:
+            records = store.load(s, m, range(exp.episodes))
+            by_method.setdefault(m, []).extend(records)
+            if records:
+                cells[(s, m)] = episode_arrays(records)
+                for r in records:
+                    for k, v in r.get("diagnostics", {}).items():
+                        diagnostics.setdefault(m, {}).setdefault(k, []).append(float(v))
+                    diagnostics.setdefault(m, {}).setdefault("plans per episode", []).append(float(r["num_plans"]))
+                horizon = horizon or int(records[0].get("horizon", 0)) or None
+                sessions.update(r.get("session") for r in records)
+    chunk_len = exp.chunk_len or store.config.get("world", {}).get("chunk_len")
+    axes = exp.selected_axes()
+    summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
+                        level=level, seed=exp.seed)
+
+    timing = timing_summary(by_method)  # serial latency subset vs batched episodes (below)
+    header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)
+    if latency_note(timing):
+        header += "\n" + latency_note(timing)
+    world_model = store.config.get("world_model", "resampled")
+    markdown = report_markdown(summary, header, title=f"Closed-loop benchmark: {exp.run} ({exp.profile.name}, "
+                                                      f"world model {world_model})")
+    markdown += "\n" + diagnostics_markdown(diagnostics)
+    if timing_markdown(timing):
+        markdown += "\n" + timing_markdown(timing)
+    out = store.out_dir
+    tmp = os.path.join(out, f".results.md.tmp{os.getpid()}")
+    with open(tmp, "w") as f:
+        f.write(markdown)
+    os.replace(tmp, os.path.join(out, "results.md"))
+    summary_json = summary_to_json(summary, world_model)
+    summary_json["diagnostics"] = {m: {k: sum(v) / len(v) for k, v in by_key.items()}
+                                   for m, by_key in diagnostics.items()}
+    summary_json["replan_every"] = store.config.get("replan_every")
+    summary_json["profile"] = store.config.get("profile")
+    summary_json["timing"] = timing
+    write_json_atomic(os.path.join(out, "summary.json"), summary_json)
+    if make_plot and cells:
+        from bench.plot import plot_summary
+
+        plot_summary(summary, os.path.join(out, "summary.png"),
+                     title=f"{exp.run} / {exp.profile.name}: 95% bootstrap intervals")
+    return markdown
+
+
+DIAGNOSTIC_LABELS = {
+    "ess_min_frac": "min ESS / N over the plan's chunks",
+    "resamplings": "resamplings per plan",
+    "final_exponent": "last chunk's exponent a_{P-1} (adaptive schedule; alpha = reached before the end)",
+    "degenerate": "degenerate plans (all weights -inf)",
+    "acceptance_rate": "MH acceptance rate",
+}
+
+
+def diagnostics_markdown(diagnostics: Mapping[str, Mapping[str, list]]) -> str:
+    """Planner diagnostics averaged over all episodes of the report, one line per method."""
+    lines = ["### Planner diagnostics (means over the report's episodes)", ""]
+    for m, by_key in diagnostics.items():
+        parts = [f"{DIAGNOSTIC_LABELS.get(k, k)} {sum(v) / len(v):.3g}" for k, v in by_key.items()]
+        lines.append(f"- {m}: " + "; ".join(parts))
+    return "\n".join(lines) + "\n"
+
+
+def summary_to_json(summary, world_model: str | None = None) -> dict:
+    """summary.json's estimates (``Summary.to_json``) and the run's world model."""
+    return {"world_model": world_model, **summary.to_json()}
+
+
+def timing_summary(records_by_method: Mapping[str, Sequence[Mapping]]) -> dict:
+    """method -> serial and batched episode counts and seconds per episode (None when absent).
+
+    Serial: mean of the episodes' own wall clocks (latency). Batched: each batch's wall clock shared
+    evenly among the episodes it computed (throughput); ``speedup`` = serial / batched seconds per episode.
+    """
+    out = {}
+    for m, records in records_by_method.items():
+        serial = [float(r["wall_s"]) for r in records if r.get("wall_s") is not None]
+        shares = [float(r["batch"]["wall_s"]) / int(r["batch"]["episodes"]) for r in records if r.get("batch")]
+        row = {"serial_episodes": len(serial), "serial_s": sum(serial) / len(serial) if serial else None,
+               "batched_episodes": len(shares), "batched_s": sum(shares) / len(shares) if shares else None,
+               "batch_sizes": sorted({int(r["batch"]["size"]) for r in records if r.get("batch")}),
+               "batch_modes": sorted({r["batch"]["mode"] for r in records if r.get("batch")})}
+        row["speedup"] = (row["serial_s"] / row["batched_s"]) if serial and shares else None
+        out[m] = row
+    return out
+
+
+def latency_note(timing: Mapping[str, Mapping]) -> str | None:
+    """The sentence the table header needs when some episodes ran batched (None otherwise)."""
+    if not any(t["batched_episodes"] for t in timing.values()):
+        return None
+    serial = sorted({t["serial_episodes"] for t in timing.values()})
+    return ("Latency comes from the serially run episodes only (" + "/".join(map(str, serial)) + " per method over "
+            "the report's settings; the latency subset); the other episodes ran in batches (bench.batched) and "
+            "have no wall clock of their own: see Execution below for their throughput.")
+
+
+def timing_markdown(timing: Mapping[str, Mapping]) -> str:
+    """The "Execution" section of a report with batched episodes (empty string otherwise)."""
+    if not any(t["batched_episodes"] for t in timing.values()):
+        return ""
+    lines = ["### Execution: serial latency subset vs batched episodes", "",
+             "Seconds per episode: serial = mean wall clock of a serially run episode (reset, plans, chunks, host "
+             "transfers); batched = a batch's wall clock divided by the episodes it ran (compilation excluded). "
+             "Measured in the processes that ran them (see sessions.jsonl for hosts and load).", "",
+             "| Method | serial episodes | s / episode (serial) | batched episodes | batch size, mode | "
+             "s / episode (batched) | speed-up |", "|---|---|---|---|---|---|---|"]
+
+    def fmt(x, pattern):
+        return "—" if x is None else pattern.format(x)
+
+    for m, t in timing.items():
+        lines.append(f"| {m} | {t['serial_episodes']} | {fmt(t['serial_s'], '{:.4f}')} | {t['batched_episodes']} | "
+                     f"{','.join(map(str, t['batch_sizes'])) or '—'} {','.join(t['batch_modes'])} | "
+                     f"{fmt(t['batched_s'], '{:.4f}')} | {fmt(t['speedup'], '{:.1f}x')} |")
+    return "\n".join(lines) + "\n"
