@@ -10,7 +10,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
-from psmc import chunk_distribution as cd
+import psmc.chunk_distribution as cd
 
 Array = jax.Array
 

@@ -19,7 +19,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from psmc import chunk_distribution as cd
+import psmc.chunk_distribution as cd
 from psmc.config import MHConfig
 from psmc.smc import broadcast_state
 

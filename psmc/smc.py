@@ -21,7 +21,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
-from psmc import chunk_distribution as cd
+import psmc.chunk_distribution as cd
 from psmc.config import PowerSMCConfig
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
