@@ -51,10 +51,13 @@ def load_run(folder: str) -> Run:
         raise SystemExit(f"bench compare: {path} not found: run the benchmark (or --report-only) there first")
     with open(path) as f:
         meta = json.load(f)
+    if "axis_order" not in meta:
+        raise SystemExit(f"bench compare: {path} is of an older format (no axis_order): rebuild it with "
+                         f"`python -m bench RUN --out {folder} --report-only`")
     summary = Summary.from_json(meta)
     cells = [n for by_m in summary.counts.values() for n in by_m.values()]
     episodes = f"{min(cells)}-{max(cells)}" if cells and min(cells) != max(cells) else (str(cells[0]) if cells else "0")
-    label = (f"`{meta.get('world_model') or 'resampled'}`, replan every {meta.get('replan_every', '?')}"
+    label = (f"`{meta['world_model']}`, replan every {meta.get('replan_every', '?')}"
              f" ({meta.get('profile', '?')}, {episodes} ep.)")
     return Run(label, summary, meta)
 

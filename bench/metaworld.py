@@ -162,8 +162,8 @@ def world_info(tasks, layouts) -> dict:
 
 def per_task_reports(exp, store, tasks, num_resamples: int) -> tuple[str, dict]:
     """One table per task (its settings, axes within the task) and their summary blocks."""
-    from bench.report import summary_to_json
     from bench.metrics import episode_arrays
+    from bench.report import summary_to_json
     from bench.summary import summarize
     from bench.tables import report_markdown
 

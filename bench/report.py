@@ -55,7 +55,7 @@ def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, s
     chunk_text = f" ({-(-horizon // chunk_len)} chunks of {chunk_len})" if horizon and chunk_len else ""
     planners = [m for m in methods if config["methods"][m]["kind"] != "decode"]
     decoders = [m for m in methods if config["methods"][m]["kind"] == "decode"]
-    world_model = config.get("world_model", "resampled")  # folders written before the axis existed
+    world_model = config["world_model"]
     lines = [
         f"**Run** `{config['run']}`, profile `{config['profile']}` ({config['profile_note']}); seed {config['seed']}.",
         "**Methods**: " + "; ".join(describe_method(m, config["methods"][m]) for m in methods) + ".",
@@ -110,7 +110,7 @@ def build_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: boo
     header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)
     if latency_note(timing):
         header += "\n" + latency_note(timing)
-    world_model = store.config.get("world_model", "resampled")
+    world_model = store.config["world_model"]
     markdown = report_markdown(summary, header, title=f"Closed-loop benchmark: {exp.run} ({exp.profile.name}, "
                                                       f"world model {world_model})")
     markdown += "\n" + diagnostics_markdown(diagnostics)

@@ -72,8 +72,7 @@ class Summary(NamedTuple):
     @classmethod
     def from_json(cls, data: Mapping) -> "Summary":
         """The Summary of a summary.json (``to_json``'s keys; other keys, e.g. the run's profile, are ignored)."""
-        # folders written before "axis_order" existed: their axes come sorted, the training axis first
-        order = data.get("axis_order") or sorted(data["axis_settings"], key=lambda a: a != TRAINING_AXIS)
+        order = data["axis_order"]
         diffs = data.get("differences_to_baseline") or {}
         return cls(
             methods=tuple(data["methods"]),
