@@ -23,9 +23,9 @@ from typing import NamedTuple, Sequence
 
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS
-from bench.names import axis_label, method_label, setting_label
-from bench.summary import OOD_AVERAGE, Summary, summarize
-from bench.tables import format_difference
+from bench.names import method_label, setting_label
+from bench.summary import Summary, summarize
+from bench.tables import format_difference, split_label
 
 DESCRIPTION = __doc__ + """
 Example:
@@ -51,10 +51,10 @@ def load_run(folder: str) -> Run:
         raise SystemExit(f"bench compare: {path} not found: run the benchmark (or --report-only) there first")
     with open(path) as f:
         meta = json.load(f)
-    if "axis_order" not in meta:
-        raise SystemExit(f"bench compare: {path} is of an older format (no axis_order): rebuild it with "
-                         f"`python -m bench RUN --out {folder} --report-only`")
-    summary = Summary.from_json(meta)
+    try:
+        summary = Summary.from_json(meta)
+    except ValueError as err:
+        raise SystemExit(f"bench compare: {path}: {err} (`python -m bench RUN --out {folder} --report-only`)") from None
     cells = [n for by_m in summary.counts.values() for n in by_m.values()]
     episodes = f"{min(cells)}-{max(cells)}" if cells and min(cells) != max(cells) else (str(cells[0]) if cells else "0")
     label = (f"`{meta['world_model']}`, replan every {meta.get('replan_every', '?')}"
@@ -64,7 +64,7 @@ def load_run(folder: str) -> Run:
 
 def _splits(summary: Summary) -> list[tuple[str, str]]:
     """(label, key) of the training axis, each OOD axis and the OOD average present in a run."""
-    return [("OOD average" if k == OOD_AVERAGE else axis_label(k), k) for k in summary.split_keys()]
+    return [(split_label(k), k) for k in summary.split_keys()]
 
 
 def _value(est: Estimate | None, decimals: int) -> str:

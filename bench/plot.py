@@ -7,8 +7,9 @@ import os
 import numpy as np
 
 from bench.metrics import METRIC_LABELS, METRICS
-from bench.names import axis_label, method_label
-from bench.summary import OOD_AVERAGE, Summary
+from bench.names import method_label
+from bench.summary import Summary
+from bench.tables import split_label
 
 
 def plot_summary(summary: Summary, path: str, title: str = "") -> str:
@@ -18,7 +19,7 @@ def plot_summary(summary: Summary, path: str, title: str = "") -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    splits = [("OOD average" if k == OOD_AVERAGE else axis_label(k), summary.values(k)) for k in summary.split_keys()]
+    splits = [(split_label(k), summary.values(k)) for k in summary.split_keys()]
     methods = summary.methods
     width = 0.8 / max(len(methods), 1)
     fig, axs = plt.subplots(2, 2, figsize=(4.0 + 1.6 * len(splits), 8.0))

@@ -72,6 +72,8 @@ class Summary(NamedTuple):
     @classmethod
     def from_json(cls, data: Mapping) -> "Summary":
         """The Summary of a summary.json (``to_json``'s keys; other keys, e.g. the run's profile, are ignored)."""
+        if "axis_order" not in data:
+            raise ValueError("summary.json of an older format (no axis_order): rebuild it with the run's --report-only")
         order = data["axis_order"]
         diffs = data.get("differences_to_baseline") or {}
         return cls(
@@ -88,9 +90,13 @@ class Summary(NamedTuple):
         )
 
 
+def estimate_json(e: Estimate | None) -> dict | None:
+    """An Estimate as summary.json writes it ({"value", "low", "high", "n"}; None stays None)."""
+    return None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
+
+
 def _block_json(by_method: Mapping) -> dict:
-    return {m: {k: None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
-                for k, e in d.items()} for m, d in by_method.items()}
+    return {m: {k: estimate_json(e) for k, e in d.items()} for m, d in by_method.items()}
 
 
 def _block_from_json(by_method: Mapping) -> dict:

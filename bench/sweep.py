@@ -181,14 +181,10 @@ def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
             "episodes": len(records)}
 
 
-def _est(e) -> dict | None:
-    return None if e is None else {"value": e.value, "low": e.low, "high": e.high, "n": e.n}
-
-
 def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) -> list[dict]:
     """One dict per method (baseline first): parameters, cost, absolute values and paired differences
     (method - baseline) per split ("training" or an axis, or "ood_average")."""
-    from bench.summary import DIFFERENCE_METRICS
+    from bench.summary import DIFFERENCE_METRICS, estimate_json
 
     rows = []
     for m in summary.methods:
@@ -199,8 +195,8 @@ def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) 
                **costs[m], "values": {}, "differences": {}}
         for split in splits:
             vals, diffs = summary.values(split), summary.paired(split)
-            row["values"][split] = {k: _est(vals.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
-            row["differences"][split] = {k: _est(diffs.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
+            row["values"][split] = {k: estimate_json(vals.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
+            row["differences"][split] = {k: estimate_json(diffs.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
         rows.append(row)
     return rows
 

@@ -65,7 +65,8 @@ def _table(title: str, header: str, blocks: list[tuple[str, dict]], methods: Seq
     return "\n".join(lines) + "\n"
 
 
-def _split_label(key: str, ood_label: str) -> str:
+def split_label(key: str, ood_label: str = "OOD average") -> str:
+    """The row label of a split (``Summary.split_keys``): the axis's label, or ``ood_label``."""
     return ood_label if key == OOD_AVERAGE else axis_label(key)
 
 
@@ -73,7 +74,7 @@ def axis_summary_table(summary: Summary, header: str = "", intervals: bool = Tru
     """Table A2: the training setting, each OOD axis, and the axis-balanced OOD average."""
     ood = [a for a in summary.axis_settings if a != TRAINING_AXIS]
     axes_text = f"{len(ood)} axes" if len(ood) != 1 else "1 axis"
-    blocks = [(_split_label(k, f"OOD average ({axes_text}, axis-balanced)"), summary.values(k))
+    blocks = [(split_label(k, f"OOD average ({axes_text}, axis-balanced)"), summary.values(k))
               for k in summary.split_keys()]
     return _table("Table A2. Summary over the training setting and the OOD axes", header, blocks,
                   summary.methods, intervals)
@@ -110,7 +111,7 @@ def differences_table(summary: Summary, header: str = "") -> str:
         return ""
     from bench.summary import DIFFERENCE_METRICS
 
-    blocks = [(_split_label(k, "OOD average (axis-balanced)"), summary.paired(k)) for k in summary.split_keys()]
+    blocks = [(split_label(k, "OOD average (axis-balanced)"), summary.paired(k)) for k in summary.split_keys()]
     base = method_label(summary.baseline)
     lines = ["### Paired differences to the baseline (method - baseline)", ""]
     if header:
