@@ -7,6 +7,16 @@ bit for bit (docs/metaworld.md).
   fields, Meta-World's Python-side state), restore / step / reset, and the benchmark settings;
 - executors (local / pool / ray) are the shared ones of :mod:`worldmodels.executors`.
 """
-from worldmodels.metaworld.world import MetaWorldState, MetaWorldWorld, make_world
 
 __all__ = ["MetaWorldState", "MetaWorldWorld", "make_world"]
+
+
+def __getattr__(name):
+    """The bridge's names, imported on first use (PEP 562): a pool worker or Ray actor unpickles its
+    factory from ``worldmodels.metaworld.sim`` and needs neither JAX nor ``world`` (a worker starts
+    ~3 s sooner, a restart too)."""
+    if name in __all__:
+        from worldmodels.metaworld import world
+
+        return getattr(world, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -13,7 +13,7 @@ pytest.importorskip("mani_skill")
 from tools.maniskill_determinism import expert_rollouts, first_difference  # noqa: E402
 from worldmodels.maniskill import settings as ms  # noqa: E402
 
-pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = [pytest.mark.xdist_group("maniskill_pool"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 
 def test_first_difference_names_the_first_differing_step():
@@ -25,14 +25,10 @@ def test_first_difference_names_the_first_differing_step():
     assert first_difference(a, b) == [-1, 3, 0]
 
 
-def test_fixed_schedule_pool_reproduces_kicked_expert_episodes_through_the_grasp():
-    base = ms.make_base_world(backend="pool", num_workers=2, slices_per_worker=1, chunk_len=1)
-    try:
-        world1 = ms.SettingWorld(base, "training")
-        key = jax.random.PRNGKey(7)
-        a = expert_rollouts(world1, key, 8, 24, 8)
-        b = expert_rollouts(world1, key, 8, 24, 8)
-    finally:
-        base.close()
+def test_fixed_schedule_pool_reproduces_kicked_expert_episodes_through_the_grasp(fixed_schedule_pool):
+    world1 = ms.SettingWorld(fixed_schedule_pool, "training")
+    key = jax.random.PRNGKey(7)
+    a = expert_rollouts(world1, key, 8, 24, 8)
+    b = expert_rollouts(world1, key, 8, 24, 8)
     assert (a[:, -1, 18] > 0.5).sum() >= 4  # most episodes grasp within 24 steps (the contact steps are covered)
     assert first_difference(a, b) == [-1] * 8

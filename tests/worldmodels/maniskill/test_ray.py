@@ -1,12 +1,9 @@
 """The ManiSkill Ray-actor executor (worldmodels.maniskill.ray_actors) against the real simulator at the
 smallest scale: one actor on the run's local Ray cluster (tests/conftest.py::ray_cluster). Checked:
 a few particle steps equal the in-process executor's bit for bit (with the settings' task hook, so
-the actor imports the hook module); a SIGKILLed actor is restarted by Ray and the call gives the
-same answer; an exception inside the actor is a WorkerPoolError with its traceback."""
+the actor imports the hook module). The executor's fault handling (a SIGKILLed actor restarted, an
+actor's exception re-raised) is the shared class's, planted on Meta-World: tests/worldmodels/test_ray_executor.py."""
 from __future__ import annotations
-
-import os
-import signal
 
 import jax
 import numpy as np
@@ -15,7 +12,6 @@ import pytest
 pytest.importorskip("mani_skill")
 ray = pytest.importorskip("ray")
 
-from worldmodels.maniskill.pool import WorkerPoolError  # noqa: E402
 from worldmodels.maniskill.settings import make_base_world  # noqa: E402
 
 pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
@@ -26,7 +22,7 @@ N = 3
 @pytest.fixture(scope="module")
 def worlds(ray_cluster):
     local = make_base_world(backend="local")
-    remote = make_base_world(backend="ray", num_workers=1, max_retries=1)
+    remote = make_base_world(backend="ray", num_workers=1)
     yield local, remote
     remote.close()
     local.close()
@@ -56,20 +52,3 @@ def test_actor_steps_equal_the_local_executor(worlds, batch):
     assert _equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
     one = jax.tree.map(lambda x: x[:1], batch)
     assert _equal(jax.vmap(remote.step)(*one), jax.tree.map(lambda x: x[:1], ref))
-
-
-def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(worlds, batch):
-    local, remote = worlds
-    (victim,) = remote.executor.pids
-    os.kill(victim, signal.SIGKILL)
-    got = jax.vmap(remote.step)(*batch)
-    assert _equal(got, jax.vmap(local.step)(*batch))
-    assert remote.executor.pids != [victim]
-
-
-def test_exception_inside_the_actor_is_reraised(worlds, batch):
-    _, remote = worlds
-    rec = {k: np.asarray(getattr(batch[0], k)) for k in batch[0]._fields}
-    bad = np.zeros((N, remote.chunk_len, 3), np.float32)  # wrong action dimension, bypassing the JAX check
-    with pytest.raises(WorkerPoolError, match="raised during 'step'"):
-        remote.executor.step(rec, bad)

@@ -1,0 +1,131 @@
+"""The shared simulator executors' fault handling (worldmodels.executors.WorkerPool), on a real
+simulator: Meta-World's pick-place-v3 (MuJoCo) in two spawned worker processes. A crashed (SIGKILLed)
+or hung (SIGSTOPped) worker is restarted and its slice retried, with the same answer bit for bit as
+one process; failure past ``max_retries`` is a clear WorkerPoolError and the pool recovers on the next
+call; an exception inside a worker is re-raised with its traceback. The ManiSkill bridge runs on the
+same executor class (its own equality check: tests/worldmodels/maniskill/test_pool.py); a Meta-World
+worker starts in ~3 s, a ManiSkill one in ~10 s, so the faults are planted here."""
+from __future__ import annotations
+
+import os
+import signal
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from worldmodels.executors import WorkerPoolError
+from worldmodels.metaworld import make_world
+from worldmodels.metaworld.world import bits_to_sim
+
+pytestmark = pytest.mark.metaworld
+
+N = 6
+
+
+@pytest.fixture(scope="module")
+def worlds():
+    local = make_world("pick-place-v3", "training", backend="local")
+    pool = make_world("pick-place-v3", "training", backend="pool", num_workers=2, step_timeout=60.0, max_retries=2)
+    yield local, pool
+    pool.close()
+    local.close()
+
+
+@pytest.fixture(scope="module")
+def batch(worlds):
+    """N different particles (one chunk of different random actions from one reset) and next actions."""
+    local, _ = worlds
+    s0 = local.reset(jax.random.key(7))
+    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (N,) + x.shape), s0)
+    keys = jax.random.split(jax.random.key(0), N)
+    first = jax.random.uniform(jax.random.key(1), (N, local.chunk_len, 4), minval=-1, maxval=1)
+    states, _ = jax.vmap(local.step)(states, first, keys)
+    actions = jax.random.uniform(jax.random.key(2), (N, local.chunk_len, 4), minval=-1, maxval=1)
+    return states, actions, keys
+
+
+@pytest.fixture(scope="module")
+def reference(worlds, batch):
+    local, _ = worlds
+    return jax.vmap(local.step)(*batch)
+
+
+def _equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def _host(states):
+    """The executor's own record of a batch of states (what the bridge's host callback sends)."""
+    return {"sim": bits_to_sim(np.asarray(states.sim)), "script": np.asarray(states.script)}
+
+
+def test_pool_gives_the_same_results_as_one_process(worlds, batch, reference):
+    _, pool = worlds
+    assert pool.executor.num_workers == 2 and len(set(pool.executor.pids)) == 2
+    assert _equal(jax.vmap(pool.step)(*batch), reference)
+    for n in (3, 1):  # uneven and tiny batches are cut correctly too
+        sub = jax.tree.map(lambda x: x[:n], batch)
+        assert _equal(jax.vmap(pool.step)(*sub), jax.tree.map(lambda x: x[:n], reference))
+
+
+def test_crashed_worker_is_restarted_and_step_retried(worlds, batch, reference):
+    _, pool = worlds
+    ex = pool.executor
+    before, victim = ex.restarts, ex.pids[0]
+    os.kill(victim, signal.SIGKILL)
+    with pytest.warns(RuntimeWarning, match="crashed"):
+        got = jax.vmap(pool.step)(*batch)
+    assert _equal(got, reference)  # nothing dropped, nothing changed
+    assert ex.restarts == before + 1 and victim not in ex.pids and len(ex.pids) == 2
+
+
+def test_hung_worker_is_restarted_and_step_retried(worlds, batch, reference):
+    _, pool = worlds
+    ex = pool.executor
+    before, victim = ex.restarts, ex.pids[1]
+    saved = ex.step_timeout
+    ex.step_timeout = 2.0  # a slice of 3 particles x 8 steps takes a few ms here
+    os.kill(victim, signal.SIGSTOP)  # a real hang: the process is alive but answers nothing
+    try:
+        with pytest.warns(RuntimeWarning, match="hung"):
+            got = jax.vmap(pool.step)(*batch)
+    finally:
+        ex.step_timeout = saved
+        try:
+            os.kill(victim, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert _equal(got, reference)
+    assert ex.restarts == before + 1 and victim not in ex.pids
+
+
+def test_repeated_failure_is_a_clear_error_and_the_pool_recovers(worlds, batch, reference):
+    _, pool = worlds
+    ex = pool.executor
+    saved = ex.step_timeout, ex.max_retries
+    victims = list(ex.pids)
+    # Every worker really hangs and no retry is allowed, so the call fails after max_retries + 1 = 1
+    # attempt. (A 1 ms timeout would be racy: a fast answer can arrive within the pool's 50 ms wait.)
+    ex.step_timeout, ex.max_retries = 1.0, 0
+    for pid in victims:
+        os.kill(pid, signal.SIGSTOP)
+    try:
+        with pytest.raises(WorkerPoolError, match="failed 1 times.*hung"):
+            ex.step(_host(batch[0]), np.asarray(batch[1]))
+    finally:
+        ex.step_timeout, ex.max_retries = saved
+        for pid in victims:
+            try:
+                os.kill(pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+    assert _equal(jax.vmap(pool.step)(*batch), reference)  # the next call restarts what was killed
+
+
+def test_exception_inside_a_worker_is_reraised_with_its_traceback(worlds, batch):
+    _, pool = worlds
+    bad = np.zeros((N, 8, 3), np.float32)  # wrong action dimension, past the JAX-side check
+    with pytest.raises(WorkerPoolError, match=r"raised during 'step'(.|\n)*actions: expected shape"):
+        pool.executor.step(_host(batch[0]), bad)

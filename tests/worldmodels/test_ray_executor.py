@@ -1,0 +1,73 @@
+"""The shared Ray-actor executor (worldmodels.executors.RayActorExecutor) on a real simulator:
+Meta-World's pick-place-v3 in one actor on the run's local Ray cluster (tests/conftest.py::ray_cluster).
+Checked: the actor's steps equal one process's bit for bit (also from its own output states, the
+restore path); a SIGKILLed actor is restarted by Ray and the call gives the same answer; an exception
+inside the actor is a WorkerPoolError with its traceback. (The ManiSkill bridge on the same executor:
+tests/worldmodels/maniskill/test_ray.py.)"""
+from __future__ import annotations
+
+import os
+import signal
+
+import jax
+import numpy as np
+import pytest
+
+pytest.importorskip("ray")
+
+from worldmodels.executors import WorkerPoolError  # noqa: E402
+from worldmodels.metaworld import make_world  # noqa: E402
+from worldmodels.metaworld.world import bits_to_sim  # noqa: E402
+
+pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.metaworld]
+
+N = 3
+
+
+@pytest.fixture(scope="module")
+def worlds(ray_cluster):
+    local = make_world("pick-place-v3", "training", backend="local")
+    remote = make_world("pick-place-v3", "training", backend="ray", num_workers=1, max_retries=1)
+    yield local, remote
+    remote.close()
+    local.close()
+
+
+def _equal(a, b):
+    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+@pytest.fixture(scope="module")
+def batch(worlds):
+    local, _ = worlds
+    states = jax.vmap(local.reset)(jax.random.split(jax.random.key(3), N))
+    actions = jax.random.uniform(jax.random.key(2), (N, local.chunk_len, 4), minval=-1, maxval=1)
+    return states, actions, jax.random.split(jax.random.key(0), N)
+
+
+def test_actor_steps_equal_the_local_executor(worlds, batch):
+    local, remote = worlds
+    assert remote.executor.num_workers == 1 and remote.layout == local.layout
+    assert _equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
+    ref = jax.vmap(local.step)(*batch)
+    got = jax.vmap(remote.step)(*batch)
+    assert _equal(got, ref)
+    nxt = jax.vmap(local.step)(ref[0], batch[1][::-1], batch[2])  # from the first chunk's states: the restore path
+    assert _equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
+
+
+def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(worlds, batch):
+    local, remote = worlds
+    (victim,) = remote.executor.pids
+    os.kill(victim, signal.SIGKILL)
+    got = jax.vmap(remote.step)(*batch)
+    assert _equal(got, jax.vmap(local.step)(*batch))
+    assert remote.executor.pids != [victim]
+
+
+def test_exception_inside_the_actor_is_reraised(worlds, batch):
+    _, remote = worlds
+    rec = {"sim": bits_to_sim(np.asarray(batch[0].sim)), "script": np.asarray(batch[0].script)}
+    bad = np.zeros((N, remote.chunk_len, 3), np.float32)  # wrong action dimension, past the JAX-side check
+    with pytest.raises(WorkerPoolError, match="raised during 'step'"):
+        remote.executor.step(rec, bad)
