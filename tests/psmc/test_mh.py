@@ -109,9 +109,10 @@ def test_mh_outputs_are_the_values_of_the_final_plan():
 def test_top_k_chains_never_leave_the_truncated_support():
     # A near-flat policy (logit scale 0.3): the bin that top-k = 2 removes carries a large share of the
     # untruncated power target (asserted below), so a proposal that ignores top-k leaves the support at
-    # once (the exact-law test's problem puts < 1e-4 of the proposal there: it cannot see that bug).
+    # once (the exact-law test's problem puts < 1e-4 of the proposal there: it cannot see that bug). One block
+    # (the first extension and every move propose with top-k): one program, a quarter of the 3-block compile.
     problem, horizon, alpha = random_problem(7, 3, 1, 3, logit_scale=0.3), 3, 2.5
-    config = psmc.MHConfig(horizon=horizon, block_size=1, num_steps=4, alpha=alpha, temperature=1.0, top_k=2)
+    config = psmc.MHConfig(horizon=horizon, block_size=horizon, num_steps=4, alpha=alpha, temperature=1.0, top_k=2)
     inside = np.exp(exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, "policy", 2)[0]) > 0
     untruncated = np.exp(exact.power_target(problem.logits, problem.transition, 0, horizon, alpha, "policy", None)[0])
     assert untruncated[~inside].sum() > 0.2  # the check has power: off-support plans are common without top-k

@@ -12,6 +12,16 @@ protocol, so ``psmc.power_smc`` plans with imagined rollouts in the real simulat
 - ``settings``: the benchmark settings (execution and dynamics axes) from physical descriptions;
 - ``perf``: the bridge's numbers for ``python -m bench perf``.
 """
-from worldmodels.maniskill.world import ManiSkillState, ManiSkillWorld, make_world, register_executor, release_executor
 
 __all__ = ["ManiSkillState", "ManiSkillWorld", "make_world", "register_executor", "release_executor"]
+
+
+def __getattr__(name):
+    """The bridge's names, imported on first use (PEP 562): a pool worker or Ray actor unpickles its
+    factory from ``worldmodels.maniskill.pool`` and needs neither JAX nor ``world`` (~3 s less per
+    worker start and restart)."""
+    if name in __all__:
+        from worldmodels.maniskill import world
+
+        return getattr(world, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -9,12 +9,13 @@ import jax
 import numpy as np
 
 import psmc
-from bench.perf import particles as pp
 from tests.helpers.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
 from tests.helpers.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
 
 
 def test_particles_model_targets_the_exact_power_distribution():
+    from bench.perf import particles as pp  # imports `particles` (~3 s): only on the worker that runs this test
+
     prob = random_problem(24, num_states=2, num_slots=1, num_bins=3)  # 27 plans, neighbours far apart
     horizon, alpha, runs, n = 3, 2.5, 150, 128
     log_target, log_z = psmc.exact.power_target(prob.logits, prob.transition, 0, horizon, alpha)
