@@ -15,22 +15,21 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from tests.helpers.metaworld_sims import shared_world
 from worldmodels.executors import WorkerPoolError
-from worldmodels.metaworld import make_world
 from worldmodels.metaworld.world import bits_to_sim
 
-pytestmark = pytest.mark.metaworld
+# one xdist worker for the Meta-World pool's users (this module, the exactness and planner tests): one pool per run
+pytestmark = [pytest.mark.metaworld, pytest.mark.xdist_group("metaworld_pool")]
 
 N = 6
 
 
 @pytest.fixture(scope="module")
 def worlds():
-    local = make_world("pick-place-v3", "training", backend="local")
-    pool = make_world("pick-place-v3", "training", backend="pool", num_workers=2, step_timeout=60.0, max_retries=2)
-    yield local, pool
-    pool.close()
-    local.close()
+    """(one process, the run's shared pool of 2 workers: max_retries 2, a 120-s step timeout). Every test
+    leaves the pool as it found it: a killed worker is restarted, changed timeouts are put back."""
+    return shared_world("pick-place-v3"), shared_world("pick-place-v3", "pool", 2)
 
 
 @pytest.fixture(scope="module")

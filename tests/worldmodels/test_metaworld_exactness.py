@@ -14,7 +14,7 @@ import pytest
 from tests.helpers.metaworld_sims import expert_trajectory, replay_mismatches, shared_sim, shared_world
 from worldmodels.metaworld.world import MetaWorldState, bits_to_sim, sim_to_bits
 
-pytestmark = pytest.mark.metaworld
+pytestmark = [pytest.mark.metaworld, pytest.mark.xdist_group("metaworld_pool")]  # one worker: one shared pool
 
 STEPS = 80  # 10 chunks: the experts grasp around steps 25-50 and carry the object on
 

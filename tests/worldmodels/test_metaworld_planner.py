@@ -15,7 +15,7 @@ from policies.metaworld_policy import random_chunk_policy
 from worldmodels.clone import ClonableWorld
 from tests.helpers.metaworld_sims import shared_world
 
-pytestmark = pytest.mark.metaworld
+pytestmark = [pytest.mark.metaworld, pytest.mark.xdist_group("metaworld_pool")]  # one worker: one shared pool
 
 
 def test_executed_plan_ends_where_it_was_imagined():
