@@ -128,8 +128,8 @@ def test_toy_head_parity_logits_and_power_smc_plan():
     cfg = mlp.MLPConfig(fine_index=(4, 5))
     jax_pol = make_policy(mlp.init(jax.random.key(7), cfg), -np.ones(3), np.ones(3), fine_index=(4, 5))
     pol = torch_mlp_policy(jax_pol)
-    states = jax.vmap(world.reset)(jax.random.split(jax.random.key(1), 32))
-    obs = jax.vmap(world.observe)(states)
+    states = jax.jit(jax.vmap(world.reset))(jax.random.split(jax.random.key(1), 32))  # jitted: 1 program, not ~100 eager ops
+    obs = jax.jit(jax.vmap(world.observe))(states)
     z_jax = np.asarray(jax.jit(jax.vmap(jax_pol.logits))(obs))
     z_torch = np.asarray(jax.jit(jax.vmap(pol.logits))(obs))
     scale = np.maximum(1.0, np.abs(z_jax).max(axis=(1, 2)))

@@ -47,9 +47,10 @@ def test_each_step_is_one_member_drawn_uniformly():
     counts = np.bincount(members, minlength=K)
     assert np.all(np.abs(counts - n / K) < 46), counts
     # each step is exactly its member's prediction with the step's second key
+    one_step = jax.jit(predict)  # one program for the four checks (eager: ~150 op-by-op compilations)
     for i in range(0, n, 150):
         _, k_step = jax.random.split(keys[i])
-        one, one_info = predict(member(params, int(members[i])), world.obj_appearance, state0.inner, actions, k_step)
+        one, one_info = one_step(member(params, int(members[i])), world.obj_appearance, state0.inner, actions, k_step)
         for a, b in zip(jax.tree_util.tree_leaves(one), jax.tree_util.tree_leaves(jax.tree_util.tree_map(lambda x: x[i], states.inner))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     # the members differ (else the draw would be invisible)
