@@ -11,13 +11,13 @@ import os
 import signal
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 import pytest
 
 from tests.helpers.metaworld_sims import shared_world
 from worldmodels.executors import WorkerPoolError
 from worldmodels.metaworld.world import bits_to_sim
+from tests.helpers.executor_batches import diverse_batch, leaves_equal
 
 # one xdist worker for the Meta-World pool's users (this module, the exactness and planner tests): one pool per run
 pytestmark = [pytest.mark.metaworld, pytest.mark.xdist_group("metaworld_pool")]
@@ -36,13 +36,7 @@ def worlds():
 def batch(worlds):
     """N different particles (one chunk of different random actions from one reset) and next actions."""
     local, _ = worlds
-    s0 = local.reset(jax.random.key(7))
-    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (N,) + x.shape), s0)
-    keys = jax.random.split(jax.random.key(0), N)
-    first = jax.random.uniform(jax.random.key(1), (N, local.chunk_len, 4), minval=-1, maxval=1)
-    states, _ = jax.vmap(local.step)(states, first, keys)
-    actions = jax.random.uniform(jax.random.key(2), (N, local.chunk_len, 4), minval=-1, maxval=1)
-    return states, actions, keys
+    return diverse_batch(local, N)
 
 
 @pytest.fixture(scope="module")
@@ -50,9 +44,6 @@ def reference(worlds, batch):
     local, _ = worlds
     return jax.vmap(local.step)(*batch)
 
-
-def _equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
 def _host(states):
@@ -63,10 +54,10 @@ def _host(states):
 def test_pool_gives_the_same_results_as_one_process(worlds, batch, reference):
     _, pool = worlds
     assert pool.executor.num_workers == 2 and len(set(pool.executor.pids)) == 2
-    assert _equal(jax.vmap(pool.step)(*batch), reference)
+    assert leaves_equal(jax.vmap(pool.step)(*batch), reference)
     for n in (3, 1):  # uneven and tiny batches are cut correctly too
         sub = jax.tree.map(lambda x: x[:n], batch)
-        assert _equal(jax.vmap(pool.step)(*sub), jax.tree.map(lambda x: x[:n], reference))
+        assert leaves_equal(jax.vmap(pool.step)(*sub), jax.tree.map(lambda x: x[:n], reference))
 
 
 def test_crashed_worker_is_restarted_and_step_retried(worlds, batch, reference):
@@ -76,7 +67,7 @@ def test_crashed_worker_is_restarted_and_step_retried(worlds, batch, reference):
     os.kill(victim, signal.SIGKILL)
     with pytest.warns(RuntimeWarning, match="crashed"):
         got = jax.vmap(pool.step)(*batch)
-    assert _equal(got, reference)  # nothing dropped, nothing changed
+    assert leaves_equal(got, reference)  # nothing dropped, nothing changed
     assert ex.restarts == before + 1 and victim not in ex.pids and len(ex.pids) == 2
 
 
@@ -96,7 +87,7 @@ def test_hung_worker_is_restarted_and_step_retried(worlds, batch, reference):
             os.kill(victim, signal.SIGKILL)
         except ProcessLookupError:
             pass
-    assert _equal(got, reference)
+    assert leaves_equal(got, reference)
     assert ex.restarts == before + 1 and victim not in ex.pids
 
 
@@ -120,7 +111,7 @@ def test_repeated_failure_is_a_clear_error_and_the_pool_recovers(worlds, batch, 
                 os.kill(pid, signal.SIGCONT)
             except ProcessLookupError:
                 pass
-    assert _equal(jax.vmap(pool.step)(*batch), reference)  # the next call restarts what was killed
+    assert leaves_equal(jax.vmap(pool.step)(*batch), reference)  # the next call restarts what was killed
 
 
 def test_exception_inside_a_worker_is_reraised_with_its_traceback(worlds, batch):

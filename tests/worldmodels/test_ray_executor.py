@@ -18,6 +18,7 @@ pytest.importorskip("ray")
 from worldmodels.executors import WorkerPoolError  # noqa: E402
 from worldmodels.metaworld import make_world  # noqa: E402
 from worldmodels.metaworld.world import bits_to_sim  # noqa: E402
+from tests.helpers.executor_batches import reset_batch, leaves_equal  # noqa: E402
 
 pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.metaworld]
 
@@ -33,27 +34,22 @@ def worlds(ray_cluster):
     local.close()
 
 
-def _equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-
 
 @pytest.fixture(scope="module")
 def batch(worlds):
     local, _ = worlds
-    states = jax.vmap(local.reset)(jax.random.split(jax.random.key(3), N))
-    actions = jax.random.uniform(jax.random.key(2), (N, local.chunk_len, 4), minval=-1, maxval=1)
-    return states, actions, jax.random.split(jax.random.key(0), N)
+    return reset_batch(local, N)
 
 
 def test_actor_steps_equal_the_local_executor(worlds, batch):
     local, remote = worlds
     assert remote.executor.num_workers == 1 and remote.layout == local.layout
-    assert _equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
+    assert leaves_equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
     ref = jax.vmap(local.step)(*batch)
     got = jax.vmap(remote.step)(*batch)
-    assert _equal(got, ref)
+    assert leaves_equal(got, ref)
     nxt = jax.vmap(local.step)(ref[0], batch[1][::-1], batch[2])  # from the first chunk's states: the restore path
-    assert _equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
+    assert leaves_equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
 
 
 def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(worlds, batch):
@@ -61,7 +57,7 @@ def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(worlds, ba
     (victim,) = remote.executor.pids
     os.kill(victim, signal.SIGKILL)
     got = jax.vmap(remote.step)(*batch)
-    assert _equal(got, jax.vmap(local.step)(*batch))
+    assert leaves_equal(got, jax.vmap(local.step)(*batch))
     assert remote.executor.pids != [victim]
 
 

@@ -5,13 +5,12 @@ executor class and is planted on a simulator whose workers start faster: tests/w
 from __future__ import annotations
 
 import jax
-import jax.numpy as jnp
-import numpy as np
 import pytest
 
 pytest.importorskip("mani_skill")
 
 from worldmodels.maniskill import settings as ms  # noqa: E402
+from tests.helpers.executor_batches import diverse_batch, leaves_equal  # noqa: E402
 
 pytestmark = [pytest.mark.xdist_group("maniskill_pool"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
@@ -30,17 +29,8 @@ def worlds(fixed_schedule_pool):
 def batch(worlds):
     """N different particles (one chunk of different actions from one reset) and next actions."""
     local, _ = worlds
-    s0 = local.reset(jax.random.key(7))
-    states = jax.tree.map(lambda x: jnp.broadcast_to(x, (N,) + x.shape), s0)
-    keys = jax.random.split(jax.random.key(0), N)
-    first = jax.random.uniform(jax.random.key(1), (N, 1, 4), minval=-1, maxval=1)
-    states, _ = jax.jit(jax.vmap(local.step))(states, first, keys)
-    actions = jax.random.uniform(jax.random.key(2), (N, 1, 4), minval=-1, maxval=1)
-    return states, actions, keys
+    return diverse_batch(local, N)
 
-
-def _equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
 @pytest.fixture(scope="module")
@@ -53,9 +43,9 @@ def test_pool_gives_the_same_results_as_one_process(worlds, batch, reference):
     _, pool = worlds
     assert pool.executor.num_workers == 2 and len(set(pool.executor.pids)) == 2
     got = jax.jit(jax.vmap(pool.step))(*batch)
-    assert _equal(got, reference)
+    assert leaves_equal(got, reference)
     # uneven and tiny batches split correctly too (3 particles over 2 workers, 1 particle)
     for n in (3, 1):
         sub = jax.tree.map(lambda x: x[:n], batch)
         ref = jax.tree.map(lambda x: x[:n], reference)
-        assert _equal(jax.vmap(pool.step)(*sub), ref)
+        assert leaves_equal(jax.vmap(pool.step)(*sub), ref)

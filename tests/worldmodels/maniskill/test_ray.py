@@ -6,13 +6,13 @@ actor's exception re-raised) is the shared class's, planted on Meta-World: tests
 from __future__ import annotations
 
 import jax
-import numpy as np
 import pytest
 
 pytest.importorskip("mani_skill")
 ray = pytest.importorskip("ray")
 
 from worldmodels.maniskill.settings import make_base_world  # noqa: E402
+from tests.helpers.executor_batches import reset_batch, leaves_equal  # noqa: E402
 
 pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
@@ -28,27 +28,22 @@ def worlds(ray_cluster):
     local.close()
 
 
-def _equal(a, b):
-    return all(np.array_equal(np.asarray(x), np.asarray(y)) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
-
 
 @pytest.fixture(scope="module")
 def batch(worlds):
     local, _ = worlds
-    states = jax.vmap(local.reset)(jax.random.split(jax.random.key(3), N))
-    actions = jax.random.uniform(jax.random.key(2), (N, local.chunk_len, 4), minval=-1, maxval=1)
-    return states, actions, jax.random.split(jax.random.key(0), N)
+    return reset_batch(local, N)
 
 
 def test_actor_steps_equal_the_local_executor(worlds, batch):
     local, remote = worlds
     assert remote.executor.num_workers == 1 and remote.layout == local.layout
-    assert _equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
+    assert leaves_equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
     ref = jax.vmap(local.step)(*batch)
     got = jax.vmap(remote.step)(*batch)
-    assert _equal(got, ref)
+    assert leaves_equal(got, ref)
     # a second chunk from the first one's states (the restore path), and a single particle
     nxt = jax.vmap(local.step)(ref[0], batch[1][::-1], batch[2])
-    assert _equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
+    assert leaves_equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
     one = jax.tree.map(lambda x: x[:1], batch)
-    assert _equal(jax.vmap(remote.step)(*one), jax.tree.map(lambda x: x[:1], ref))
+    assert leaves_equal(jax.vmap(remote.step)(*one), jax.tree.map(lambda x: x[:1], ref))
