@@ -69,7 +69,7 @@ def _one_chunk(key, policy, world, state, inverse_temperature, top_k, target):
     return tokens, log_q, log_q_beta, log_t, next_state
 
 
-def regenerate(key, policy, world, plan: MHState, start, stop: int, config: MHConfig) -> MHState:
+def regenerate(key, policy, world, plan: MHState, start, stop, config: MHConfig) -> MHState:
     """Redraws chunks start..stop-1 of ``plan`` from boundary state s_start (Algorithm A2, 5-8 / 13-16)."""
     inverse_temperature = 1.0 / config.temperature
 
@@ -89,7 +89,7 @@ def regenerate(key, policy, world, plan: MHState, start, stop: int, config: MHCo
     return jax.lax.fori_loop(start, stop, body, plan)
 
 
-def log_acceptance_ratio(current: MHState, proposed: MHState, start, stop: int, config: MHConfig) -> Array:
+def log_acceptance_ratio(current: MHState, proposed: MHState, start, stop, config: MHConfig) -> Array:
     """float[]: Delta (or Delta_full) of Appendix B over the regenerated chunks start..stop-1."""
     j = jnp.arange(current.log_q.shape[0])
     in_suffix = (j >= start) & (j < stop)
@@ -129,14 +129,16 @@ def mh_plan(key: Array, policy: Any, world: Any, state0: Any, config: MHConfig) 
         log_t=jnp.zeros((horizon,)),
         boundary_states=broadcast_state(state0, horizon + 1),
     )
-    accepted = jnp.zeros(())
     block_keys = jax.random.split(key, num_blocks)
-    for m in range(num_blocks):
-        length = min((m + 1) * block, horizon)
+
+    def grow_block(m, carry):
+        """Block m: extend the plan to L = min((m + 1) B, P) chunks, then M moves (Algorithm A2, 4-17)."""
+        plan, n_accepted = carry
+        length = jnp.minimum((m + 1) * block, horizon)
         k_extend, k_moves = jax.random.split(block_keys[m])
         plan = regenerate(k_extend, policy, world, plan, m * block, length, config)
 
-        def move(i, carry, length=length, k_moves=k_moves):
+        def move(i, carry):
             current, n_acc = carry
             k_r, k_regen, k_u = jax.random.split(jax.random.fold_in(k_moves, i), 3)
             r = jax.random.randint(k_r, (), 0, length)
@@ -146,7 +148,10 @@ def mh_plan(key: Array, policy: Any, world: Any, state0: Any, config: MHConfig) 
             nxt = jax.tree_util.tree_map(lambda p, c: jnp.where(accept, p, c), proposed, current)
             return nxt, n_acc + accept
 
-        plan, accepted = jax.lax.fori_loop(0, moves, move, (plan, accepted))
+        return jax.lax.fori_loop(0, moves, move, (plan, n_accepted))
+
+    # one traced block body, not one copy per block: compile time does not grow with the number of blocks
+    plan, accepted = jax.lax.fori_loop(0, num_blocks, grow_block, (plan, jnp.zeros(())))
     total = num_blocks * moves
     return MHOutput(
         tokens=plan.tokens,

@@ -118,3 +118,18 @@ def test_top_k_chains_never_leave_the_truncated_support():
     assert untruncated[~inside].sum() > 0.2  # the check has power: off-support plans are common without top-k
     freq = plan_frequencies(problem, run_chains(problem, config).tokens)
     assert freq[~inside].sum() == 0, "a chain left the top-k support"
+
+
+def test_the_block_loop_is_traced_once_whatever_the_number_of_blocks():
+    # Blocks run in a fori_loop (one traced body), so the program, and its compile time, does not grow with
+    # P / B: B = 1 (three blocks) and B = 3 (one block) give jaxprs of the same size (12 equations). Unrolled
+    # in Python, as before 2026-12-22, they gave 44 and 21 (and three blocks 2.4x the compile time).
+    problem = PROBLEM
+
+    def num_equations(block_size):
+        config = psmc.MHConfig(horizon=3, block_size=block_size, num_steps=2)
+        closed = jax.make_jaxpr(lambda k: psmc.mh_plan(k, problem.policy, problem.world, problem.state0, config))(
+            jax.random.PRNGKey(0))
+        return len(closed.jaxpr.eqns)
+
+    assert num_equations(1) == num_equations(3)
