@@ -2,7 +2,8 @@
 
 * Hermetic: the suite writes nothing into the checkout. Every cache (the trained toy policy, learned
   world models, JAX's compiled programs) lives in one folder per run, a fresh temporary folder unless
-  ``PSMC_TEST_CACHE`` names one; ``PSMC_CACHE_DIR`` points the notebooks (and any subprocess) there.
+  ``PSMC_TEST_CACHE`` names one (kept; the temporary one is removed at the end of the run); ``PSMC_CACHE_DIR``
+  points the notebooks (and any subprocess) there.
 * One JAX persistent compilation cache per run, shared by this process and its subprocesses
   (notebook kernels, the crash and sharding subprocesses, Ray workers) through the environment.
 * One trained toy policy per run (``toy_policy``), trained on first use and shared by every test and
@@ -17,10 +18,12 @@ from __future__ import annotations
 import fcntl
 import os
 import pathlib
+import shutil
 import subprocess
 import tempfile
 
 # Before anything imports jax: the compilation cache is configured from the environment.
+_CACHE_IS_TEMPORARY = not os.environ.get("PSMC_TEST_CACHE")  # made here (xdist workers inherit the variable): removed at the end
 CACHE_ROOT = pathlib.Path(os.environ.get("PSMC_TEST_CACHE") or tempfile.mkdtemp(prefix="psmc-tests-"))
 CACHE_ROOT.mkdir(parents=True, exist_ok=True)
 os.environ["PSMC_TEST_CACHE"] = str(CACHE_ROOT)
@@ -75,6 +78,11 @@ def pytest_configure(config):
         _BEFORE = _untracked_paths()
 
 
+def pytest_unconfigure(config):
+    if _is_controller(config) and _CACHE_IS_TEMPORARY:  # ~50 MB a run (compiled programs, trained models)
+        shutil.rmtree(CACHE_ROOT, ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
 def cache_root() -> pathlib.Path:
     """This run's cache folder (outside the checkout)."""
@@ -100,8 +108,8 @@ def toy_policy(policy_cache):
 
 @pytest.fixture(scope="module")
 def ray_cluster():
-    """One local Ray cluster (2 CPUs) for the modules that use it, one after another (they share the ``ray``
-    xdist group, so they run on one worker, consecutively): started by the first, shut down after the last
+    """One local Ray cluster (2 CPUs) for the modules that use it, one after another (they share the
+    ``SIMULATOR_GROUP`` xdist group below, so they run on one worker, consecutively): started by the first, shut down after the last
     test that uses it (``pytest_runtest_teardown`` below), since an idle cluster's nine processes cost ~4% of
     a core (2.2 s of CPU a minute, measured) for the rest of the run."""
     from worldmodels.ray_cluster import ensure_ray
@@ -110,33 +118,45 @@ def ray_cluster():
     yield ray
 
 
-def _in_ray_group(item) -> bool:
-    group = item.get_closest_marker("xdist_group")
-    return "ray_cluster" in item.fixturenames or bool(group and group.args and group.args[0] == "ray")
+def _uses_ray_cluster(item) -> bool:
+    return "ray_cluster" in item.fixturenames
 
 
 @pytest.hookimpl(trylast=True)  # after the item's own fixtures are torn down (actors closed first)
 def pytest_runtest_teardown(item, nextitem):
-    if _in_ray_group(item) and (nextitem is None or not _in_ray_group(nextitem)):
+    if _uses_ray_cluster(item) and (nextitem is None or not _uses_ray_cluster(nextitem)):
         import ray
 
         if ray.is_initialized():
             ray.shutdown()
 
 
-# The longest modules (measured: docs/testing.md) start first, so that the two xdist workers finish together
-# instead of one working through them alone at the end; the long ones that need no trained toy policy lead, so that
-# the worker that does not train it (the first to need it does, ~45 s) has work meanwhile instead of waiting.
-HEAVY_FIRST = ("psmc/test_exact_agreement.py", "suite/test_compiler_flags.py", "bench/test_crash.py",
-               "worldmodels/maniskill/test_determinism.py", "worldmodels/test_learned.py", "notebooks/test_notebooks.py",
-               "worldmodels/test_clone_identity.py")
+# One xdist worker for every test on the run's Ray cluster or on ManiSkill: the cluster starts once, and only that
+# worker imports ManiSkill (mani_skill.envs with SAPIEN: ~6.4 s per process, paid at collection by both workers
+# while the modules called pytest.importorskip("mani_skill")). Its Ray modules come first and together (one cluster,
+# shut down after the last), then the ManiSkill package (its package fixture, one fixed-schedule pool, built once).
+SIMULATOR_GROUP = "ray_and_maniskill"
+
+# The order of the run: the Ray and ManiSkill group first (one long unit of work), then the longest modules (measured:
+# docs/testing.md), so that the two xdist workers finish together instead of one working through them alone at the
+# end; the long ones that need no trained toy policy lead, so that the worker that does not train it (the first to
+# need it does, ~45 s) has work meanwhile instead of waiting. An entry ending in "/" is a folder.
+FIRST = ("bench/test_ray.py", "worldmodels/test_ray_executor.py", "worldmodels/maniskill/test_ray.py",
+         "worldmodels/maniskill/test_determinism.py", "worldmodels/maniskill/test_pool.py", "worldmodels/maniskill/",
+         "psmc/test_exact_agreement.py", "suite/test_compiler_flags.py", "bench/test_crash.py",
+         "worldmodels/test_learned.py", "notebooks/test_notebooks.py", "worldmodels/test_clone_identity.py")
 
 
+@pytest.hookimpl(tryfirst=True)  # before pytest-xdist reads the xdist_group marks
 def pytest_collection_modifyitems(config, items):
     def rank(item):
         path = item.nodeid.split("::")[0]
-        return next((i for i, heavy in enumerate(HEAVY_FIRST) if path.endswith(heavy)), len(HEAVY_FIRST))
+        return next((i for i, first in enumerate(FIRST) if (f"/{first}" in f"/{path}" if first.endswith("/")
+                                                           else path.endswith(first))), len(FIRST))
 
+    for item in items:
+        if item.get_closest_marker("maniskill") or _uses_ray_cluster(item):
+            item.add_marker(pytest.mark.xdist_group(SIMULATOR_GROUP))
     items.sort(key=rank)  # stable: the order within a module and among the rest is kept
 
 

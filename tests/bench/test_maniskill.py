@@ -7,9 +7,8 @@ import os
 
 import pytest
 
-pytest.importorskip("mani_skill")
 
-from bench.__main__ import main as bench_main  # noqa: E402
+from bench.__main__ import main as bench_main
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 

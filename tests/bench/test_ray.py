@@ -12,17 +12,14 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-ray = pytest.importorskip("ray")
+from bench.executors import Execution
+from bench.experiment import Experiment
+from bench.methods import MethodSpec
+from bench.profiles import Profile
+from policies.tabular import TabularPolicy
+from tests.helpers.runs import load, run
+from worldmodels.discrete import TabularWorld
 
-from bench.executors import Execution  # noqa: E402
-from bench.experiment import Experiment  # noqa: E402
-from bench.methods import MethodSpec  # noqa: E402
-from bench.profiles import Profile  # noqa: E402
-from policies.tabular import TabularPolicy  # noqa: E402
-from tests.helpers.runs import load, run  # noqa: E402
-from worldmodels.discrete import TabularWorld  # noqa: E402
-
-pytestmark = pytest.mark.xdist_group("ray")  # the run's Ray cluster (tests/conftest.py): one xdist worker
 
 STEPS = 10
 PROFILE = Profile(name="tiny", episodes=8, replan_every=2, note="tiny test scale",
@@ -35,9 +32,9 @@ FIELDS = ("success", "num_plans", "diagnostics")
 @pytest.fixture(scope="module", autouse=True)
 def cluster(ray_cluster):
     # the worlds below are closures of this test module, which the workers cannot import: send them by value
-    ray.cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    ray_cluster.cloudpickle.register_pickle_by_value(sys.modules[__name__])
     yield
-    ray.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    ray_cluster.cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 
 def random_world(seed=0, states=5):

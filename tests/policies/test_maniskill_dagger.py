@@ -9,12 +9,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("mani_skill")
 
-from policies.maniskill_dagger import dagger_examples, expert_plan, learner_episodes  # noqa: E402
-from policies.maniskill_expert import expert_action  # noqa: E402
-from policies.maniskill_policy import random_chunk_policy  # noqa: E402
-from worldmodels.maniskill import settings as ms  # noqa: E402
+from policies.maniskill_dagger import dagger_examples, expert_plan, learner_episodes
+from policies.maniskill_expert import expert_action
+from policies.maniskill_policy import random_chunk_policy
+from worldmodels.maniskill import settings as ms
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 

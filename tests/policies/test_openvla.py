@@ -13,12 +13,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-pytest.importorskip("transformers")
-
-import psmc  # noqa: E402
-from policies import openvla as ov  # noqa: E402
+import psmc
+from policies import openvla as ov
 
 Q01 = np.array([-0.03, -0.05, -0.02, -0.1, -0.2, -0.15, 0.0], np.float32)
 Q99 = np.array([0.04, 0.05, 0.03, 0.1, 0.2, 0.25, 1.0], np.float32)

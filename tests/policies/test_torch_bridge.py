@@ -14,16 +14,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+import torch
 
-torch = pytest.importorskip("torch")
-
-import psmc  # noqa: E402
-from policies import mlp  # noqa: E402
-from policies.binned import BinnedChunkPolicy, make_policy  # noqa: E402
-from policies.torch_bridge import PolicyDecode, TorchChunkPolicy, _to_torch  # noqa: E402
-from policies.torch_mlp import TorchMLPHead, torch_mlp_policy  # noqa: E402
-from worldmodels.discrete import TabularWorld  # noqa: E402
-from tests.helpers.paths import ROOT  # noqa: E402
+import psmc
+from policies import mlp
+from policies.binned import BinnedChunkPolicy, make_policy
+from policies.torch_bridge import PolicyDecode, TorchChunkPolicy, _to_torch
+from policies.torch_mlp import TorchMLPHead, torch_mlp_policy
+from worldmodels.discrete import TabularWorld
+from tests.helpers.paths import ROOT
 
 
 

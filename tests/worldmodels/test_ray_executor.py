@@ -13,14 +13,13 @@ import jax
 import numpy as np
 import pytest
 
-pytest.importorskip("ray")
 
-from worldmodels.executors import WorkerPoolError  # noqa: E402
-from worldmodels.metaworld import make_world  # noqa: E402
-from worldmodels.metaworld.world import bits_to_sim  # noqa: E402
-from tests.helpers.executor_batches import reset_batch, leaves_equal  # noqa: E402
+from worldmodels.executors import WorkerPoolError
+from worldmodels.metaworld import make_world
+from worldmodels.metaworld.world import bits_to_sim
+from tests.helpers.executor_batches import reset_batch, leaves_equal
 
-pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.metaworld]
+pytestmark = pytest.mark.metaworld
 
 N = 3
 

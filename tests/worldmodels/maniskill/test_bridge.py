@@ -7,10 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("mani_skill")
 
-from worldmodels.maniskill import ManiSkillState, make_world, register_executor, ManiSkillWorld  # noqa: E402
-from worldmodels.maniskill import headless  # noqa: E402
+from worldmodels.maniskill import ManiSkillState, make_world, register_executor, ManiSkillWorld
+from worldmodels.maniskill import headless
 
 # ManiSkill's agent calls np.isnan on torch tensors (a NumPy 2 DeprecationWarning inside mani_skill).
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]

@@ -8,12 +8,11 @@ import jax
 import numpy as np
 import pytest
 
-pytest.importorskip("mani_skill")
 
-from tools.maniskill_determinism import expert_rollouts, first_difference  # noqa: E402
-from worldmodels.maniskill import settings as ms  # noqa: E402
+from tools.maniskill_determinism import expert_rollouts, first_difference
+from worldmodels.maniskill import settings as ms
 
-pytestmark = [pytest.mark.xdist_group("maniskill_pool"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 
 def test_first_difference_names_the_first_differing_step():

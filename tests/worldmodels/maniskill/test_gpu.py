@@ -7,9 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("mani_skill")
 
-from worldmodels.maniskill.gpu import gpu_physx_available  # noqa: E402
+from worldmodels.maniskill.gpu import gpu_physx_available
 
 pytestmark = [
     pytest.mark.gpu,

@@ -12,10 +12,8 @@ import importlib
 
 import pytest
 
-pytest.importorskip("sapien")
-pytest.importorskip("mani_skill")
 
-from worldmodels.maniskill import headless  # noqa: E402
+from worldmodels.maniskill import headless
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::UserWarning")]
 

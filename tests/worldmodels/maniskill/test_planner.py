@@ -7,11 +7,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("mani_skill")
 
-import psmc  # noqa: E402
-from policies.maniskill_policy import random_chunk_policy  # noqa: E402
-from worldmodels.maniskill import make_world  # noqa: E402
+import psmc
+from policies.maniskill_policy import random_chunk_policy
+from worldmodels.maniskill import make_world
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 

@@ -7,12 +7,11 @@ from __future__ import annotations
 import jax
 import pytest
 
-pytest.importorskip("mani_skill")
 
-from worldmodels.maniskill import settings as ms  # noqa: E402
-from tests.helpers.executor_batches import diverse_batch, leaves_equal  # noqa: E402
+from worldmodels.maniskill import settings as ms
+from tests.helpers.executor_batches import diverse_batch, leaves_equal
 
-pytestmark = [pytest.mark.xdist_group("maniskill_pool"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 N = 6
 

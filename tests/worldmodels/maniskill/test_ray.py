@@ -8,13 +8,10 @@ from __future__ import annotations
 import jax
 import pytest
 
-pytest.importorskip("mani_skill")
-ray = pytest.importorskip("ray")
+from worldmodels.maniskill.settings import make_base_world
+from tests.helpers.executor_batches import reset_batch, leaves_equal
 
-from worldmodels.maniskill.settings import make_base_world  # noqa: E402
-from tests.helpers.executor_batches import reset_batch, leaves_equal  # noqa: E402
-
-pytestmark = [pytest.mark.xdist_group("ray"), pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
+pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 N = 3
 

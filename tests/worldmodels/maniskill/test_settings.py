@@ -8,9 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-pytest.importorskip("mani_skill")
 
-from worldmodels.maniskill import settings as ms  # noqa: E402
+from worldmodels.maniskill import settings as ms
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
