@@ -28,3 +28,18 @@ def reset_batch(world, n: int):
     states = jax.vmap(world.reset)(jax.random.split(jax.random.key(3), n))
     actions = jax.random.uniform(jax.random.key(2), (n, world.chunk_len, 4), minval=-1, maxval=1)
     return states, actions, jax.random.split(jax.random.key(0), n)
+
+
+def assert_remote_steps_equal_local(local, remote, batch) -> None:
+    """A remote executor (one Ray actor) gives the local one's bits: the resets of ``reset_batch``, a chunk from
+    them, a second chunk from the first one's output states (the restore path) and a single particle."""
+    n = batch[1].shape[0]
+    assert remote.executor.num_workers == 1 and remote.layout == local.layout
+    assert leaves_equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), n)), batch[0])
+    ref = jax.vmap(local.step)(*batch)
+    got = jax.vmap(remote.step)(*batch)
+    assert leaves_equal(got, ref)
+    nxt = jax.vmap(local.step)(ref[0], batch[1][::-1], batch[2])
+    assert leaves_equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
+    one = jax.tree.map(lambda x: x[:1], batch)
+    assert leaves_equal(jax.vmap(remote.step)(*one), jax.tree.map(lambda x: x[:1], ref))

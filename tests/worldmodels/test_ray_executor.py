@@ -17,7 +17,7 @@ import pytest
 from worldmodels.executors import WorkerPoolError
 from worldmodels.metaworld import make_world
 from worldmodels.metaworld.world import bits_to_sim
-from tests.helpers.executor_batches import reset_batch, leaves_equal
+from tests.helpers.executor_batches import assert_remote_steps_equal_local, leaves_equal, reset_batch
 
 pytestmark = pytest.mark.metaworld
 
@@ -33,7 +33,6 @@ def worlds(ray_cluster):
     local.close()
 
 
-
 @pytest.fixture(scope="module")
 def batch(worlds):
     local, _ = worlds
@@ -41,14 +40,7 @@ def batch(worlds):
 
 
 def test_actor_steps_equal_the_local_executor(worlds, batch):
-    local, remote = worlds
-    assert remote.executor.num_workers == 1 and remote.layout == local.layout
-    assert leaves_equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
-    ref = jax.vmap(local.step)(*batch)
-    got = jax.vmap(remote.step)(*batch)
-    assert leaves_equal(got, ref)
-    nxt = jax.vmap(local.step)(ref[0], batch[1][::-1], batch[2])  # from the first chunk's states: the restore path
-    assert leaves_equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
+    assert_remote_steps_equal_local(*worlds, batch)
 
 
 def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(worlds, batch):

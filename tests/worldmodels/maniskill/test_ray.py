@@ -5,11 +5,10 @@ the actor imports the hook module). The executor's fault handling (a SIGKILLed a
 actor's exception re-raised) is the shared class's, planted on Meta-World: tests/worldmodels/test_ray_executor.py."""
 from __future__ import annotations
 
-import jax
 import pytest
 
 from worldmodels.maniskill.settings import make_base_world
-from tests.helpers.executor_batches import reset_batch, leaves_equal
+from tests.helpers.executor_batches import assert_remote_steps_equal_local, reset_batch
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
@@ -25,7 +24,6 @@ def worlds(ray_cluster):
     local.close()
 
 
-
 @pytest.fixture(scope="module")
 def batch(worlds):
     local, _ = worlds
@@ -33,14 +31,4 @@ def batch(worlds):
 
 
 def test_actor_steps_equal_the_local_executor(worlds, batch):
-    local, remote = worlds
-    assert remote.executor.num_workers == 1 and remote.layout == local.layout
-    assert leaves_equal(jax.vmap(remote.reset)(jax.random.split(jax.random.key(3), N)), batch[0])
-    ref = jax.vmap(local.step)(*batch)
-    got = jax.vmap(remote.step)(*batch)
-    assert leaves_equal(got, ref)
-    # a second chunk from the first one's states (the restore path), and a single particle
-    nxt = jax.vmap(local.step)(ref[0], batch[1][::-1], batch[2])
-    assert leaves_equal(jax.vmap(remote.step)(got[0], batch[1][::-1], batch[2]), nxt)
-    one = jax.tree.map(lambda x: x[:1], batch)
-    assert leaves_equal(jax.vmap(remote.step)(*one), jax.tree.map(lambda x: x[:1], ref))
+    assert_remote_steps_equal_local(*worlds, batch)
