@@ -15,11 +15,13 @@
 """
 from __future__ import annotations
 
+import atexit
 import fcntl
 import os
 import pathlib
 import shutil
 import subprocess
+import sys
 import tempfile
 
 # Before anything imports jax: the compilation cache is configured from the environment.
@@ -79,6 +81,11 @@ def pytest_configure(config):
 
 
 def pytest_unconfigure(config):
+    # JAX's exit handler frees every compiled program and cache (clear_backends, clear_caches): ~5 s in each xdist
+    # worker after its ~2 000 compilations (measured, 2026-12-22), memory the process's exit returns anyway.
+    jax_api = sys.modules.get("jax._src.api")
+    if jax_api is not None:
+        atexit.unregister(jax_api.clean_up)
     if _is_controller(config) and _CACHE_IS_TEMPORARY:  # ~50 MB a run (compiled programs, trained models)
         shutil.rmtree(CACHE_ROOT, ignore_errors=True)
 
