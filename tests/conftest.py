@@ -116,9 +116,9 @@ def toy_policy(policy_cache):
 @pytest.fixture(scope="module")
 def ray_cluster():
     """One local Ray cluster (2 CPUs) for the modules that use it, one after another (they share the
-    ``SIMULATOR_GROUP`` xdist group below, so they run on one worker, consecutively): started by the first, shut down after the last
-    test that uses it (``pytest_runtest_teardown`` below), since an idle cluster's nine processes cost ~4% of
-    a core (2.2 s of CPU a minute, measured) for the rest of the run."""
+    ``SIMULATOR_GROUP`` xdist group below, so they run on one worker, consecutively): started by the first,
+    shut down after the last test that uses it (``pytest_runtest_teardown`` below), since an idle cluster's nine
+    processes cost ~4% of a core (2.2 s of CPU a minute, measured) for the rest of the run."""
     from worldmodels.ray_cluster import ensure_ray
 
     ray, _ = ensure_ray(num_cpus=2)  # the project's one way to start Ray (the same options as the executors)
