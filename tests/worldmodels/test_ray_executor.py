@@ -13,48 +13,37 @@ import jax
 import numpy as np
 import pytest
 
-
 from worldmodels.executors import WorkerPoolError
 from worldmodels.metaworld import make_world
 from worldmodels.metaworld.world import bits_to_sim
-from tests.helpers.executor_batches import assert_remote_steps_equal_local, leaves_equal, reset_batch
+from tests.helpers.executor_batches import assert_remote_steps_equal_local, leaves_equal
 
 pytestmark = pytest.mark.metaworld
 
 N = 3
 
 
-@pytest.fixture(scope="module")
-def worlds(ray_cluster):
-    local = make_world("pick-place-v3", "training", backend="local")
-    remote = make_world("pick-place-v3", "training", backend="ray", num_workers=1, max_retries=1)
-    yield local, remote
-    remote.close()
-    local.close()
+def make_world_on(backend):
+    options = {"num_workers": 1, "max_retries": 1} if backend == "ray" else {}
+    return make_world("pick-place-v3", "training", backend=backend, **options)
 
 
-@pytest.fixture(scope="module")
-def batch(worlds):
-    local, _ = worlds
-    return reset_batch(local, N)
+def test_actor_steps_equal_the_local_executor(actor_worlds, actor_batch):
+    assert_remote_steps_equal_local(*actor_worlds, actor_batch)
 
 
-def test_actor_steps_equal_the_local_executor(worlds, batch):
-    assert_remote_steps_equal_local(*worlds, batch)
-
-
-def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(worlds, batch):
-    local, remote = worlds
+def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(actor_worlds, actor_batch):
+    local, remote = actor_worlds
     (victim,) = remote.executor.pids
     os.kill(victim, signal.SIGKILL)
-    got = jax.vmap(remote.step)(*batch)
-    assert leaves_equal(got, jax.vmap(local.step)(*batch))
+    got = jax.vmap(remote.step)(*actor_batch)
+    assert leaves_equal(got, jax.vmap(local.step)(*actor_batch))
     assert remote.executor.pids != [victim]
 
 
-def test_exception_inside_the_actor_is_reraised(worlds, batch):
-    _, remote = worlds
-    rec = {"sim": bits_to_sim(np.asarray(batch[0].sim)), "script": np.asarray(batch[0].script)}
+def test_exception_inside_the_actor_is_reraised(actor_worlds, actor_batch):
+    _, remote = actor_worlds
+    rec = {"sim": bits_to_sim(np.asarray(actor_batch[0].sim)), "script": np.asarray(actor_batch[0].script)}
     bad = np.zeros((N, remote.chunk_len, 3), np.float32)  # wrong action dimension, past the JAX-side check
     with pytest.raises(WorkerPoolError, match="raised during 'step'"):
         remote.executor.step(rec, bad)

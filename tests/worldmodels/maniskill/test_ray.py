@@ -8,27 +8,16 @@ from __future__ import annotations
 import pytest
 
 from worldmodels.maniskill.settings import make_base_world
-from tests.helpers.executor_batches import assert_remote_steps_equal_local, reset_batch
+from tests.helpers.executor_batches import assert_remote_steps_equal_local
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
 N = 3
 
 
-@pytest.fixture(scope="module")
-def worlds(ray_cluster):
-    local = make_base_world(backend="local")
-    remote = make_base_world(backend="ray", num_workers=1)
-    yield local, remote
-    remote.close()
-    local.close()
+def make_world_on(backend):
+    return make_base_world(backend=backend, **({"num_workers": 1} if backend == "ray" else {}))
 
 
-@pytest.fixture(scope="module")
-def batch(worlds):
-    local, _ = worlds
-    return reset_batch(local, N)
-
-
-def test_actor_steps_equal_the_local_executor(worlds, batch):
-    assert_remote_steps_equal_local(*worlds, batch)
+def test_actor_steps_equal_the_local_executor(actor_worlds, actor_batch):
+    assert_remote_steps_equal_local(*actor_worlds, actor_batch)
