@@ -228,14 +228,9 @@ def step(key: Array, state: SMCState, policy: Any, world: Any, stage: Stage) -> 
     return new_state, ChunkInfo(tokens, idx, ess_m, do_resample, increment, evidence_inc, a_now)
 
 
-def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> SMCOutput:
-    """Chunk-level Power-SMC (Algorithm A1) from one boundary state ``state0``: ``init``, then a
-    ``lax.scan`` of ``step`` over the P chunks, then the plans recovered from the genealogy.
-
-    Jittable as ``jax.jit(psmc.power_smc)`` (config is a pytree: alpha and ess_threshold traced);
-    vmappable over key / state0 / policy / world leaves / alpha.
-    """
-    _check_inputs(policy, world, config)
+def run_chunks(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> tuple[SMCState, ChunkInfo]:
+    """``init``, then a ``lax.scan`` of ``step`` over the P chunks (one key of ``split(key, P)`` each):
+    the final SMCState and the ChunkInfo stacked over chunks (leading axis P). No genealogy."""
     horizon = config.horizon
     exponents = chunk_exponents(config.alpha, horizon, config.ramp_chunks)  # once, not per chunk
     stages = (exponents[1:], resample_checks(horizon, config.resample_every), jnp.arange(horizon) == horizon - 1)
@@ -244,7 +239,18 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
         key_m, next_exponent, check, last = xs
         return step(key_m, carry, policy, world, Stage(config, next_exponent, check, last))
 
-    final, infos = jax.lax.scan(chunk, init(state0, config), (jax.random.split(key, horizon), *stages))
+    return jax.lax.scan(chunk, init(state0, config), (jax.random.split(key, horizon), *stages))
+
+
+def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> SMCOutput:
+    """Chunk-level Power-SMC (Algorithm A1) from one boundary state ``state0``: ``run_chunks`` (``init``,
+    then a ``lax.scan`` of ``step`` over the P chunks), then the plans recovered from the genealogy.
+
+    Jittable as ``jax.jit(psmc.power_smc)`` (config is a pytree: alpha and ess_threshold traced);
+    vmappable over key / state0 / policy / world leaves / alpha.
+    """
+    _check_inputs(policy, world, config)
+    final, infos = run_chunks(key, policy, world, state0, config)
     degenerate = final.degenerate | all_invalid(final.log_weights)
     return SMCOutput(
         tokens=backtrack_plans(infos.tokens, infos.ancestors),

@@ -3,7 +3,7 @@ its scaling and paper.md Appendix I measured, in one run on this machine.
 
 Sections (each written to ``perf.json`` as soon as it is done; ``report.md`` and PNG plots at the end):
   limit       psmc.power_smc against the N x P propagations alone (bench.perf.limit), BC policy and a
-              random-weight MLP of the same size; an ablation ladder and the measured proposals
+              random-weight MLP of the same size; a ladder of psmc's own pieces (bench.perf.limit)
   compile     cold compile time of the Table A1 configuration, split trace / lower / XLA compile, and
               the proof that new policy weights or a new alpha do not retrace (trace counter)
   others      eager PyTorch Algorithm A1 (bench.perf.torch_reference) and the ``particles`` library
@@ -45,7 +45,7 @@ class PerfProfile:
     scaling_n: tuple[int, ...]
     scaling_p: tuple[int, ...]
     resampling_n: tuple[int, ...]
-    ladder: bool  # ablation ladder + measured proposals
+    ladder: bool  # the ladder's middle rungs (bench.perf.limit)
     others_rounds: int
     maniskill: bool
     particles_n: int = 64
@@ -146,52 +146,29 @@ def _psmc_config(profile: PerfProfile, num_particles: int | None = None, horizon
 # ---------------------------------------------------------------- sections
 
 def section_limit(env: dict) -> dict:
-    """psmc.power_smc / limit at N = 64, P = 10 for each policy; ladder and proposals (full profile)."""
+    """psmc.power_smc / limit at N = 64, P = 10 for each policy; the ladder of psmc's pieces (full profile)."""
     import jax
-    import jax.numpy as jnp
 
     import psmc
     from bench.perf import limit as pl
     from bench.perf import timing as pt
 
     prof, world, s0 = env["profile"], env["world"], env["state0"]
-    n, p = 64, prof.horizon
-    if prof.name == "tiny":
-        n = 8
+    n, p = (8 if prof.name == "tiny" else 64), prof.horizon
     cfg = _psmc_config(prof, n, p)
-    alpha, kappa = jnp.float32(cfg.alpha), jnp.float32(cfg.ess_threshold)
     key = jax.random.key(7)
-    programs = {"limit": pl.jit_limit(n, p, cfg.ramp_chunks), "psmc": jax.jit(psmc.power_smc)}
+    programs = {"limit": pl.jit_rung("limit")}
     if prof.ladder:
-        programs.update({
-            "limit_gumbel": pl.jit_limit(n, p, cfg.ramp_chunks, sampler="gumbel"),
-            "ladder_logprobs": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every, ("log_probs",)),
-            "ladder_plus_weights": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                 ("log_probs", "weights")),
-            "ladder_plus_resampling": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                    ("log_probs", "weights", "resampling")),
-            "ladder_gumbel_sanitize": pl.jit_ladder(n, p, cfg.ramp_chunks, cfg.resample_every,
-                                                    ("log_probs", "sanitize", "weights", "resampling", "genealogy"),
-                                                    sampler="gumbel"),
-        })
+        programs.update({f"ladder_{rung}": pl.jit_rung(rung) for rung in pl.RUNGS[1:]})
+    programs["psmc"] = jax.jit(psmc.power_smc)
     out = {"num_particles": n, "horizon": p, "compile": {}, "policies": {}}
     pol0 = env["policies"][env["main_policy"]]
     compiled = {}
     for name, fn in programs.items():
-        args = (key, pol0, world, s0, cfg) if name == "psmc" else (
-            (key, pol0, world, s0, alpha) if name.startswith("limit") else (key, pol0, world, s0, alpha, kappa))
-        compiled[name], info = pt.compile_and_warm(fn, *args)
-        out["compile"][name] = info
-        print(f"  compiled {name}: {info['total_compile_s']:.1f} s", file=sys.stderr, flush=True)
+        compiled[name], out["compile"][name] = pt.compile_and_warm(fn, key, pol0, world, s0, cfg)
+        print(f"  compiled {name}: {out['compile'][name]['total_compile_s']:.1f} s", file=sys.stderr, flush=True)
     for pname, pol in env["policies"].items():
-        cands = {}
-        for name, c in compiled.items():
-            if name == "psmc":
-                cands[name] = (lambda c=c, pol=pol: c(key, pol, world, s0, cfg))
-            elif name.startswith("limit"):
-                cands[name] = (lambda c=c, pol=pol: c(key, pol, world, s0, alpha))
-            else:
-                cands[name] = (lambda c=c, pol=pol: c(key, pol, world, s0, alpha, kappa))
+        cands = {name: (lambda c=c, pol=pol: c(key, pol, world, s0, cfg)) for name, c in compiled.items()}
         for fn in cands.values():  # warm with this policy's weights (same program, new leaves)
             pt.block(fn())
         times = pt.interleaved(cands, prof.rounds, budget_s=prof.section_budget_s)
@@ -404,13 +381,12 @@ def section_appendix_i(env: dict, limit_result: dict | None) -> dict:
     cfg = _psmc_config(prof, n, p)
     mh_cfg = psmc.MHConfig(horizon=p, block_size=block, num_steps=moves, alpha=2.5, temperature=0.6)
     temp = jnp.float32(0.6)
-    alpha = jnp.float32(2.5)
     progs = {
         "baseline": (jax.jit(functools.partial(baseline_planner, horizon=p)), (key, pol, world, s0, temp)),
         "mh": (jax.jit(psmc.mh_plan), (key, pol, world, s0, mh_cfg)),
         "psmc": (jax.jit(psmc.power_smc), (key, pol, world, s0, cfg)),
-        "limit_n1": (pl.jit_limit(1, p, cfg.ramp_chunks), (key, pol, world, s0, alpha)),
-        f"limit_n{n}": (pl.jit_limit(n, p, cfg.ramp_chunks), (key, pol, world, s0, alpha)),
+        "limit_n1": (pl.jit_rung("limit"), (key, pol, world, s0, _psmc_config(prof, 1, p))),
+        f"limit_n{n}": (pl.jit_rung("limit"), (key, pol, world, s0, cfg)),
     }
     compiled = {}
     for name, (fn, args) in progs.items():

@@ -23,14 +23,13 @@ def _ok(flag: bool) -> str:
 
 def _limit_md(r: dict) -> list[str]:
     lines = [f"## 1. The propagation limit (N={r['num_particles']}, P={r['horizon']})", "",
-             "`limit` = N x P policy forwards + tempered sampling with psmc's own sampler "
-             "(`psmc.chunk_distribution.sample_tokens_and_log_prob`: inverse CDF, one uniform per slot) + world steps "
-             "in one jitted scan, nothing else (bench/perf/limit.py). Ratios are medians of per-round ratios. "
-             "Ladder: `ladder_logprobs` = limit + psmc's log q (one logsumexp per slot, which also gives validity); "
-             "`ladder_plus_weights` + weights, ESS, evidence; `ladder_plus_resampling` + systematic resampling; "
-             "`psmc` adds the genealogy. References: `limit_gumbel` = the limit with `jax.random.categorical` "
-             "(B Gumbel draws per slot); `ladder_gumbel_sanitize` = the whole sampler as psmc computed it before "
-             "(Gumbel sampling, a second logsumexp for log q_beta, three passes of `sanitize_logits`).", ""]
+             "`limit` = the N x P propagations alone: a jitted scan of `psmc.smc.propose_chunk` (policy forwards, "
+             "psmc's inverse-CDF sampler at the chunk's exponent, world steps), tokens and states kept "
+             "(bench/perf/limit.py). Ratios are medians of per-round ratios. Ladder, every rung psmc's own code: "
+             "`ladder_log_q` = limit + log q and log q_beta consumed; `ladder_weights` = `psmc.smc.run_chunks` "
+             "(the scan of `psmc.smc.step`) never resampling: + weights, ramp reweighting, ESS, evidence; "
+             "`ladder_resampling` = `run_chunks` as configured: + systematic resampling; `psmc` = "
+             "`psmc.power_smc`: + the genealogy.", ""]
     for pname, pr in r["policies"].items():
         lines += [f"**policy: {pname}** (load average {pr['load_average']:.1f})", "",
                   "| program | median ms | / limit | extra ms per chunk over limit |", "|---|---|---|---|"]
