@@ -220,26 +220,12 @@ class ToyWorld(NamedTuple):
     receptacle_radius: jax.Array
     push_radius: jax.Array
 
-    # ---- static sizes (Python ints, never traced) ----
-    @property
-    def chunk_len(self) -> int:
-        return CHUNK_LEN
-
-    @property
-    def episode_steps(self) -> int:
-        return EPISODE_STEPS
-
-    @property
-    def num_chunks(self) -> int:
-        return EPISODE_STEPS // CHUNK_LEN
-
-    @property
-    def action_dim(self) -> int:
-        return ACTION_DIM
-
-    @property
-    def obs_dim(self) -> int:
-        return OBS_DIM
+    # ---- static sizes (Python ints as class attributes: never traced, not pytree leaves) ----
+    chunk_len = CHUNK_LEN
+    episode_steps = EPISODE_STEPS
+    num_chunks = EPISODE_STEPS // CHUNK_LEN
+    action_dim = ACTION_DIM
+    obs_dim = OBS_DIM
 
     # ---- episodes ----
     def reset(self, key: jax.Array) -> ToyState:

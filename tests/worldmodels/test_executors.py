@@ -17,7 +17,7 @@ import pytest
 from tests.helpers.metaworld_sims import shared_world
 from worldmodels.executors import WorkerPoolError
 from worldmodels.metaworld.world import bits_to_sim
-from tests.helpers.executor_batches import diverse_batch, leaves_equal
+from tests.helpers.executor_batches import leaves_equal
 
 # one xdist worker for the Meta-World pool's users (this module, the exactness and planner tests): one pool per run
 pytestmark = [pytest.mark.metaworld, pytest.mark.xdist_group("metaworld_pool")]
@@ -31,18 +31,6 @@ def worlds():
     leaves the pool as it found it: a killed worker is restarted, changed timeouts are put back."""
     return shared_world("pick-place-v3"), shared_world("pick-place-v3", "pool", 2)
 
-
-@pytest.fixture(scope="module")
-def batch(worlds):
-    """N different particles (one chunk of different random actions from one reset) and next actions."""
-    local, _ = worlds
-    return diverse_batch(local, N)
-
-
-@pytest.fixture(scope="module")
-def reference(worlds, batch):
-    local, _ = worlds
-    return jax.vmap(local.step)(*batch)
 
 
 

@@ -9,7 +9,7 @@ import pytest
 
 
 from worldmodels.maniskill import settings as ms
-from tests.helpers.executor_batches import diverse_batch, leaves_equal
+from tests.helpers.executor_batches import leaves_equal
 
 pytestmark = [pytest.mark.maniskill, pytest.mark.filterwarnings("ignore::DeprecationWarning")]
 
@@ -23,19 +23,6 @@ def worlds(fixed_schedule_pool):
     yield local, fixed_schedule_pool
     local.close()
 
-
-@pytest.fixture(scope="module")
-def batch(worlds):
-    """N different particles (one chunk of different actions from one reset) and next actions."""
-    local, _ = worlds
-    return diverse_batch(local, N)
-
-
-
-@pytest.fixture(scope="module")
-def reference(worlds, batch):
-    local, _ = worlds
-    return jax.jit(jax.vmap(local.step))(*batch)
 
 
 def test_pool_gives_the_same_results_as_one_process(worlds, batch, reference):
