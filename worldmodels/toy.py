@@ -28,6 +28,8 @@ share one compiled program. The policy sees only :meth:`ToyWorld.observe`.
 """
 from __future__ import annotations
 
+import dataclasses
+import typing
 from typing import NamedTuple
 
 import jax
@@ -410,31 +412,26 @@ PHYSICS = dict(
 )
 
 
+def _setting_leaves(spec: SettingSpec) -> dict:
+    """The setting's numbers as ToyWorld leaves, by their declared type: bool as bool[], float as
+    float32[], int and index ranges as int32 (``axis`` and ``description`` are not leaves)."""
+    types = typing.get_type_hints(SettingSpec)
+    dtype = {bool: jnp.bool_, float: jnp.float32}
+    return {f.name: jnp.asarray(getattr(spec, f.name), dtype.get(types[f.name], jnp.int32))
+            for f in dataclasses.fields(SettingSpec) if f.name not in ("axis", "description")}
+
+
 def world_from_spec(spec: SettingSpec, **physics) -> ToyWorld:
     """A ToyWorld for a SettingSpec; keyword overrides of PHYSICS (e.g. sigma_motion=0.0) for tests."""
     unknown = set(physics) - set(PHYSICS)
     if unknown:
         raise ValueError(f"physics: unknown constants {sorted(unknown)}; expected some of {sorted(PHYSICS)}")
     assets = {k: jnp.asarray(v) for k, v in _assets().items()}
-    i32 = lambda v: jnp.asarray(v, jnp.int32)
-    f32 = lambda v: jnp.asarray(v, jnp.float32)
     return ToyWorld(
         **assets,
-        perception_scale=f32(_perception_scale()),
-        num_objects=i32(spec.num_objects),
-        object_range=i32(spec.object_range),
-        num_receptacles=i32(spec.num_receptacles),
-        target_receptacle_range=i32(spec.target_receptacle_range),
-        distractor_receptacle_range=i32(spec.distractor_receptacle_range),
-        random_target_slot=jnp.asarray(spec.random_target_slot),
-        table_range=i32(spec.table_range),
-        phrase_range=i32(spec.phrase_range),
-        texture_mix=f32(spec.texture_mix),
-        noise_mix=f32(spec.noise_mix),
-        position_scale=f32(spec.position_scale),
-        robot_init_random=jnp.asarray(spec.robot_init_random),
-        reposition_step=i32(spec.reposition_step),
-        **{k: f32(physics.get(k, v)) for k, v in PHYSICS.items()},
+        perception_scale=jnp.asarray(_perception_scale(), jnp.float32),
+        **_setting_leaves(spec),
+        **{k: jnp.asarray(physics.get(k, v), jnp.float32) for k, v in PHYSICS.items()},
     )
 
 
