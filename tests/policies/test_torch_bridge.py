@@ -21,6 +21,7 @@ from policies import mlp
 from policies.binned import BinnedChunkPolicy, make_policy
 from policies.torch_bridge import PolicyDecode, TorchChunkPolicy, _to_torch
 from policies.torch_mlp import TorchMLPHead, torch_mlp_policy
+from policies.tabular import TabularPolicy
 from worldmodels.discrete import TabularWorld
 from tests.helpers.paths import ROOT
 
@@ -176,7 +177,7 @@ def test_bad_arguments_are_refused_naming_the_field(kwargs, field):
 
 
 class TableLookup(torch.nn.Module):
-    """logits = table[state]: the torch twin of tests/psmc/test_robustness.py's TablePolicy."""
+    """logits = table[state]: the torch twin of policies.tabular.TabularPolicy."""
 
     def __init__(self, table):
         super().__init__()
@@ -184,16 +185,6 @@ class TableLookup(torch.nn.Module):
 
     def forward(self, obs):
         return self.table[obs.long()]
-
-
-class JaxTable(NamedTuple):
-    table: jax.Array
-
-    def logits(self, obs):
-        return self.table[obs]
-
-    def decode(self, tokens):
-        return tokens
 
 
 def _tabular_world():  # as in tests/psmc/test_robustness.py: chunk 0 from state 0 leads to state 1 or 2
@@ -211,7 +202,7 @@ def test_nan_logits_from_torch_drop_particles_exactly_as_from_jax(bad):
     pol = TorchChunkPolicy(TableLookup(table), slots=1, bins=2, decode=lambda t: t)
     key = jax.random.key(1)
     out = jax.jit(psmc.power_smc)(key, pol, _tabular_world(), jnp.int32(0), cfg)
-    ref = jax.jit(psmc.power_smc)(key, JaxTable(jnp.asarray(table)), _tabular_world(), jnp.int32(0), cfg)
+    ref = jax.jit(psmc.power_smc)(key, TabularPolicy(jnp.asarray(table)), _tabular_world(), jnp.int32(0), cfg)
     for leaf in (out.log_weights, out.ess, out.log_evidence, out.incremental_log_weights):
         assert not bool(jnp.any(jnp.isnan(leaf)))
     weights = np.exp(np.asarray(out.log_weights))

@@ -9,17 +9,8 @@ import pytest
 import psmc
 from psmc import exact
 from tests.helpers.tabular_problems import histogram_tolerance
+from policies.tabular import TabularPolicy
 from worldmodels.discrete import TabularWorld
-
-
-class TablePolicy(NamedTuple):
-    table: jax.Array
-
-    def logits(self, obs):
-        return self.table[obs]
-
-    def decode(self, tokens):
-        return tokens
 
 
 class FlatLogitsPolicy(NamedTuple):
@@ -66,7 +57,7 @@ def test_invalid_logits_in_some_states_drop_those_particles(bad):
         table[1, 0, :] = -np.inf  # a slot with no admissible bin
     else:
         table[1, 0, 0] = bad  # state 1 (reached by chunk 0) has invalid logits
-    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(1), TablePolicy(jnp.asarray(table)), _world(), jnp.int32(0), CFG)
+    out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(1), TabularPolicy(jnp.asarray(table)), _world(), jnp.int32(0), CFG)
     leaves = [out.log_weights, out.ess, out.log_evidence, out.incremental_log_weights]
     assert not any(bool(jnp.any(jnp.isnan(x))) for x in leaves)
     assert not bool(out.degenerate)
@@ -80,7 +71,7 @@ def test_invalid_logits_in_some_states_drop_those_particles(bad):
 
 
 def test_all_nan_logits_are_degenerate_with_uniform_weights_and_valid_tokens():
-    policy = TablePolicy(jnp.full((3, 1, 2), jnp.nan))
+    policy = TabularPolicy(jnp.full((3, 1, 2), jnp.nan))
     out = jax.jit(psmc.power_smc)(jax.random.PRNGKey(2), policy, _world(), jnp.int32(0), CFG)
     assert bool(out.degenerate)
     np.testing.assert_allclose(np.asarray(out.log_weights), -np.log(CFG.num_particles), rtol=1e-6)
@@ -98,7 +89,7 @@ def test_all_nan_logits_are_degenerate_with_uniform_weights_and_valid_tokens():
 def test_masked_bins_are_never_sampled():
     table = np.zeros((3, 1, 2), np.float32)
     table[:, 0, 1] = -np.inf  # bin 1 may never be chosen
-    policy = TablePolicy(jnp.asarray(table))
+    policy = TabularPolicy(jnp.asarray(table))
     out = psmc.power_smc(jax.random.PRNGKey(6), policy, _world(), jnp.int32(0), CFG)
     assert int(out.tokens.max()) == 0 and not bool(out.degenerate)
     keys = jax.random.split(jax.random.PRNGKey(7), 200)
@@ -126,7 +117,7 @@ def test_invalid_rollout_log_prob_drops_the_particle_with_the_full_target(bad):
     # T = 1/alpha makes every valid particle's weight the same constant (deterministic world), so
     # the weighted plans are the valid draws, an exact sample of the target given chunk 0 = 1.
     table = np.asarray(np.random.default_rng(0).normal(size=(3, 1, 2)), np.float32)
-    policy = TablePolicy(jnp.asarray(table))
+    policy = TabularPolicy(jnp.asarray(table))
     config = psmc.PowerSMCConfig(num_particles=256, horizon=3, alpha=2.0, ess_threshold=0.0, ramp_chunks=0,
                                  target="full")
     keys = jax.random.split(jax.random.PRNGKey(8), 64)
@@ -159,7 +150,7 @@ def test_mh_leaves_invalid_logits_and_targets_the_valid_plans():
     # <= (5/6)^100 ~ 1e-8; the valid plans continue from state 2, whose logits are all 0: uniform.
     table = np.zeros((3, 1, 2), np.float32)
     table[1, 0, 0] = np.nan
-    policy = TablePolicy(jnp.asarray(table))
+    policy = TabularPolicy(jnp.asarray(table))
     config = psmc.MHConfig(horizon=3, block_size=3, num_steps=100, alpha=2.5, temperature=1.0)
     chains = 4000
     keys = jax.random.split(jax.random.PRNGKey(9), chains)
