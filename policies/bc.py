@@ -27,18 +27,35 @@ TRAINING_VERSION = "toy-bc-4"
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainConfig:
+class HeadFitConfig:
+    """How every trained chunk policy fits its binned MLP head (policies.mlp) with AdamW: steps, batch size,
+    learning rate, weight decay, hidden width, slot embedding, bins (the defaults are the ManiSkill and
+    Meta-World policies'). The policies' training configs extend it; their cache keys hash the JSON of all
+    fields with sorted keys, so where a field is declared does not change a key."""
+
+    steps: int = 3000
+    batch_size: int = 256
+    learning_rate: float = 1e-3
+    weight_decay: float = 1e-4
+    hidden: int = 512
+    slot_embed: int = 32
+    num_bins: int = 256
+
+    def check_head_fit(self) -> None:
+        """ValueError naming the first fit field out of range."""
+        check_fields(self, positive_ints=("steps", "batch_size", "hidden", "slot_embed", "num_bins"),
+                     positive_numbers=("learning_rate",), nonnegative_numbers=("weight_decay",))
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig(HeadFitConfig):
     """Everything that determines a trained toy policy (JSON-serialisable; part of the cache key)."""
 
     seed: int = 0
     num_episodes: int = 1024
-    steps: int = 3000
     batch_size: int = 128
     learning_rate: float = 3e-3
-    weight_decay: float = 1e-4
     hidden: int = 256
-    slot_embed: int = 32
-    num_bins: int = 256
     fine_features: bool = True
     setting: str = "training"
     expert_noise: float = ToyExpertConfig().noise
@@ -47,9 +64,9 @@ class TrainConfig:
     version: str = TRAINING_VERSION
 
     def validate(self) -> "TrainConfig":
-        check_fields(self, positive_ints=("num_episodes", "steps", "batch_size", "hidden", "slot_embed", "num_bins"),
-                     ints=("seed",), positive_numbers=("learning_rate",),
-                     nonnegative_numbers=("weight_decay", "expert_noise", "expert_disturbance", "grip_flip"))
+        self.check_head_fit()
+        check_fields(self, positive_ints=("num_episodes",), ints=("seed",),
+                     nonnegative_numbers=("expert_noise", "expert_disturbance", "grip_flip"))
         if self.setting != "training":
             raise ValueError(f"setting: the toy policy is trained on the training setting only, got {self.setting!r}")
         return self

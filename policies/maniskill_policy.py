@@ -31,7 +31,7 @@ import numpy as np
 
 from policies import mlp
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
-from policies.bc import cross_entropy, data_hash
+from policies.bc import HeadFitConfig, cross_entropy, data_hash
 from policies.cache import ensure_cache_dir, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import PickCubeExpertConfig, chunk_examples, collect_demonstrations
@@ -43,7 +43,7 @@ DEFAULT_CACHE_DIR = ".cache/policies"
 
 
 @dataclasses.dataclass(frozen=True)
-class ManiSkillTrainConfig:
+class ManiSkillTrainConfig(HeadFitConfig):
     """Everything that determines the trained PickCube policy (JSON; its digest is the cache key)."""
 
     seed: int = 0
@@ -57,12 +57,6 @@ class ManiSkillTrainConfig:
     dagger_episodes: int = 320   # learner episodes per round, one expert-labelled example per chunk boundary
     dagger_temperature: float = 0.6  # the learner samples at the benchmark's baseline temperature
     steps: int = 8000            # AdamW steps of every fit (each round refits from scratch on all examples)
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    weight_decay: float = 1e-4
-    hidden: int = 512
-    slot_embed: int = 32
-    num_bins: int = 256
     bounds: str = "minmax"       # action normalisation bounds: "minmax" (every expert action) | "q01q99"
     fine_features: bool = True   # also feed tanh(x / 0.05) of the relative positions FINE_INDEX
     collect_workers: int = 2     # simulator processes for demonstrations and DAgger, one fixed slice each (below)
@@ -71,10 +65,10 @@ class ManiSkillTrainConfig:
     version: str = TRAINING_VERSION
 
     def validate(self) -> "ManiSkillTrainConfig":
-        check_fields(self, positive_ints=("num_episodes", "episode_steps", "chunk_len", "steps", "batch_size", "hidden",
-                                          "slot_embed", "num_bins", "noise_every", "dagger_episodes", "collect_workers"),
-                     nonnegative_ints=("dagger_rounds",), positive_numbers=("learning_rate",),
-                     nonnegative_numbers=("weight_decay", "expert_noise", "dagger_temperature"),
+        self.check_head_fit()
+        check_fields(self, positive_ints=("num_episodes", "episode_steps", "chunk_len", "noise_every", "dagger_episodes",
+                                          "collect_workers"),
+                     nonnegative_ints=("dagger_rounds",), nonnegative_numbers=("expert_noise", "dagger_temperature"),
                      bools=("plan_labels", "fine_features"))
         if self.episode_steps < self.chunk_len:
             raise ValueError(f"episode_steps ({self.episode_steps}) must be >= chunk_len ({self.chunk_len})")

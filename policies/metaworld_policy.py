@@ -33,7 +33,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from policies import mlp
-from policies.bc import cross_entropy, data_hash
+from policies.bc import HeadFitConfig, cross_entropy, data_hash
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
 from policies.cache import ensure_cache_dir, load_policy, save_policy
 from policies.validate import check_fields
@@ -87,8 +87,10 @@ def task_onehot(task: str, tasks) -> np.ndarray:
 
 
 @dataclasses.dataclass(frozen=True)
-class MetaWorldTrainConfig:
-    """Everything that determines the trained policy (JSON; its digest is the cache key)."""
+class MetaWorldTrainConfig(HeadFitConfig):
+    """Everything that determines the trained policy (JSON; its digest is the cache key). The fit fields
+    (``steps``: AdamW steps of every fit, each refitting from scratch on all examples; batch, widths, bins)
+    are ``HeadFitConfig``'s, with its defaults."""
 
     tasks: tuple = DEFAULT_TASKS
     seed: int = 0
@@ -98,19 +100,12 @@ class MetaWorldTrainConfig:
     dagger_episodes: int = 32      # per task and round
     dagger_temperature: float = 0.6
     chunk_len: int = 8
-    steps: int = 3000              # AdamW steps of every fit (each refits from scratch on all examples)
-    batch_size: int = 256
-    learning_rate: float = 1e-3
-    weight_decay: float = 1e-4
-    hidden: int = 512
-    slot_embed: int = 32
-    num_bins: int = 256
     workers: int = 2
     version: str = TRAINING_VERSION
 
     def validate(self) -> "MetaWorldTrainConfig":
-        check_fields(self, positive_ints=("demo_episodes", "dagger_episodes", "chunk_len", "steps", "batch_size",
-                                          "hidden", "slot_embed", "num_bins", "workers"),
+        self.check_head_fit()
+        check_fields(self, positive_ints=("demo_episodes", "dagger_episodes", "chunk_len", "workers"),
                      nonnegative_ints=("dagger_rounds",))
         if not self.tasks or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tasks: expected distinct task names, got {self.tasks!r}")
