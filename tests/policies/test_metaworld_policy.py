@@ -27,6 +27,8 @@ def test_shapes_and_bad_obs():
         mp.task_onehot("reach-v3", mp.DEFAULT_TASKS)
     with pytest.raises(ValueError, match="dagger_rounds"):
         mp.MetaWorldTrainConfig(dagger_rounds=-1).validate()
+    with pytest.raises(ValueError, match="learning_rate"):  # the shared fit check (policies.bc.HeadFitConfig)
+        mp.MetaWorldTrainConfig(learning_rate=0.0).validate()
 
 
 def test_cache_round_trip_without_pickle(tmp_path):
