@@ -96,7 +96,7 @@ def _setup(profile: PerfProfile, random_only: bool) -> dict:
     import numpy as np
 
     from policies import mlp
-    from policies.binned import BinnedChunkPolicy
+    from policies.binned import make_policy
     from worldmodels.toy import make_world
 
     world = make_world("training")
@@ -111,26 +111,12 @@ def _setup(profile: PerfProfile, random_only: bool) -> dict:
         except Exception as err:  # noqa: BLE001 - the perf run still works with a random MLP
             print(f"bench perf: BC policy unavailable ({type(err).__name__}: {err}); using a random MLP",
                   file=sys.stderr)
-    fine = np.zeros(0, np.int32)
-    if bc is not None:
-        fine = np.asarray(getattr(bc, "fine_index", fine))
-    params_like = bc.params if bc is not None else None
-    cfg = mlp.MLPConfig(
-        obs_dim=(int(params_like["w1"].shape[0]) - len(fine)) if params_like is not None else int(world.obs_dim),
-        fine_index=tuple(int(i) for i in fine),
-        hidden=int(params_like["w2"].shape[0]) if params_like is not None else 256,
-        slot_embed=int(params_like["w_bin"].shape[1]) if params_like is not None else 32,
-        chunk_len=world.chunk_len, action_dim=world.action_dim,
-        num_bins=int(params_like["b_bin"].shape[1]) if params_like is not None else 256,
-    )
-    params = mlp.init(jax.random.key(123), cfg)
-    kwargs = dict(params=params, action_low=-np.ones(world.action_dim, np.float32),
-                  action_high=np.ones(world.action_dim, np.float32))
-    if "fine_index" in BinnedChunkPolicy._fields:
-        kwargs["fine_index"] = jax.numpy.asarray(fine, jax.numpy.int32).reshape(-1)
-    if bc is not None:
-        kwargs["action_low"], kwargs["action_high"] = bc.action_low, bc.action_high
-    random_policy = BinnedChunkPolicy(**kwargs)
+    # a random-weight head of the BC policy's shapes (the toy head's defaults without it), fixed seed
+    shapes = {} if bc is None else {"fine_index": tuple(int(i) for i in bc.fine_index), "num_bins": bc.num_bins,
+                                    "hidden": int(bc.params["w2"].shape[0]), "slot_embed": int(bc.params["w_bin"].shape[1])}
+    cfg = mlp.MLPConfig(obs_dim=int(world.obs_dim), chunk_len=world.chunk_len, action_dim=world.action_dim, **shapes)
+    low, high = (bc.action_low, bc.action_high) if bc is not None else (-np.ones(world.action_dim), np.ones(world.action_dim))
+    random_policy = make_policy(mlp.init(jax.random.key(123), cfg), low, high, cfg.fine_index)
     policies = {"bc": bc, "random": random_policy} if bc is not None else {"random": random_policy}
     return {"world": world, "state0": state0, "policies": policies, "policy_source": source,
             "main_policy": "bc" if bc is not None else "random", "profile": profile}
@@ -139,8 +125,8 @@ def _setup(profile: PerfProfile, random_only: bool) -> dict:
 def _psmc_config(profile: PerfProfile, num_particles: int | None = None, horizon: int | None = None, alpha=2.5):
     import psmc
 
-    return psmc.PowerSMCConfig(num_particles=num_particles or 64, horizon=horizon or profile.horizon,
-                               alpha=alpha, ess_threshold=0.5, ramp_chunks=7, resample_every=2)
+    # Table A1 (the config's defaults) but for the sizes and alpha measured
+    return psmc.PowerSMCConfig(num_particles=num_particles or 64, horizon=horizon or profile.horizon, alpha=alpha)
 
 
 # ---------------------------------------------------------------- sections
@@ -253,10 +239,11 @@ def section_others(env: dict) -> dict:
     c_psmc, _ = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
     t_pol, t_world = tr.TorchMLPHead(pol), tr.TorchToyWorld(world)
     t_s0 = tr.TorchToyWorld.state_from_jax(s0)
-    run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731
-    run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, cfg.alpha, 0.5, 7, 2)  # noqa: E731
+    schedule = (cfg.alpha, cfg.ess_threshold, cfg.ramp_chunks, cfg.resample_every)
+    run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, n, p, *schedule)  # noqa: E731
+    run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, *schedule)  # noqa: E731
     torch_step = pp.TorchChunkStep(pol, world)
-    run_particles_torch = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, cfg.alpha, 0.5, 7, 2,  # noqa: E731
+    run_particles_torch = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, *schedule,  # noqa: E731
                                                          torch_step=torch_step)
     t0 = time.perf_counter()
     run_particles()  # compiles its jitted chunk step
@@ -311,7 +298,7 @@ def section_resampling(env: dict) -> dict:
             "load_average": pt.load_average()}
 
 
-def section_scaling(env: dict, limit_result: dict | None) -> dict:
+def section_scaling(env: dict) -> dict:
     """psmc planner time and XLA memory over N (P = 10) and over P (N = 64)."""
     import jax
 
@@ -360,7 +347,7 @@ def baseline_planner(key, policy, world, state0, temperature, horizon: int):
     return jax.lax.scan(chunk, state0, jax.random.split(key, horizon))
 
 
-def section_appendix_i(env: dict, limit_result: dict | None) -> dict:
+def section_appendix_i(env: dict) -> dict:
     """Appendix I measured: planner-side times over the baseline, and s_eff(N) = N tau(1) / tau(N)."""
     import functools
 
@@ -435,6 +422,20 @@ def _simulator_bridge(module: str) -> dict:
                 "traceback": traceback.format_exc(limit=3)}
 
 
+def section_torch_bridge(env: dict) -> dict:
+    """bench.perf.torch_bridge.measure(): the torch policy bridge against the JAX-native head."""
+    from bench.perf import torch_bridge
+
+    return torch_bridge.measure(env)
+
+
+SECTION_FUNCTIONS = {"limit": section_limit, "compile": section_compile, "others": section_others,
+                     "resampling": section_resampling, "scaling": section_scaling, "appendix_i": section_appendix_i,
+                     "maniskill": section_maniskill, "torch_bridge": section_torch_bridge,
+                     "metaworld": section_metaworld}
+assert tuple(SECTION_FUNCTIONS) == SECTIONS  # one function per section, in the report's order
+
+
 # ---------------------------------------------------------------- driver
 
 def machine_info() -> dict:
@@ -482,28 +483,10 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
         print(f"bench perf: {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         try:
-            if name == "limit":
-                results[name] = section_limit(env)
-            elif name == "compile":
-                results[name] = section_compile(env)
-            elif name == "others":
-                results[name] = section_others(env)
-            elif name == "resampling":
-                results[name] = section_resampling(env)
-            elif name == "scaling":
-                results[name] = section_scaling(env, results.get("limit"))
-            elif name == "appendix_i":
-                results[name] = section_appendix_i(env, results.get("limit"))
-            elif name == "torch_bridge":
-                from bench.perf import torch_bridge as perf_torch_bridge
-
-                results[name] = perf_torch_bridge.measure(env)
-            elif name == "maniskill":
-                results[name] = section_maniskill(env) if profile.maniskill else {
-                    "available": False, "reason": f"skipped in the {profile.name} profile"}
-            elif name == "metaworld":
-                results[name] = section_metaworld(env) if profile.maniskill else {
-                    "available": False, "reason": f"skipped in the {profile.name} profile"}
+            if name in ("maniskill", "metaworld") and not profile.maniskill:
+                results[name] = {"available": False, "reason": f"skipped in the {profile.name} profile"}
+            else:
+                results[name] = SECTION_FUNCTIONS[name](env)
         except Exception as err:  # noqa: BLE001 - one broken section must not lose the others
             results[name] = {"error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()}
             print(f"bench perf: section {name} failed: {err}", file=sys.stderr)

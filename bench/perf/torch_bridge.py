@@ -32,8 +32,7 @@ def measure(env: dict[str, Any]) -> dict:
     pol = env["policies"][env["main_policy"]]
     n = prof.particles_n
     p = prof.horizon
-    cfg = psmc.PowerSMCConfig(num_particles=n, horizon=p, alpha=2.5, ess_threshold=0.5, ramp_chunks=7,
-                              resample_every=2)
+    cfg = psmc.PowerSMCConfig(num_particles=n, horizon=p)  # Table A1 (the config's defaults) at these sizes
     calls = []
 
     class Counted(torch.nn.Module):
