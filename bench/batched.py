@@ -37,6 +37,7 @@ import numpy as np
 
 from bench.methods import MethodSpec, planner_function
 from bench.runner import EpisodeKeys, check_replan_every
+from worldmodels.rollout import unroll
 
 BATCH_MODES = ("map", "vmap")
 
@@ -66,13 +67,9 @@ def _episode(fn: Callable, block: int, num_chunks: int, policy, env, model_world
     def run_block(state, plan_key, chunk_keys):
         tokens, diag = fn(plan_key, policy, model_world, state, params)
 
-        def chunk(state, xs):
-            j, key = xs
-            state, info = env.step(state, policy.decode(tokens[j]), key)
-            return state, info["success"]
-
-        state, success = jax.lax.scan(chunk, state, (jnp.arange(chunk_keys.shape[0]), chunk_keys))
-        return state, (success, diag)
+        execute = lambda s, xs: (policy.decode(tokens[xs[0]]), xs[1])  # noqa: E731 - chunk j of the plan, its key
+        state, out = unroll(env, execute, state, (jnp.arange(chunk_keys.shape[0]), chunk_keys))
+        return state, (out.info["success"], diag)
 
     num_full, rest = divmod(num_chunks, block)
     blocks_env = env_keys[: num_full * block].reshape((num_full, block) + env_keys.shape[1:])

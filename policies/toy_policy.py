@@ -24,6 +24,7 @@ import psmc
 from policies.bc import TrainConfig, train
 from policies.binned import BinnedChunkPolicy
 from policies.cache import ensure_cache_dir, load_policy, save_policy
+from worldmodels.rollout import unroll
 
 DEFAULT_CACHE_DIR = ".cache/policies"
 
@@ -68,16 +69,13 @@ def closed_loop_success(key, policy, world, temperature, num_episodes_like):
 
     def episode(k):
         k_reset, k_run = jax.random.split(k)
-        state = world.reset(k_reset)
 
-        def body(s, kk):
+        def act(s, kk):
             k_pol, k_step = jax.random.split(kk)
-            tokens = psmc.sample_chunk(k_pol, policy, world.observe(s), temperature)
-            s, info = world.step(s, policy.decode(tokens), k_step)
-            return s, info["success"]
+            return policy.decode(psmc.sample_chunk(k_pol, policy, world.observe(s), temperature)), k_step
 
-        _, ok = jax.lax.scan(body, state, jax.random.split(k_run, world.num_chunks))
-        return ok.reshape(-1)
+        _, out = unroll(world, act, world.reset(k_reset), jax.random.split(k_run, world.num_chunks))
+        return out.info["success"].reshape(-1)
 
     return jax.vmap(episode)(jax.random.split(key, E))
 

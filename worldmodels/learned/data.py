@@ -23,6 +23,7 @@ import jax
 import jax.numpy as jnp
 
 import psmc
+from worldmodels.rollout import Unrolled, unroll
 from worldmodels.toy import ToyState
 
 
@@ -60,6 +61,11 @@ def _explore(key, actions, exploration: Exploration):
     return jnp.clip(jnp.where(on, noisy, actions), -1.0, 1.0)
 
 
+def _transitions(out: Unrolled) -> tuple:
+    """(states, actions, next states, success bool[C, K]) of one unrolled episode."""
+    return out.states, out.actions, out.next_states, out.info["success"]
+
+
 @jax.jit
 def _collect(world, policy, keys, exploration: Exploration):
     temperatures = jnp.asarray(exploration.temperatures, jnp.float32)
@@ -68,15 +74,12 @@ def _collect(world, policy, keys, exploration: Exploration):
         k_reset, k_temp, k_run = jax.random.split(key, 3)
         temperature = temperatures[jax.random.randint(k_temp, (), 0, temperatures.shape[0])]
 
-        def body(s, k):
+        def act(s, k):
             k_pol, k_exp, k_step = jax.random.split(k, 3)
             tokens = psmc.sample_chunk(k_pol, policy, world.observe(s), temperature)
-            actions = _explore(k_exp, policy.decode(tokens), exploration)
-            s2, info = world.step(s, actions, k_step)
-            return s2, (s, actions, s2, info["success"])
+            return _explore(k_exp, policy.decode(tokens), exploration), k_step
 
-        _, out = jax.lax.scan(body, world.reset(k_reset), jax.random.split(k_run, world.num_chunks))
-        return out
+        return _transitions(unroll(world, act, world.reset(k_reset), jax.random.split(k_run, world.num_chunks))[1])
 
     return jax.vmap(episode)(keys)
 
@@ -86,15 +89,12 @@ def _collect_planned(world, model, policy, keys, config):
     def episode(key):
         k_reset, k_run = jax.random.split(key)
 
-        def body(s, k):
+        def act(s, k):
             k_plan, k_pick, k_step = jax.random.split(k, 3)
             plan = psmc.select_plan(k_pick, psmc.power_smc(k_plan, policy, model, s, config))
-            actions = policy.decode(plan[0])
-            s2, info = world.step(s, actions, k_step)
-            return s2, (s, actions, s2, info["success"])
+            return policy.decode(plan[0]), k_step
 
-        _, out = jax.lax.scan(body, world.reset(k_reset), jax.random.split(k_run, world.num_chunks))
-        return out
+        return _transitions(unroll(world, act, world.reset(k_reset), jax.random.split(k_run, world.num_chunks))[1])
 
     return jax.vmap(episode)(keys)
 

@@ -30,6 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc
+from worldmodels.rollout import unroll
 
 TEMPERATURE = 0.6  # the benchmark's baseline decoding temperature (paper.md 4.1)
 
@@ -54,14 +55,9 @@ def real_rollouts(env, policy, keys) -> Rollouts:
     def episode(key):
         k_reset, k_run = jax.random.split(key)
         s0 = env.reset(k_reset)
-
-        def body(s, k):
-            actions = policy.decode(psmc.sample_chunk(k, policy, env.observe(s), TEMPERATURE))
-            s2, info = env.step(s, actions, k)
-            return s2, (s2, actions, info["success"])
-
-        _, (states, actions, success) = jax.lax.scan(body, s0, jax.random.split(k_run, env.num_chunks))
-        return Rollouts(_stack_boundaries(s0, states), actions, success)
+        act = lambda s, k: (policy.decode(psmc.sample_chunk(k, policy, env.observe(s), TEMPERATURE)), k)  # noqa: E731
+        _, out = unroll(env, act, s0, jax.random.split(k_run, env.num_chunks))
+        return Rollouts(_stack_boundaries(s0, out.next_states), out.actions, out.info["success"])
 
     return jax.vmap(episode)(keys)
 
