@@ -9,8 +9,6 @@ noise are the environment's) or with them redrawn from the planner's keys (``res
 Policy: the binned MLP chunk head BC-trained on scripted-expert demonstrations of the
 training setting (``policies.maniskill_policy``, cached under --policy-cache). Methods, metrics,
 tables, intervals, plot and resume are the generic ones of ``bench.experiment``.
-
-``measure`` (bridge throughput for the perf report) is re-exported from ``worldmodels.maniskill.perf``.
 """
 from __future__ import annotations
 
@@ -20,9 +18,7 @@ import sys
 from bench.methods import MethodSpec
 from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders, table_a1
-from worldmodels.maniskill.perf import measure  # noqa: F401  (the perf helper's entry point)
-
-from worldmodels.maniskill.settings import AXES  # noqa: E402  (training, execution, dynamics)
+from worldmodels.maniskill.settings import AXES  # training, execution, dynamics
 
 QUICK_EPISODES = 4  # sized to ~30 min on the shared 2-core machine (docs/maniskill.md: psmc N=64 ~1 min/episode)
 QUICK_PSMC = dict(PAPER_PSMC)  # Table A1: N=64, P=10

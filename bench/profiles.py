@@ -17,14 +17,11 @@ import dataclasses
 
 from bench.methods import MethodSpec
 
-METHOD_ORDER = ("baseline", "lt0.4", "lt0.25", "mh", "psmc")
-
-
 @dataclasses.dataclass(frozen=True)
 class Profile:
     name: str
     episodes: int                  # episodes per setting and method
-    methods: tuple                 # MethodSpec, in METHOD_ORDER
+    methods: tuple                 # MethodSpec: baseline, lt0.4, lt0.25, mh, psmc
     replan_every: int              # chunks executed per plan (planners); decoding replans every chunk
     note: str                      # the scale, printed in every table header
     optional: tuple = ()           # MethodSpec run only when named in --methods (e.g. Appendix J's MH)
@@ -83,12 +80,11 @@ def _methods(psmc_fields: dict, mh_fields: dict) -> tuple:
 PAPER_PSMC = dict(num_particles=64, horizon=10, alpha=2.5, ess_threshold=0.5, ramp_chunks=7, resample_every=2)
 PAPER_MH = dict(horizon=10, block_size=10, num_steps=64, alpha=2.5, temperature=0.6)
 
-# Appendix J's supplementary MH sweep uses alpha = 4.0 (Table A1, last block): run it by naming it.
-APPENDIX_J_MH = dict(PAPER_MH, alpha=4.0)
 ADAPTIVE = dict(schedule="adaptive", adaptive_ess=0.5)
 
 
 def _optional(psmc_fields: dict, mh_fields: dict) -> tuple:
+    """Run only when named: Appendix J's supplementary MH at alpha = 4.0 (Table A1, last block), the adaptive psmc."""
     return (MethodSpec.mh("mh-alpha4", **dict(mh_fields, alpha=4.0)),
             MethodSpec.power_smc("psmc-adaptive", **psmc_fields, **ADAPTIVE))
 

@@ -200,9 +200,6 @@ class RunStore:
         _check_name("method", method)
         return os.path.join(self.out_dir, "episodes", setting, method, f"{int(episode):05d}.json")
 
-    def has(self, setting: str, method: str, episode: int) -> bool:
-        return os.path.exists(self.episode_path(setting, method, episode))
-
     def write(self, record: dict) -> str:
         """Atomically writes one finished episode; refuses to overwrite a finished one."""
         path = self.episode_path(record["setting"], record["method"], record["episode"])

@@ -27,7 +27,6 @@ shared among its episodes for batched episodes (throughput), else the episode's 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import sys
@@ -416,8 +415,3 @@ def main(args: argparse.Namespace) -> int:
           f"{stats['pending']} still missing; results in {out}/sweep.md, sweep.png, results.md", file=sys.stderr)
     return 0
 
-
-def load_rows(out: str) -> list[dict]:
-    """The rows of a finished sweep's sweep.json (for docs and comparisons)."""
-    with open(os.path.join(out, "sweep.json")) as f:
-        return json.load(f)["rows"]

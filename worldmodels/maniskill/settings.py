@@ -166,8 +166,3 @@ class SettingWorld:
         new = cube_record(_away_xy(k_xy, old_xy), jax.random.uniform(k_yaw, (), minval=-jnp.pi, maxval=jnp.pi))
         at = jnp.round(state.task[0]).astype(jnp.int32)
         return self.base.step_with_edit(state, actions, k_noise, "cube", at, new)
-
-
-def make_setting_worlds(base: ManiSkillWorld, settings=SETTINGS) -> dict[str, SettingWorld]:
-    """One SettingWorld per setting, all sharing ``base``'s executor."""
-    return {s: SettingWorld(base, s) for s in settings}
