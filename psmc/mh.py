@@ -21,7 +21,7 @@ import jax.numpy as jnp
 
 import psmc.chunk_distribution as cd
 from psmc.config import MHConfig
-from psmc.smc import broadcast_state
+from psmc._tree import broadcast_state, get_at, set_at, where
 
 Array = jax.Array
 
@@ -43,14 +43,6 @@ class MHOutput(NamedTuple):
     acceptance_rate: Array  # float[] accepted / proposed moves (0 when num_steps == 0)
     log_q: Array  # float[P] base log-probabilities of the final plan's chunks
     final_state: Any  # boundary state s_P at the end of the final plan
-
-
-def _set(tree: Any, index: Array, value: Any) -> Any:
-    return jax.tree_util.tree_map(lambda x, v: x.at[index].set(v), tree, value)
-
-
-def _get(tree: Any, index: Array) -> Any:
-    return jax.tree_util.tree_map(lambda x: x[index], tree)
 
 
 def _one_chunk(key, policy, world, state, inverse_temperature, top_k, target):
@@ -75,7 +67,7 @@ def regenerate(key, policy, world, plan: MHState, start, stop, config: MHConfig)
 
     def body(j, current: MHState):
         tokens, log_q, log_q_beta, log_t, nxt = _one_chunk(
-            jax.random.fold_in(key, j), policy, world, _get(current.boundary_states, j),
+            jax.random.fold_in(key, j), policy, world, get_at(current.boundary_states, j),
             inverse_temperature, config.top_k, config.target,
         )
         return MHState(
@@ -83,7 +75,7 @@ def regenerate(key, policy, world, plan: MHState, start, stop, config: MHConfig)
             log_q=current.log_q.at[j].set(log_q),
             log_q_beta=current.log_q_beta.at[j].set(log_q_beta),
             log_t=current.log_t.at[j].set(log_t),
-            boundary_states=_set(current.boundary_states, j + 1, nxt),
+            boundary_states=set_at(current.boundary_states, j + 1, nxt),
         )
 
     return jax.lax.fori_loop(start, stop, body, plan)
@@ -145,7 +137,7 @@ def mh_plan(key: Array, policy: Any, world: Any, state0: Any, config: MHConfig) 
             proposed = regenerate(k_regen, policy, world, current, r, length, config)
             delta = log_acceptance_ratio(current, proposed, r, length, config)
             accept = jnp.log(jax.random.uniform(k_u, ())) < delta
-            nxt = jax.tree_util.tree_map(lambda p, c: jnp.where(accept, p, c), proposed, current)
+            nxt = where(accept, proposed, current)
             return nxt, n_acc + accept
 
         return jax.lax.fori_loop(0, moves, move, (plan, n_accepted))
@@ -157,5 +149,5 @@ def mh_plan(key: Array, policy: Any, world: Any, state0: Any, config: MHConfig) 
         tokens=plan.tokens,
         acceptance_rate=accepted / max(total, 1),
         log_q=plan.log_q,
-        final_state=_get(plan.boundary_states, horizon),
+        final_state=get_at(plan.boundary_states, horizon),
     )

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 
 import psmc.chunk_distribution as cd
+from psmc._tree import broadcast_state, take_particles
 from psmc.config import PowerSMCConfig
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
@@ -77,16 +78,6 @@ def _check_inputs(policy: Any, world: Any, config: Any) -> None:
         missing = [m for m in methods if not callable(getattr(obj, m, None))]
         if missing:
             raise ValueError(f"{name} must implement {methods}; {type(obj).__name__} lacks {missing}")
-
-
-def broadcast_state(state: Any, num: int) -> Any:
-    """Stacks ``num`` copies of one (unbatched) world state along a new leading axis."""
-    return jax.tree_util.tree_map(lambda x: jnp.broadcast_to(jnp.asarray(x), (num,) + jnp.shape(x)), state)
-
-
-def take_particles(tree: Any, index: Array) -> Any:
-    """Gathers particles ``index`` (int32[N]) from every leaf of a batched pytree."""
-    return jax.tree_util.tree_map(lambda x: jnp.take(x, index, axis=0), tree)
 
 
 def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Array, top_k: int | None):
