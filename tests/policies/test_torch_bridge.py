@@ -39,7 +39,7 @@ class Counting(torch.nn.Module):
         return self.inner(obs)
 
 
-class PointWorld(NamedTuple):
+class TinyPointWorld(NamedTuple):
     """float[2] state; K = 2 steps of 2-d moves with key-driven noise; obs = (state, 1, 1)."""
 
     def observe(self, state):
@@ -71,14 +71,14 @@ def test_power_smc_is_one_torch_forward_of_batch_n_per_chunk_and_matches_the_jax
     jax_pol = _small_jax_policy()
     head, pol = _counting_bridge(jax_pol)
     key = jax.random.key(3)
-    out = jax.jit(psmc.power_smc)(key, pol, PointWorld(), S0, CFG)
+    out = jax.jit(psmc.power_smc)(key, pol, TinyPointWorld(), S0, CFG)
     jax.block_until_ready(out)
     assert head.calls == [CFG.num_particles] * CFG.horizon, head.calls
-    ref = jax.jit(psmc.power_smc)(key, jax_pol, PointWorld(), S0, CFG)
+    ref = jax.jit(psmc.power_smc)(key, jax_pol, TinyPointWorld(), S0, CFG)
     np.testing.assert_array_equal(np.asarray(out.tokens), np.asarray(ref.tokens))
     np.testing.assert_allclose(np.asarray(out.log_weights), np.asarray(ref.log_weights), atol=1e-5)
     # a second call runs the compiled program: P more forwards, no retrace-time calls
-    jax.block_until_ready(jax.jit(psmc.power_smc)(jax.random.key(4), pol, PointWorld(), S0, CFG))
+    jax.block_until_ready(jax.jit(psmc.power_smc)(jax.random.key(4), pol, TinyPointWorld(), S0, CFG))
     assert head.calls == [CFG.num_particles] * (2 * CFG.horizon)
 
 
@@ -86,13 +86,13 @@ def test_nested_vmap_is_one_call_of_the_flattened_batch():
     jax_pol = _small_jax_policy()
     head, pol = _counting_bridge(jax_pol)
     keys = jax.random.split(jax.random.key(0), 3)
-    out = jax.jit(jax.vmap(psmc.power_smc, in_axes=(0, None, None, None, None)))(keys, pol, PointWorld(), S0, CFG)
+    out = jax.jit(jax.vmap(psmc.power_smc, in_axes=(0, None, None, None, None)))(keys, pol, TinyPointWorld(), S0, CFG)
     jax.block_until_ready(out)
     assert head.calls == [3 * CFG.num_particles] * CFG.horizon
     assert out.tokens.shape == (3, CFG.num_particles, CFG.horizon, jax_pol.num_slots)
     # vmapped over keys with ONE observation: the observation is not batched, so one call of 1
     head.calls.clear()
-    obs = PointWorld().observe(S0)
+    obs = TinyPointWorld().observe(S0)
     toks = jax.jit(jax.vmap(psmc.sample_chunk, in_axes=(0, None, None, None)))(keys, pol, obs, 0.6)
     assert toks.shape == (3, jax_pol.num_slots) and head.calls == [1]
 
@@ -102,10 +102,10 @@ def test_mh_plan_and_sample_chunk_work_unchanged_and_match_the_jax_head():
     _, pol = _counting_bridge(jax_pol)
     cfg = psmc.MHConfig(horizon=3, block_size=3, num_steps=6, alpha=2.5, temperature=0.6)
     key = jax.random.key(5)
-    a = jax.jit(psmc.mh_plan)(key, pol, PointWorld(), S0, cfg)
-    b = jax.jit(psmc.mh_plan)(key, jax_pol, PointWorld(), S0, cfg)
+    a = jax.jit(psmc.mh_plan)(key, pol, TinyPointWorld(), S0, cfg)
+    b = jax.jit(psmc.mh_plan)(key, jax_pol, TinyPointWorld(), S0, cfg)
     np.testing.assert_array_equal(np.asarray(a.tokens), np.asarray(b.tokens))
-    obs = PointWorld().observe(S0)
+    obs = TinyPointWorld().observe(S0)
     np.testing.assert_array_equal(np.asarray(psmc.sample_chunk(key, pol, obs, 0.6)),
                                   np.asarray(psmc.sample_chunk(key, jax_pol, obs, 0.6)))
     np.testing.assert_allclose(np.asarray(pol.decode(jnp.arange(4))), np.asarray(jax_pol.decode(jnp.arange(4))))
@@ -157,7 +157,7 @@ def test_wrong_logits_shape_is_refused_naming_j_and_b():
     with pytest.raises(ValueError, match=message):
         pol.logits(obs)  # eager: a plain ValueError
     with pytest.raises(Exception, match=r"float\[J, B\] with J = slots = 4, B = bins = 16"):
-        jax.block_until_ready(jax.jit(psmc.power_smc)(jax.random.key(0), pol, PointWorld(), S0, CFG))
+        jax.block_until_ready(jax.jit(psmc.power_smc)(jax.random.key(0), pol, TinyPointWorld(), S0, CFG))
     not_a_tensor = TorchChunkPolicy(lambda obs: obs.numpy(), slots=4, bins=16, decode=lambda t: t)
     with pytest.raises(ValueError, match=r"forward: expected a torch.Tensor of logits"):
         not_a_tensor.logits(obs)
@@ -250,7 +250,7 @@ def test_the_module_is_static_one_compile_per_module_and_weights_are_traced_leav
 
     def plan(key, policy):
         traces.append(1)
-        return psmc.power_smc(key, policy, PointWorld(), S0, CFG).tokens
+        return psmc.power_smc(key, policy, TinyPointWorld(), S0, CFG).tokens
 
     f = jax.jit(plan)
     jax_pol = _small_jax_policy()
@@ -287,7 +287,7 @@ def test_perf_section_measures_the_bridge_and_renders(tmp_path):
     from bench.perf import report as perf_report
     from bench.perf import torch_bridge as perf_torch_bridge
 
-    env = {"profile": perf.PROFILES["tiny"], "world": PointWorld(), "state0": S0,
+    env = {"profile": perf.PROFILES["tiny"], "world": TinyPointWorld(), "state0": S0,
            "policies": {"random": _small_jax_policy()}, "main_policy": "random"}
     r = perf_torch_bridge.measure(env)
     assert r["torch_calls_per_plan"] == [8] * 3 and r["same_plan_as_jax"]

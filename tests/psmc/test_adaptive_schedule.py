@@ -83,7 +83,7 @@ def test_conditional_ess_is_the_ess_of_the_increments_after_a_resampling_and_ign
                                32 * cess_fraction(log_w, u), rtol=1e-5)
 
 
-class Case(NamedTuple):
+class AdaptiveCase(NamedTuple):
     problem: tuple  # random_problem(seed, S, J, B)
     horizon: int
     alpha: float
@@ -101,9 +101,9 @@ class Case(NamedTuple):
 
 # kappa = 0.999 resamples at every check while the adaptive ramp still runs; kappa = 0 never does.
 CASES = {
-    "P4-policy-resample-every-chunk": Case((2, 3, 1, 3), 4, 2.5, 0.9, 0.999, 1),
-    "P4-policy-no-resampling-final-correction": Case((2, 3, 1, 3), 4, 4.0, 0.9, 0.0, 1, corrected_at_end=True),
-    "P3-full-resample-every-2": Case((1, 3, 2, 2), 3, 2.5, 0.8, 0.999, 2, target="full", corrected_at_end=True),
+    "P4-policy-resample-every-chunk": AdaptiveCase((2, 3, 1, 3), 4, 2.5, 0.9, 0.999, 1),
+    "P4-policy-no-resampling-final-correction": AdaptiveCase((2, 3, 1, 3), 4, 4.0, 0.9, 0.0, 1, corrected_at_end=True),
+    "P3-full-resample-every-2": AdaptiveCase((1, 3, 2, 2), 3, 2.5, 0.8, 0.999, 2, target="full", corrected_at_end=True),
 }
 
 
