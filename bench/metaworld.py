@@ -160,9 +160,9 @@ def world_info(tasks, layouts) -> dict:
             "settings": constants, "state_sizes": {t: layouts[t] for t in layouts}, "version": "metaworld-settings-1"}
 
 
-def per_task_reports(exp, store, tasks, num_resamples: int) -> tuple[str, dict]:
-    """One table per task (its settings, axes within the task) and their summary blocks."""
-    from bench.metrics import episode_arrays
+def per_task_reports(exp, report, world_model: str, tasks, num_resamples: int) -> tuple[str, dict]:
+    """One table per task (its settings, axes within the task) and their summary blocks, from the pooled
+    report's episodes (``bench.report.RunReport``)."""
     from bench.report import summary_to_json
     from bench.summary import summarize
     from bench.tables import report_markdown
@@ -172,30 +172,24 @@ def per_task_reports(exp, store, tasks, num_resamples: int) -> tuple[str, dict]:
         axes = {a: tuple(s for s in ss if s.startswith(t + SEP) and s in exp.settings)
                 for a, ss in exp.axes.items()}
         axes = {a: ss for a, ss in axes.items() if ss}
-        cells = {}
-        for ss in axes.values():
-            for s in ss:
-                for m in exp.methods:
-                    recs = store.load(s, m, range(exp.episodes))
-                    if recs:
-                        cells[(s, m)] = episode_arrays(recs)
+        cells = {(s, m): v for (s, m), v in report.cells.items() if any(s in ss for ss in axes.values())}
         if not cells:
             continue
         summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
                             seed=exp.seed)
         md.append(report_markdown(summary, f"Task `{t}` alone (its settings; the same episodes as above).",
                                   title=f"Per task: {t}"))
-        js[t] = summary_to_json(summary, store.config.get("world_model"))
+        js[t] = summary_to_json(summary, world_model)
     return "\n".join(md), js
 
 
-def _finish_report(exp, store, out, tasks, markdown: str, num_resamples: int, per_task=None) -> str:
+def _finish_report(out, tasks, markdown: str, per_task: tuple[str, dict]) -> str:
     """Adds the per-task tables to results.md and summary.json and keys summary.json "task/setting"."""
     import json
 
     from bench.store import write_json_atomic
 
-    task_md, task_js = per_task if per_task is not None else per_task_reports(exp, store, tasks, num_resamples)
+    task_md, task_js = per_task
     markdown += "\n" + task_md
     with open(os.path.join(out, "results.md"), "w") as f:
         f.write(markdown)
@@ -209,7 +203,7 @@ def _finish_report(exp, store, out, tasks, markdown: str, num_resamples: int, pe
 
 def main(args: argparse.Namespace) -> int:
     from bench.experiment import pytree_fingerprint, run_config, run_experiment
-    from bench.report import build_report
+    from bench.report import run_report
     from bench.store import RunStore
 
     parser = args._parser
@@ -226,8 +220,9 @@ def main(args: argparse.Namespace) -> int:
         if args.episodes is None:
             found = [max(store.finished(s, m), default=-1) + 1 for s in exp.settings for m in exp.methods]
             exp.episodes = max(found + [1])
-        markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
-        print(_finish_report(exp, store, out, tasks, markdown, args.bootstrap))
+        report = run_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+        per_task = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
+        print(_finish_report(out, tasks, report.markdown, per_task))
         return 0
     profile = exp.profile
     from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
@@ -254,11 +249,11 @@ def main(args: argparse.Namespace) -> int:
                            "data_hash": meta["train"]["data_hash"]}
         with RunStore.open(out, run_config(exp), resume=args.resume) as store:
             stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
-            markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
-            task_md, task_js = per_task_reports(exp, store, tasks, args.bootstrap)
+            report = run_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+            per_task = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
     finally:
         close_worlds()
-    markdown = _finish_report(exp, store, out, tasks, markdown, args.bootstrap, (task_md, task_js))
+    markdown = _finish_report(out, tasks, report.markdown, per_task)
     print(markdown)
     print(f"bench metaworld: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
           f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",

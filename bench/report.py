@@ -1,13 +1,14 @@
 """The report of a closed-loop run: results.md (the header paragraph, Tables A2-A5, the paired
 differences, planner diagnostics, the execution section of batched runs), summary.json
 (``bench.summary.Summary.to_json`` plus the run's world model, diagnostics and timing) and summary.png,
-built from a run folder's episodes (``build_report``)."""
+built from a run folder's episodes (``run_report``: the markdown with the Summary and the episodes it read, which
+the sweep's and Meta-World's reports reuse; ``build_report``: the markdown alone)."""
 from __future__ import annotations
 
 import datetime
 import os
 import platform
-from typing import Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 from bench.metrics import CONVENTIONS, episode_arrays
 from bench.store import RunStore, write_json_atomic
@@ -77,10 +78,25 @@ def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, s
     return "\n".join(lines)
 
 
+class RunReport(NamedTuple):
+    """What ``run_report`` wrote and what it was built from."""
+
+    markdown: str  # results.md
+    summary: Any  # bench.summary.Summary of the selection (baseline "baseline")
+    cells: dict  # (setting, method) -> bench.metrics.episode_arrays of its episodes
+    records: dict  # method -> its episode records over the settings
+
+
 def build_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool = True,
                  level: float = 0.95) -> str:
+    """``run_report``'s markdown."""
+    return run_report(exp, store, num_resamples, make_plot, level).markdown
+
+
+def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool = True,
+               level: float = 0.95) -> RunReport:
     """Reads the selection's episodes from ``store`` and writes DIR/results.md, DIR/summary.json and
-    DIR/summary.png; returns the markdown."""
+    DIR/summary.png."""
     from bench.summary import summarize
     from bench.tables import report_markdown
 
@@ -133,7 +149,7 @@ def build_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: boo
 
         plot_summary(summary, os.path.join(out, "summary.png"),
                      title=f"{exp.run} / {exp.profile.name}: 95% bootstrap intervals")
-    return markdown
+    return RunReport(markdown, summary, cells, by_method)
 
 
 DIAGNOSTIC_LABELS = {

@@ -323,24 +323,14 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
     sweep.json and sweep.png in the run folder; returns sweep.md's text."""
     import datetime
 
-    from bench.report import build_report, machine_line
-    from bench.metrics import episode_arrays
     from bench.names import TRAINING_AXIS
+    from bench.report import machine_line, run_report
     from bench.store import write_json_atomic
     from bench.summary import OOD_AVERAGE, summarize
 
-    build_report(exp, store, num_resamples=num_resamples, make_plot=False)
-    cells, costs = {}, {}
-    for m in exp.methods:
-        records = []
-        for s in exp.settings:
-            rs = store.load(s, m, range(exp.episodes))
-            records += rs
-            if rs:
-                cells[(s, m)] = episode_arrays(rs)
-        costs[m] = planner_cost(store.config["methods"][m], records)
-    axes = exp.selected_axes()
-    summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples, seed=exp.seed)
+    report = run_report(exp, store, num_resamples=num_resamples, make_plot=False)
+    summary, cells, axes = report.summary, report.cells, exp.selected_axes()
+    costs = {m: planner_cost(store.config["methods"][m], report.records.get(m, [])) for m in exp.methods}
     splits = [k for k in summary.split_keys() if k in (TRAINING_AXIS, OOD_AVERAGE)]
     rows = sweep_rows(summary, store.config, costs, splits)
     counts = sorted({n for by_m in summary.counts.values() for n in by_m.values()})
