@@ -15,12 +15,15 @@ Cost per episode: ``2 x steps`` simulator steps (the expert's look-ahead and the
 """
 from __future__ import annotations
 
+from typing import Any, NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from policies.maniskill_expert import PickCubeExpertConfig, expert_action
 from psmc.decoding import sample_chunk
+from worldmodels.rollout import unroll
 
 
 def expert_plan(world1, state, key, chunk_len: int, config: PickCubeExpertConfig = PickCubeExpertConfig()):
@@ -36,10 +39,24 @@ def expert_plan(world1, state, key, chunk_len: int, config: PickCubeExpertConfig
     return plan
 
 
+class _SingleSteps(NamedTuple):
+    """``world1`` (chunk_len 1) stepping a chunk of K actions one at a time, one key each."""
+
+    world1: Any
+
+    def step(self, state, actions, key):
+        def move(s, xs):
+            a, k = xs
+            return self.world1.step(s, a[None], k)[0], None
+
+        return jax.lax.scan(move, state, (actions, jax.random.split(key, actions.shape[0])))[0], {}
+
+
 def learner_episodes(world1, policy, steps: int, chunk_len: int, config: PickCubeExpertConfig = PickCubeExpertConfig()):
     """jit(vmap) learner episodes labelled by the expert: (key[E], temperature) -> obs float32[E, C, D],
     plan float32[E, C, K, 4] (the expert's plan from each chunk boundary), executed float32[E, C, K, 4]
-    (the learner's decoded chunk, which is what moves the episode on); C = steps // K.
+    (the learner's decoded chunk, which is what moves the episode on); C = steps // K. One
+    ``worldmodels.rollout.unroll`` per episode, the label recorded as its ``aux``.
 
     Episode ``i`` resets from ``jax.random.split(key[i])[0]``.
     """
@@ -48,22 +65,14 @@ def learner_episodes(world1, policy, steps: int, chunk_len: int, config: PickCub
     def episode(key, temperature):
         k_reset, k_run = jax.random.split(key)
 
-        def chunk(s, k):
+        def act(s, k):
             k_plan, k_sample, k_step = jax.random.split(k, 3)
             obs = world1.observe(s)
-            plan = expert_plan(world1, s, k_plan, chunk_len, config)
-            actions = policy.decode(sample_chunk(k_sample, policy, obs, temperature))
+            plan = expert_plan(world1, s, k_plan, chunk_len, config)  # stepped first: the host calls' order
+            return policy.decode(sample_chunk(k_sample, policy, obs, temperature)), k_step, (obs, plan)
 
-            def move(s, xs):
-                a, kk = xs
-                s2, _ = world1.step(s, a[None], kk)
-                return s2, None
-
-            s, _ = jax.lax.scan(move, s, (actions, jax.random.split(k_step, chunk_len)))
-            return s, (obs, plan, actions)
-
-        _, out = jax.lax.scan(chunk, world1.reset(k_reset), jax.random.split(k_run, num_chunks))
-        return out
+        _, out = unroll(_SingleSteps(world1), act, world1.reset(k_reset), jax.random.split(k_run, num_chunks))
+        return (*out.aux, out.actions)
 
     return jax.jit(jax.vmap(episode, in_axes=(0, None)))
 

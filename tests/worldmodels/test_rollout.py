@@ -3,6 +3,7 @@ replaces, entry by entry (states before and after, actions, info), jitted or not
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from tests.helpers.tabular_problems import random_problem
 from worldmodels.rollout import unroll
@@ -31,3 +32,23 @@ def test_unroll_is_the_loop_of_act_and_step():
             state = nxt
         assert int(final) == int(state)
     assert len(set(np.asarray(out.states).tolist())) > 1  # the episode moves: the check compares real steps
+
+
+def test_unroll_records_what_act_returns_third():
+    """aux (here the boundary state's parity and the entry's index) is stacked per chunk, in order;
+    without it Unrolled.aux is None; four items are refused."""
+    world, s0 = PROBLEM.world, PROBLEM.state0
+    keys = (jnp.arange(5), jax.random.split(jax.random.key(4), 5))
+
+    def act_recording(state, xs):
+        actions, step_key = _act(state, xs)
+        return actions, step_key, {"parity": state % 2, "index": xs[0]}
+
+    _, plain = unroll(world, _act, s0, keys)
+    _, out = jax.jit(unroll, static_argnums=(1,))(world, act_recording, s0, keys)
+    assert plain.aux is None
+    np.testing.assert_array_equal(out.aux["index"], np.arange(5))
+    np.testing.assert_array_equal(out.aux["parity"], np.asarray(out.states) % 2)
+    np.testing.assert_array_equal(out.next_states, plain.next_states)  # recording changes nothing else
+    with pytest.raises(ValueError, match="act must return"):
+        unroll(world, lambda s, k: (*act_recording(s, k), None), s0, keys)
