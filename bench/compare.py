@@ -11,7 +11,8 @@ table copied on its own still says in which setting it was measured.
 METHOD minus the first run's, with 95% paired bootstrap intervals (stratified over settings, axes
 and OOD average as in every report). Valid where the runs share their episodes (the same seed and
 episode indices: initial states and environment noise are then the same), e.g. one lever added per
-run; refused when the seeds differ.
+run; refused when the seeds differ. Pairs exist only on the settings every run holds (a later run may
+cover fewer settings: its splits are then over those, and the table says which).
 """
 from __future__ import annotations
 
@@ -23,7 +24,7 @@ from typing import NamedTuple, Sequence
 
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS
-from bench.names import method_label, setting_label
+from bench.names import folder_setting, method_label, setting_label
 from bench.summary import Summary, summarize
 from bench.tables import format_difference, split_label
 
@@ -164,19 +165,26 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
         store = RunStore.open_readonly(folder)
         for ss in axes.values():
             for setting in ss:
-                records = store.load(setting, method)
+                records = store.load(folder_setting(setting), method)
                 if records:
                     cells[(setting, label)] = episode_arrays(records)
     if not any(k[1] == labels[0] for k in cells):
         raise SystemExit(f"bench compare --across: {folders[0]} has no episodes of method {method!r}")
+    shared = {a: [s for s in ss if all((s, lab) in cells for lab in labels)] for a, ss in axes.items()}
+    restricted = shared != axes  # pairs exist only where every run holds the setting
+    axes = {a: ss for a, ss in shared.items() if ss}
+    if not axes:
+        raise SystemExit(f"bench compare --across: no setting has episodes of {method!r} in every run")
     seed = runs[0].meta.get("seed") or 0
     summary = summarize(cells, axes, labels, baseline=labels[0], num_resamples=num_resamples, seed=seed)
     lines = [f"{method_label(method)} across runs, paired by episode (run i - run 0; **bold**: excludes 0):", ""]
     lines += [f"- run {i}: {folder} ({r.label})" for i, (folder, r) in enumerate(zip(folders, runs))]
+    if restricted:
+        lines.append(f"- paired over the settings every run holds: {', '.join(s for ss in axes.values() for s in ss)}")
     lines += ["", "| Split | Metric | " + " | ".join(f"run {i} - run 0" for i in range(1, len(runs))) + " |",
               "|---|---|" + "---|" * (len(runs) - 1)]
     for label, key in _splits(runs[0].summary):  # the first run's splits, in its report's order
-        if splits and key not in splits:
+        if (splits and key not in splits) or (key not in axes and key != "ood_average"):
             continue
         block = summary.paired(key)
         for j, metric in enumerate(SPLIT_METRICS):

@@ -18,6 +18,7 @@ import argparse
 import os
 import sys
 
+from bench.names import TASK_SEP
 from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 
@@ -39,7 +40,7 @@ SMOKE = SIMULATOR_SMOKE
 PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}
 
 
-SEP = "."  # internal setting names are "task.setting" (run folders); summary.json keys them "task/setting"
+SEP = TASK_SEP  # internal setting names are "task.setting" (run folders); summary.json keys them "task/setting"
 
 
 def axes_for(tasks) -> dict:

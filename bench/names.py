@@ -45,6 +45,16 @@ METHOD_LABELS = {
 }
 
 
+# A multi-task run (Meta-World) names a setting "task.setting" in its run folder (a folder name) and
+# "task/setting" in summary.json.
+TASK_SEP = "."
+
+
+def folder_setting(key: str) -> str:
+    """The run folder's name of a summary.json setting key: "task/setting" -> "task.setting"."""
+    return key.replace("/", TASK_SEP, 1)
+
+
 def _readable(name: str) -> str:
     text = name.replace("_", " ").strip()
     return text[:1].upper() + text[1:]

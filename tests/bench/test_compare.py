@@ -25,10 +25,11 @@ def noisy_world():
     return world, TabularPolicy(np.array([[[0.5, 0.0]], [[0.0, 0.0]], [[0.0, 2.0]]], np.float32))
 
 
-def run(out, world_model, profile=PROFILE):
+def run(out, world_model, profile=PROFILE, settings=("training", "shifted")):
     world, policy = noisy_world()
-    exp = Experiment(run="tabular", profile=profile, methods=("baseline", "psmc"), settings=("training", "shifted"),
-                     axes={"training": ["training"], "shift": ["shifted"]}, episodes=6, seed=0, replan_every=3,
+    axes = {a: [s] for a, s in (("training", "training"), ("shift", "shifted")) if s in settings}
+    exp = Experiment(run="tabular", profile=profile, methods=("baseline", "psmc"), settings=settings,
+                     axes=axes, episodes=6, seed=0, replan_every=3,
                      world_model=world_model, world_for_setting=lambda s: world, policy=policy,
                      world_info={"name": "noisy"}, policy_info={"name": "tabular"}, episode_steps=6, chunk_len=1)
     with RunStore.open(str(out), run_config(exp), resume=False) as store:
@@ -168,3 +169,18 @@ def test_across_pairs_one_method_episode_by_episode_between_runs(tmp_path, capsy
     assert cli.main(["compare", *folders, "--across", "baseline"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if "[" in line]
     assert rows and all("+0.000 [+0.000, +0.000]" in r or "+0.00 [+0.00, +0.00]" in r for r in rows)
+
+
+def test_across_pairs_only_the_settings_every_run_holds(tmp_path, capsys):
+    """A later run with fewer settings (resampled on the shifted setting only): --across pairs over that
+    setting, says so, and leaves out the splits it cannot pair (here the training axis)."""
+    a = run(tmp_path / "a", "clone")
+    b = run(tmp_path / "b", "resampled", settings=("shifted",))
+    assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--across", "psmc"]) == 0
+    md = capsys.readouterr().out
+    assert "- paired over the settings every run holds: shifted" in md
+    assert "Training (IND)" not in md
+    lines = md.splitlines()
+    row = lines[next(i for i, line in enumerate(lines) if line.startswith("| OOD average | Success@once")) + 2]
+    expected = b["settings"]["shifted"]["psmc"]["actions"]["value"] - a["settings"]["shifted"]["psmc"]["actions"]["value"]
+    assert f"{expected:+.2f}" in row.replace("**", ""), (row, expected)

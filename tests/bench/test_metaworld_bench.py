@@ -1,6 +1,6 @@
 """``python -m bench metaworld`` end to end at plumbing scale (real MuJoCo, the multi-task head with
 random weights): the report and summary.json in bench toy's layout with settings keyed task/setting,
-per-task blocks, and a resumed run that reruns nothing."""
+per-task blocks, a resumed run that reruns nothing, and compare reading its folder."""
 from __future__ import annotations
 
 import json
@@ -31,6 +31,10 @@ def test_smoke_run_writes_the_toy_layout_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert _run(out, "--resume") == 0
     assert "0 episodes run, 2 kept from disk" in capsys.readouterr().err
+    # compare --across finds the episodes of a "task/setting" key in the folder "task.setting"
+    assert main(["compare", str(out), str(out), "--across", "lt0.25"]) == 0
+    rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| Training (IND) |")]
+    assert rows == ["| Training (IND) | Success@once ↑ | +0.000 [+0.000, +0.000] |"], rows
 
 
 def test_bad_options_are_refused_by_name(tmp_path, capsys):
