@@ -18,7 +18,7 @@ import argparse
 import os
 import sys
 
-from bench.names import TASK_SEP
+from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
 from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 
@@ -40,18 +40,16 @@ SMOKE = SIMULATOR_SMOKE
 PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}
 
 
-SEP = TASK_SEP  # internal setting names are "task.setting" (run folders); summary.json keys them "task/setting"
-
-
 def axes_for(tasks) -> dict:
     """axis -> ["task.setting", ...] over ``tasks`` (drawer-like tasks have no reposition)."""
-    return {a: [f"{t}{SEP}{s}" for t in tasks for s in ss if not (s == "mid_episode_reposition" and t in NO_FREE_OBJECT)]
+    return {a: [f"{t}{TASK_SEP}{s}" for t in tasks for s in ss
+                if not (s == "mid_episode_reposition" and t in NO_FREE_OBJECT)]
             for a, ss in AXES_OF.items()}
 
 
 def public_key(name: str, tasks) -> str:
     """"task.setting" -> "task/setting" (the summary.json key); other names (methods: "lt0.25") unchanged."""
-    task, _, setting = name.partition(SEP)
+    task, _, setting = name.partition(TASK_SEP)
     return f"{task}/{setting}" if task in tasks and setting in SETTINGS else name
 
 
@@ -112,9 +110,9 @@ def _expand_settings(args, tasks) -> None:
     for g in args.settings:
         for item in g.replace(",", " ").split():
             if item in SETTINGS:
-                out += [k for ss in axes.values() for k in ss if k.endswith(SEP + item)]
+                out += [k for ss in axes.values() for k in ss if k.endswith(TASK_SEP + item)]
             else:
-                out.append(item.replace("/", SEP, 1))
+                out.append(folder_setting(item))
     args.settings = out
 
 
@@ -140,7 +138,7 @@ class WorldForSetting:
     def __call__(self, key: str):
         import numpy as np
 
-        task, setting = key.split(SEP, 1)
+        task, setting = key.split(TASK_SEP, 1)
         onehot = np.eye(len(self.policy_tasks), dtype=np.float32)[self.policy_tasks.index(task)]
         return self.base(task).with_setting(setting, instruction=onehot)
 
@@ -170,7 +168,7 @@ def per_task_reports(exp, report, world_model: str, tasks, num_resamples: int) -
 
     md, js = [], {}
     for t in tasks:
-        axes = {a: tuple(s for s in ss if s.startswith(t + SEP) and s in exp.settings)
+        axes = {a: tuple(s for s in ss if s.startswith(t + TASK_SEP) and s in exp.settings)
                 for a, ss in exp.axes.items()}
         axes = {a: ss for a, ss in axes.items() if ss}
         cells = {(s, m): v for (s, m), v in report.cells.items() if any(s in ss for ss in axes.values())}
