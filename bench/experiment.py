@@ -127,3 +127,22 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
         log(f"resuming: {already} episodes already on disk are kept, {total} to run")
     return run_units(exp, store, pending, session, already=already, progress=progress, stop_after=stop_after,
                      log=log, on_episode=on_episode)
+
+
+def run_and_report(exp: Experiment, out: str, args: Any, report: Callable[[Experiment, RunStore], str] | None = None,
+                   files: str = "results.md, summary.json, summary.png") -> dict:
+    """A run's command: opens ``out`` (``--resume``), runs the missing episodes (``--stop-after``,
+    ``--no-progress``), builds the report (``report(exp, store) -> markdown``; default bench.report's
+    ``build_report`` with ``--bootstrap`` / ``--no-plot``), prints it and a line of counts. Returns the counts."""
+    from bench.report import build_report
+
+    if report is None:
+        report = lambda e, store: build_report(e, store, num_resamples=args.bootstrap,  # noqa: E731
+                                               make_plot=not args.no_plot)
+    with RunStore.open(out, run_config(exp), resume=args.resume) as store:
+        stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
+        markdown = report(exp, store)
+    print(markdown)
+    print(f"bench {exp.run}: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
+          f"{stats['pending']} still missing; results in {out}/{files}", file=sys.stderr)
+    return stats

@@ -16,7 +16,7 @@ import argparse
 import sys
 
 from bench.methods import MethodSpec
-from bench.options import add_policy_options, add_run_options, experiment_from_args
+from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
 from bench.profiles import PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders, table_a1
 from worldmodels.maniskill.settings import AXES  # training, execution, dynamics
 
@@ -54,18 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "physx_cpu env in this process, ray = --workers Ray actors with one physx_cpu env "
                              "each (worldmodels.maniskill.ray_actors; a local Ray cluster, or the one RAY_ADDRESS names), "
                              "gpu = one physx_cuda env with --num-envs rows (needs a GPU and the PhysX GPU library).")
-    parser.add_argument("--workers", type=int, default=None, metavar="W",
+    parser.add_argument("--workers", type=positive_int("--workers"), default=None, metavar="W",
                         help="worker processes of the pool backend (default: the CPU cores available).")
-    parser.add_argument("--num-envs", type=int, default=64, metavar="N",
+    parser.add_argument("--num-envs", type=positive_int("--num-envs"), default=64, metavar="N",
                         help="rows of the GPU env (gpu backend; default 64).")
     parser.set_defaults(_parser=parser)
-
-
-def random_policy(obs_dim: int, seed: int):
-    """The PickCube chunk head (same shapes as the trained one) with random weights: plumbing only."""
-    from policies.maniskill_policy import random_chunk_policy
-
-    return random_chunk_policy(obs_dim, seed)
 
 
 def world_info() -> dict:
@@ -79,22 +72,16 @@ def world_info() -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import pytree_fingerprint, run_config, run_experiment
-    from bench.report import build_report
-    from bench.store import RunStore
+    from bench.experiment import pytree_fingerprint, run_and_report
 
     parser = args._parser
-    if args.workers is not None and args.workers < 1:
-        parser.error(f"argument --workers: must be >= 1, got {args.workers}")
-    if args.num_envs < 1:
-        parser.error(f"argument --num-envs: must be >= 1, got {args.num_envs}")
     prepared = experiment_from_args(parser, args, run="maniskill", profiles=PROFILES, axes=AXES)
     if prepared is None:
         return 0
     exp, out = prepared
     profile, settings = exp.profile, exp.settings
 
-    from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train
+    from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train, random_chunk_policy
     from worldmodels.maniskill.settings import CHUNK_LEN, SettingWorld, make_base_world
 
     print(f"bench maniskill: profile {profile.name}: {profile.note}", file=sys.stderr)
@@ -104,7 +91,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"bench maniskill: loading (or training) the PickCube policy in {args.policy_cache} ...",
               file=sys.stderr)
         if args.policy_init == "random":
-            policy, meta = random_policy(base.layout.obs_dim, args.policy_seed), {"train": {"data_hash": None}}
+            policy, meta = random_chunk_policy(base.layout.obs_dim, args.policy_seed), {"train": {"data_hash": None}}
             print("bench maniskill: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
         else:
             # trained in its own fixed-schedule pool (reproducible data; see load_or_train)
@@ -115,13 +102,7 @@ def main(args: argparse.Namespace) -> int:
         exp.world_info = world_info()
         exp.policy_info = {"name": f"maniskill_policy ({args.policy_init})", "seed": args.policy_seed,
                            "fingerprint": pytree_fingerprint(policy), "data_hash": meta["train"]["data_hash"]}
-        with RunStore.open(out, run_config(exp), resume=args.resume) as store:
-            stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
-            markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+        run_and_report(exp, out, args)
     finally:
         base.close()
-    print(markdown)
-    print(f"bench maniskill: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
-          f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",
-          file=sys.stderr)
     return 0

@@ -19,7 +19,8 @@ import os
 import sys
 
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
-from bench.options import add_policy_options, add_run_options, experiment_from_args
+from bench.options import (add_policy_options, add_run_options, experiment_from_args, positive_int,
+                           report_only_store)
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 
 DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
@@ -84,7 +85,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where the simulators step (make_world's backend, worldmodels.executors; where the episodes run is "
                              "--executor): pool = --workers processes per task "
                              "(default), local = one env per task in this process, ray = --workers Ray actors per task.")
-    parser.add_argument("--workers", type=int, default=2, metavar="W", help="simulators per task (default 2).")
+    parser.add_argument("--workers", type=positive_int("--workers"), default=2, metavar="W",
+                        help="simulators per task (default 2).")
     parser.set_defaults(_parser=parser)
 
 
@@ -182,16 +184,18 @@ def per_task_reports(exp, report, world_model: str, tasks, num_resamples: int) -
     return "\n".join(md), js
 
 
-def _finish_report(out, tasks, markdown: str, per_task: tuple[str, dict]) -> str:
-    """Adds the per-task tables to results.md and summary.json and keys summary.json "task/setting"."""
+def pooled_and_per_task_report(exp, store, out, tasks, args) -> str:
+    """The run's report (bench.report's ``run_report``: the pooled tables, axes over all tasks) with one
+    table per task added to results.md and summary.json, and summary.json keyed "task/setting"."""
     import json
 
-    from bench.store import write_json_atomic
+    from bench.report import run_report
+    from bench.store import write_json_atomic, write_text_atomic
 
-    task_md, task_js = per_task
-    markdown += "\n" + task_md
-    with open(os.path.join(out, "results.md"), "w") as f:
-        f.write(markdown)
+    report = run_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+    task_md, task_js = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
+    markdown = report.markdown + "\n" + task_md
+    write_text_atomic(os.path.join(out, "results.md"), markdown)
     path = os.path.join(out, "summary.json")
     with open(path) as f:
         summary = json.load(f)
@@ -201,27 +205,16 @@ def _finish_report(out, tasks, markdown: str, per_task: tuple[str, dict]) -> str
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import pytree_fingerprint, run_config, run_experiment
-    from bench.report import run_report
-    from bench.store import RunStore
+    from bench.experiment import pytree_fingerprint, run_and_report
 
     parser = args._parser
-    if args.workers < 1:
-        parser.error(f"argument --workers: must be >= 1, got {args.workers}")
     tasks = _task_list(parser, args.tasks)
     _expand_settings(args, tasks)
     axes = axes_for(tasks)
     report_only, args.report_only = args.report_only, False
     exp, out = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes)
     if report_only:  # the report of the episodes on disk (pooled, per task, task/setting keys); nothing runs
-        store = RunStore.open_readonly(out)
-        exp.profile = PROFILES.get(store.config.get("profile"), exp.profile)
-        if args.episodes is None:
-            found = [max(store.finished(s, m), default=-1) + 1 for s in exp.settings for m in exp.methods]
-            exp.episodes = max(found + [1])
-        report = run_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
-        per_task = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
-        print(_finish_report(out, tasks, report.markdown, per_task))
+        print(pooled_and_per_task_report(exp, report_only_store(exp, out, PROFILES, args), out, tasks, args))
         return 0
     profile = exp.profile
     from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
@@ -246,17 +239,9 @@ def main(args: argparse.Namespace) -> int:
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),
                            "data_hash": meta["train"]["data_hash"]}
-        with RunStore.open(out, run_config(exp), resume=args.resume) as store:
-            stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
-            report = run_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
-            per_task = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
+        run_and_report(exp, out, args, lambda exp, store: pooled_and_per_task_report(exp, store, out, tasks, args))
     finally:
         close_worlds()
-    markdown = _finish_report(out, tasks, report.markdown, per_task)
-    print(markdown)
-    print(f"bench metaworld: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
-          f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",
-          file=sys.stderr)
     return 0
 
 

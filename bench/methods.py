@@ -74,20 +74,6 @@ class MethodSpec:
         out.update({k: (float(v) if isinstance(v, float) else v) for k, v in fields.items()})
         return out
 
-    def describe(self) -> str:
-        """Short parameter string for table headers."""
-        if self.kind == "decode":
-            return f"{self.name}: T={self.temperature:g}"
-        c = self.config()
-        if self.kind == "psmc":
-            schedule = (f"adaptive schedule (CESS >= {float(c.adaptive_ess):g} N)" if c.schedule == "adaptive"
-                        else f"ramp={c.ramp_chunks}")
-            return (f"{self.name}: N={c.num_particles}, P={c.horizon}, alpha={float(c.alpha):g}, "
-                    f"kappa={float(c.ess_threshold):g}, {schedule}, ESS check every {c.resample_every}, "
-                    f"target={c.target}")
-        return (f"{self.name}: P={c.horizon}, B={c.block_size}, M={c.num_steps}, alpha={float(c.alpha):g}, "
-                f"T={float(c.temperature):g}")
-
 
 @jax.jit
 def _decode_plan(key, policy, world, state, temperature):

@@ -127,7 +127,7 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
                        help="with --batch-episodes: map = loop over the episodes inside the program, bit for bit "
                             "the serial runner's records (default); vmap = vectorised over episodes (for "
                             "accelerators; float diagnostics can differ in the last bits).")
-    group.add_argument("--latency-episodes", type=int, default=4, metavar="S",
+    group.add_argument("--latency-episodes", type=positive_int("--latency-episodes", 0), default=4, metavar="S",
                        help="with --batch-episodes: episodes 0..S-1 of every setting run serially, methods "
                             "interleaved, for the latency column (default 4; 0: no latency).")
 
@@ -185,7 +185,6 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     """
     from bench.experiment import Experiment
     from bench.report import build_report
-    from bench.store import RunStore
 
     profile, methods, settings, episodes, replan, out = resolve_run_options(
         parser, args, run=run, profiles=profiles, axes=axes)
@@ -193,14 +192,23 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
                      episodes=episodes, seed=args.seed, replan_every=replan, world_model=args.world_model,
                      execution=execution_from_args(parser, args))
     if args.report_only:
-        store = RunStore.open_readonly(out)
-        exp.profile = profiles.get(store.config.get("profile"), profile)
-        if args.episodes is None:  # every episode on disk, whatever profile default the CLI has
-            found = [max(store.finished(s, m), default=-1) + 1 for s in settings for m in exp.methods]
-            exp.episodes = max(found + [1])
-        print(build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+        print(build_report(exp, report_only_store(exp, out, profiles, args), num_resamples=args.bootstrap,
+                           make_plot=not args.no_plot))
         return None
     return exp, out
+
+
+def report_only_store(exp, out: str, profiles: Mapping[str, Profile], args: argparse.Namespace):
+    """``--report-only``: the run folder ``out`` opened for reading, ``exp`` set to the profile recorded
+    there and, unless --episodes was given, to every episode on disk (whatever the CLI's default)."""
+    from bench.store import RunStore
+
+    store = RunStore.open_readonly(out)
+    exp.profile = profiles.get(store.config.get("profile"), exp.profile)
+    if args.episodes is None:
+        found = [max(store.finished(s, m), default=-1) + 1 for s in exp.settings for m in exp.methods]
+        exp.episodes = max(found + [1])
+    return store
 
 
 POLICY_BACKEND_HELP = {
@@ -223,8 +231,6 @@ def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
     latency = getattr(args, "latency_episodes", 4)
     if address is not None and executor != "ray":
         parser.error("argument --ray-address: needs --executor ray")
-    if latency < 0:
-        parser.error(f"argument --latency-episodes: must be >= 0, got {latency}")
     if executor == "local" and batch is None:
         return None
     return Execution(executor=executor, ray_address=address, batch_episodes=batch,

@@ -11,7 +11,7 @@ import platform
 from typing import Any, Mapping, NamedTuple, Sequence
 
 from bench.metrics import CONVENTIONS, episode_arrays
-from bench.store import RunStore, write_json_atomic
+from bench.store import RunStore, write_json_atomic, write_text_atomic
 
 
 def describe_method(name: str, spec: Mapping) -> str:
@@ -133,10 +133,7 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
     if timing_markdown(timing):
         markdown += "\n" + timing_markdown(timing)
     out = store.out_dir
-    tmp = os.path.join(out, f".results.md.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        f.write(markdown)
-    os.replace(tmp, os.path.join(out, "results.md"))
+    write_text_atomic(os.path.join(out, "results.md"), markdown)
     summary_json = summary_to_json(summary, world_model)
     summary_json["diagnostics"] = {m: {k: sum(v) / len(v) for k, v in by_key.items()}
                                    for m, by_key in diagnostics.items()}

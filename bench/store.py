@@ -33,16 +33,22 @@ class ConfigMismatchError(RunFolderError):
     """--resume into a folder whose config.json differs from this run's config."""
 
 
-def write_json_atomic(path: str, obj: Any) -> None:
-    """Writes ``obj`` as JSON to ``path`` via a temporary file in the same folder and a rename."""
+def write_text_atomic(path: str, text: str) -> None:
+    """Writes ``text`` to ``path`` via a temporary file in the same folder, flushed, then a rename: a
+    reader (or a kill) never sees half a file."""
     folder = os.path.dirname(path) or "."
     os.makedirs(folder, exist_ok=True)
     tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")
     with open(tmp, "w") as f:
-        json.dump(obj, f, indent=None, separators=(",", ":"), sort_keys=True)
+        f.write(text)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
+
+
+def write_json_atomic(path: str, obj: Any) -> None:
+    """``write_text_atomic`` of ``obj`` as compact JSON with sorted keys."""
+    write_text_atomic(path, json.dumps(obj, indent=None, separators=(",", ":"), sort_keys=True))
 
 
 def normalise(obj: Any) -> Any:

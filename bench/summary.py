@@ -162,36 +162,30 @@ def _setting_estimates(per_setting: Mapping, methods: Sequence[str], metrics: Se
 def _aggregate(per_setting: Mapping, axis_settings: Mapping, methods: Sequence[str], metrics: Sequence[str],
                counts: Mapping, level: float) -> tuple[dict, dict]:
     """Axis estimates (plain means of their settings' values, per bootstrap replicate) and the
-    axis-balanced OOD average, from per_setting[s][m][k] = (point, replicates)."""
-    axis_reps: dict = {}
-    axes_est: dict = {}
-    for a, ss in axis_settings.items():
-        axis_reps[a], axes_est[a] = {}, {}
-        for m in methods:
-            axis_reps[a][m], axes_est[a][m] = {}, {}
-            for k in metrics:
-                parts = [per_setting[s].get(m, {}).get(k) for s in ss]
-                if any(p is None for p in parts):
-                    axes_est[a][m][k] = None
-                    continue
-                point = float(np.mean([p[0] for p in parts]))
-                reps = np.mean([p[1] for p in parts], axis=0)
-                axis_reps[a][m][k] = (point, reps)
-                axes_est[a][m][k] = _estimate(point, reps, sum(counts[s].get(m, 0) for s in ss), level)
+    axis-balanced OOD average (the plain mean of the OOD axes' values), from per_setting[s][m][k] =
+    (point, replicates)."""
 
+    def mean(parts, n):  # (point, replicates) and Estimate of the mean of parts; None if one is missing
+        if not parts or any(p is None for p in parts):
+            return None, None
+        point, reps = float(np.mean([p[0] for p in parts])), np.mean([p[1] for p in parts], axis=0)
+        return (point, reps), _estimate(point, reps, n, level)
+
+    def episodes(m, settings):
+        return sum(counts[s].get(m, 0) for s in settings)
+
+    axis_reps = {a: {m: {} for m in methods} for a in axis_settings}
+    axes_est = {a: {m: {} for m in methods} for a in axis_settings}
+    for a, ss in axis_settings.items():
+        for m in methods:
+            for k in metrics:
+                reps, axes_est[a][m][k] = mean([per_setting[s].get(m, {}).get(k) for s in ss], episodes(m, ss))
+                if reps is not None:
+                    axis_reps[a][m][k] = reps
     ood_axes = [a for a in axis_settings if a != TRAINING_AXIS]
-    ood_est: dict = {}
-    for m in methods:
-        ood_est[m] = {}
-        for k in metrics:
-            parts = [axis_reps[a][m].get(k) for a in ood_axes]
-            if not parts or any(p is None for p in parts):
-                ood_est[m][k] = None
-                continue
-            point = float(np.mean([p[0] for p in parts]))
-            reps = np.mean([p[1] for p in parts], axis=0)
-            n = sum(counts[s].get(m, 0) for a in ood_axes for s in axis_settings[a])
-            ood_est[m][k] = _estimate(point, reps, n, level)
+    ood_settings = [s for a in ood_axes for s in axis_settings[a]]
+    ood_est = {m: {k: mean([axis_reps[a][m].get(k) for a in ood_axes], episodes(m, ood_settings))[1]
+                   for k in metrics} for m in methods}
     return axes_est, ood_est
 
 

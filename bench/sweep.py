@@ -325,7 +325,7 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
 
     from bench.names import TRAINING_AXIS
     from bench.report import machine_line, run_report
-    from bench.store import write_json_atomic
+    from bench.store import write_json_atomic, write_text_atomic
     from bench.summary import OOD_AVERAGE, summarize
 
     report = run_report(exp, store, num_resamples=num_resamples, make_plot=False)
@@ -355,10 +355,7 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
     if schedule_rows:
         markdown += "\n" + schedule_markdown(schedule_rows, splits)
     out = store.out_dir
-    tmp = os.path.join(out, f".sweep.md.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        f.write(markdown)
-    os.replace(tmp, os.path.join(out, "sweep.md"))
+    write_text_atomic(os.path.join(out, "sweep.md"), markdown)
     write_json_atomic(os.path.join(out, "sweep.json"), {"splits": splits, "rows": rows, "schedules": schedule_rows,
                                                         "axis_settings": {a: list(ss) for a, ss in
                                                                           summary.axis_settings.items()}})
@@ -382,26 +379,18 @@ def make_experiment(parser: argparse.ArgumentParser, args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import run_config, run_experiment
+    from bench.experiment import run_and_report
     from bench.store import RunStore
     from bench.toy import _load_policy, attach_toy_world
 
-    parser = args._parser
-    exp = make_experiment(parser, args)
-    out = args.out
+    exp = make_experiment(args._parser, args)
+    report = lambda e, store: build_sweep_report(e, store, num_resamples=args.bootstrap,  # noqa: E731
+                                                 make_plot=not args.no_plot)
     if args.report_only:
-        store = RunStore.open_readonly(out)
-        print(build_sweep_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
+        print(report(exp, RunStore.open_readonly(args.out)))
         return 0
     attach_toy_world(exp, _load_policy(args), args)
-    grid = len(exp.methods) - 1
-    print(f"bench sweep: {grid} grid points + baseline x {len(exp.settings)} settings x {exp.episodes} episodes "
-          f"-> {out}", file=sys.stderr)
-    with RunStore.open(out, run_config(exp), resume=args.resume) as store:
-        stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
-        markdown = build_sweep_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
-    print(markdown)
-    print(f"bench sweep: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
-          f"{stats['pending']} still missing; results in {out}/sweep.md, sweep.png, results.md", file=sys.stderr)
+    print(f"bench sweep: {len(exp.methods) - 1} grid points + baseline x {len(exp.settings)} settings x "
+          f"{exp.episodes} episodes -> {args.out}", file=sys.stderr)
+    run_and_report(exp, args.out, args, report, files="sweep.md, sweep.png, results.md")
     return 0
-

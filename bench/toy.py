@@ -74,12 +74,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(_parser=parser)
 
 
-def _world_fingerprint(toy, settings) -> str:
-    from bench.experiment import pytree_fingerprint
-
-    return pytree_fingerprint([toy.make_world(s) for s in settings])
-
-
 def _load_policy(args: argparse.Namespace):
     if args.policy_init == "random":
         import jax
@@ -114,16 +108,15 @@ def attach_toy_world(exp, policy, args: argparse.Namespace):
     exp.world_for_setting = world_for_setting
     exp.policy = policy
     exp.world_info = {"name": "toy", "episode_steps": int(toy.EPISODE_STEPS), "chunk_len": int(toy.CHUNK_LEN),
-                      "fingerprint": _world_fingerprint(toy, list(toy.SETTINGS))}
+                      "fingerprint": pytree_fingerprint([toy.make_world(s) for s in toy.SETTINGS])}
     exp.policy_info = {"name": f"toy_policy ({args.policy_init})", "seed": args.policy_seed,
                        "fingerprint": pytree_fingerprint(policy)}
     return world_for_setting
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import pytree_fingerprint, run_config, run_experiment
+    from bench.experiment import pytree_fingerprint, run_and_report
     from bench.report import build_report
-    from bench.store import RunStore
 
     parser = args._parser
     axes = toy_axes()
@@ -148,8 +141,8 @@ def main(args: argparse.Namespace) -> int:
             policy, exp.policy_info["fingerprint"], world_for_setting, args.learned_cache, args.learned_model,
             members=args.learned_members, aggregation_rounds=args.learned_rounds, verbose=True)
         exp.world_info["learned_model"] = {**info, "fingerprint": pytree_fingerprint(params)}
-    with RunStore.open(out, run_config(exp), resume=args.resume) as store:
-        stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
+
+    def report(exp, store):
         if args.world_model == "learned":  # model quality per setting: model_quality.md / .json
             from worldmodels.clone import ResampledWorld, clonable
             from worldmodels.learned.quality import write_quality_report
@@ -158,9 +151,7 @@ def main(args: argparse.Namespace) -> int:
                                  {"learned": exp.model_world_for_setting,
                                   "resampled": lambda s: ResampledWorld(world_for_setting(s))},
                                  policy, exp.settings, exp.episodes, exp.seed, exp.world_info["learned_model"], axes)
-        markdown = build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
-    print(markdown)
-    print(f"bench toy: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
-          f"{stats['pending']} still missing; results in {out}/results.md, summary.json, summary.png",
-          file=sys.stderr)
+        return build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
+
+    run_and_report(exp, out, args, report)
     return 0

@@ -31,6 +31,7 @@ import sys
 import time
 import traceback
 from pathlib import Path
+from typing import Any, NamedTuple
 
 DESCRIPTION = __doc__
 
@@ -48,7 +49,7 @@ class PerfProfile:
     ladder: bool  # the ladder's middle rungs (bench.perf.limit)
     others_rounds: int
     maniskill: bool
-    particles_n: int = 64
+    particles_n: int = 64  # N of the sections at one size (limit, compile, others, appendix_i, torch_bridge)
     horizon: int = 10
 
 
@@ -81,17 +82,33 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="skip loading/training the BC policy; use a random-weight MLP of the same size")
 
 
-def _parse_sections(text: str, parser_error) -> tuple[str, ...]:
+def _parse_sections(text: str) -> tuple[str, ...]:
     chosen = tuple(s.strip() for s in text.split(",") if s.strip())
     bad = [s for s in chosen if s not in SECTIONS]
     if bad or not chosen:
-        parser_error(f"--sections: unknown {bad or text!r}; choose from {','.join(SECTIONS)}")
+        raise SystemExit(f"error: --sections: unknown {bad or text!r}; choose from {','.join(SECTIONS)}")
     return chosen
 
 
 # ---------------------------------------------------------------- setup
 
-def _setup(profile: PerfProfile, random_only: bool) -> dict:
+class PerfEnv(NamedTuple):
+    """What every section measures with: the toy training world, its initial state, the policies by
+    name ("bc" when loaded, "random"), the one the sections use, where it came from, the profile."""
+
+    world: Any
+    state0: Any
+    policies: dict
+    main_policy: str
+    policy_source: str
+    profile: PerfProfile
+
+    @property
+    def policy(self):
+        return self.policies[self.main_policy]
+
+
+def _setup(profile: PerfProfile, random_only: bool) -> PerfEnv:
     import jax
     import numpy as np
 
@@ -118,8 +135,7 @@ def _setup(profile: PerfProfile, random_only: bool) -> dict:
     low, high = (bc.action_low, bc.action_high) if bc is not None else (-np.ones(world.action_dim), np.ones(world.action_dim))
     random_policy = make_policy(mlp.init(jax.random.key(123), cfg), low, high, cfg.fine_index)
     policies = {"bc": bc, "random": random_policy} if bc is not None else {"random": random_policy}
-    return {"world": world, "state0": state0, "policies": policies, "policy_source": source,
-            "main_policy": "bc" if bc is not None else "random", "profile": profile}
+    return PerfEnv(world, state0, policies, "bc" if bc is not None else "random", source, profile)
 
 
 def _psmc_config(profile: PerfProfile, num_particles: int | None = None, horizon: int | None = None, alpha=2.5):
@@ -131,7 +147,7 @@ def _psmc_config(profile: PerfProfile, num_particles: int | None = None, horizon
 
 # ---------------------------------------------------------------- sections
 
-def section_limit(env: dict) -> dict:
+def section_limit(env: PerfEnv) -> dict:
     """psmc.power_smc / limit at N = 64, P = 10 for each policy; the ladder of psmc's pieces (full profile)."""
     import jax
 
@@ -139,8 +155,8 @@ def section_limit(env: dict) -> dict:
     from bench.perf import limit as pl
     from bench.perf import timing as pt
 
-    prof, world, s0 = env["profile"], env["world"], env["state0"]
-    n, p = (8 if prof.name == "tiny" else 64), prof.horizon
+    prof, world, s0 = env.profile, env.world, env.state0
+    n, p = prof.particles_n, prof.horizon
     cfg = _psmc_config(prof, n, p)
     key = jax.random.key(7)
     programs = {"limit": pl.jit_rung("limit")}
@@ -148,12 +164,12 @@ def section_limit(env: dict) -> dict:
         programs.update({f"ladder_{rung}": pl.jit_rung(rung) for rung in pl.RUNGS[1:]})
     programs["psmc"] = jax.jit(psmc.power_smc)
     out = {"num_particles": n, "horizon": p, "compile": {}, "policies": {}}
-    pol0 = env["policies"][env["main_policy"]]
+    pol0 = env.policy
     compiled = {}
     for name, fn in programs.items():
         compiled[name], out["compile"][name] = pt.compile_and_warm(fn, key, pol0, world, s0, cfg)
         print(f"  compiled {name}: {out['compile'][name]['total_compile_s']:.1f} s", file=sys.stderr, flush=True)
-    for pname, pol in env["policies"].items():
+    for pname, pol in env.policies.items():
         cands = {name: (lambda c=c, pol=pol: c(key, pol, world, s0, cfg)) for name, c in compiled.items()}
         for fn in cands.values():  # warm with this policy's weights (same program, new leaves)
             pt.block(fn())
@@ -165,7 +181,7 @@ def section_limit(env: dict) -> dict:
     return out
 
 
-def section_compile(env: dict) -> dict:
+def section_compile(env: PerfEnv) -> dict:
     """Cold compile of the Table A1 configuration (toy world, BC policy) and the no-retrace proof."""
     import jax
     import numpy as np
@@ -173,11 +189,9 @@ def section_compile(env: dict) -> dict:
     import psmc
     from bench.perf import timing as pt
 
-    prof, world, s0 = env["profile"], env["world"], env["state0"]
-    n = 8 if prof.name == "tiny" else 64
-    pols = env["policies"]
-    pol0 = pols[env["main_policy"]]
-    other = pols["random"]
+    prof, world, s0 = env.profile, env.world, env.state0
+    n = prof.particles_n
+    pol0, other = env.policy, env.policies["random"]
     traces = {"count": 0}
 
     def counted(key, policy, world_, state0, config):
@@ -220,7 +234,7 @@ def section_compile(env: dict) -> dict:
             "component_compile_s": comp, "num_particles": n, "load_average": pt.load_average()}
 
 
-def section_others(env: dict) -> dict:
+def section_others(env: PerfEnv) -> dict:
     """psmc against eager torch (bench.perf.torch_reference) and the particles library, same everything."""
     import jax
     import numpy as np
@@ -231,8 +245,7 @@ def section_others(env: dict) -> dict:
     from bench.perf import timing as pt
     from bench.perf import torch_reference as tr
 
-    prof, world, s0 = env["profile"], env["world"], env["state0"]
-    pol = env["policies"][env["main_policy"]]
+    prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     n, p = prof.particles_n, prof.horizon
     cfg = _psmc_config(prof, n, p)
     key = jax.random.key(21)
@@ -264,7 +277,7 @@ def section_others(env: dict) -> dict:
             "one_run_log_evidence": sanity, "load_average": pt.load_average()}
 
 
-def section_resampling(env: dict) -> dict:
+def section_resampling(env: PerfEnv) -> dict:
     """psmc.systematic_resample(key, log_w, N) against blackjax.smc.resampling.systematic(key, w, N)."""
     import blackjax
     import jax
@@ -273,7 +286,7 @@ def section_resampling(env: dict) -> dict:
     import psmc
     from bench.perf import timing as pt
 
-    prof = env["profile"]
+    prof = env.profile
     rows = []
     f_psmc = jax.jit(psmc.systematic_resample, static_argnums=2)
     f_bj = jax.jit(bres.systematic, static_argnums=2)
@@ -298,16 +311,15 @@ def section_resampling(env: dict) -> dict:
             "load_average": pt.load_average()}
 
 
-def section_scaling(env: dict) -> dict:
+def section_scaling(env: PerfEnv) -> dict:
     """psmc planner time and XLA memory over N (P = 10) and over P (N = 64)."""
     import jax
 
     import psmc
     from bench.perf import timing as pt
 
-    prof, world, s0 = env["profile"], env["world"], env["state0"]
-    pol = env["policies"][env["main_policy"]]
-    base_n = 8 if prof.name == "tiny" else 64
+    prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
+    base_n = prof.particles_n
     configs = [(n, prof.horizon) for n in prof.scaling_n] + [(base_n, p) for p in prof.scaling_p]
     seen, rows = set(), []
     for n, p in configs:
@@ -347,7 +359,7 @@ def baseline_planner(key, policy, world, state0, temperature, horizon: int):
     return jax.lax.scan(chunk, state0, jax.random.split(key, horizon))
 
 
-def section_appendix_i(env: dict) -> dict:
+def section_appendix_i(env: PerfEnv) -> dict:
     """Appendix I measured: planner-side times over the baseline, and s_eff(N) = N tau(1) / tau(N)."""
     import functools
 
@@ -358,10 +370,9 @@ def section_appendix_i(env: dict) -> dict:
     from bench.perf import limit as pl
     from bench.perf import timing as pt
 
-    prof, world, s0 = env["profile"], env["world"], env["state0"]
-    pol = env["policies"][env["main_policy"]]
+    prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     p = prof.horizon
-    n = 8 if prof.name == "tiny" else 64
+    n = prof.particles_n
     moves = 4 if prof.name == "tiny" else 64
     block = p
     key = jax.random.key(41)
@@ -400,16 +411,6 @@ def section_appendix_i(env: dict) -> dict:
     }
 
 
-def section_metaworld(env: dict) -> dict:
-    """worldmodels.metaworld.perf.measure(): bridge steps/s against raw mj_step, one psmc plan."""
-    return _simulator_bridge("worldmodels.metaworld.perf")
-
-
-def section_maniskill(env: dict) -> dict:
-    """worldmodels.maniskill.perf.measure(): the ManiSkill bridge's steps/s and one psmc plan."""
-    return _simulator_bridge("worldmodels.maniskill.perf")
-
-
 def _simulator_bridge(module: str) -> dict:
     """{"available": True, **module.measure()}, or why not (the simulator's extra not installed, or it
     failed): reported, never breaking the perf run."""
@@ -422,8 +423,7 @@ def _simulator_bridge(module: str) -> dict:
                 "traceback": traceback.format_exc(limit=3)}
 
 
-def section_torch_bridge(env: dict) -> dict:
-    """bench.perf.torch_bridge.measure(): the torch policy bridge against the JAX-native head."""
+def _torch_bridge(env: PerfEnv) -> dict:
     from bench.perf import torch_bridge
 
     return torch_bridge.measure(env)
@@ -431,8 +431,9 @@ def section_torch_bridge(env: dict) -> dict:
 
 SECTION_FUNCTIONS = {"limit": section_limit, "compile": section_compile, "others": section_others,
                      "resampling": section_resampling, "scaling": section_scaling, "appendix_i": section_appendix_i,
-                     "maniskill": section_maniskill, "torch_bridge": section_torch_bridge,
-                     "metaworld": section_metaworld}
+                     "maniskill": lambda env: _simulator_bridge("worldmodels.maniskill.perf"),
+                     "torch_bridge": _torch_bridge,
+                     "metaworld": lambda env: _simulator_bridge("worldmodels.metaworld.perf")}
 assert tuple(SECTION_FUNCTIONS) == SECTIONS  # one function per section, in the report's order
 
 
@@ -453,12 +454,13 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
         command: str = "", resume: bool = False) -> dict:
     """Runs the chosen sections, writing ``perf.json`` after each and the report at the end."""
     from bench.perf import report as perf_report
+    from bench.store import write_text_atomic
 
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     env = _setup(profile, random_only)
     results = {"meta": {**machine_info(), "profile": dataclasses.asdict(profile), "command": command,
-                        "policy_source": env["policy_source"], "sections": list(sections)}}
+                        "policy_source": env.policy_source, "sections": list(sections)}}
     json_path = out_dir / "perf.json"
     if resume and json_path.exists():
         old = json.loads(json_path.read_text())
@@ -472,9 +474,7 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
 
     def save():
         results["meta"]["elapsed_s"] = time.perf_counter() - t_start
-        tmp = json_path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(results, indent=2, default=float))
-        os.replace(tmp, json_path)
+        write_text_atomic(str(json_path), json.dumps(results, indent=2, default=float))
 
     for name in sections:
         if name in results:
@@ -506,7 +506,7 @@ def main(args: argparse.Namespace) -> int:
     name = args.profile or ("quick" if args.quick else "full")
     if args.profile and args.quick and args.profile != "quick":
         raise SystemExit("python -m bench perf: error: --quick and --profile disagree")
-    sections = _parse_sections(args.sections, lambda msg: (_ for _ in ()).throw(SystemExit(f"error: {msg}")))
+    sections = _parse_sections(args.sections)
     command = "python -m bench perf " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "python -m bench perf"
     run(Path(args.out), PROFILES[name], sections, args.random_policy_only, command, args.resume)
     return 0

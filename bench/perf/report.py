@@ -127,14 +127,6 @@ def _appendix_md(r: dict) -> list[str]:
             f"The Power-SMC/MH wall-clock ratio is {m['psmc'] / m['mh']:.3f}.", ""]
 
 
-def _maniskill_md(r: dict) -> list[str]:
-    return _bridge_md("## 5. ManiSkill bridge", r)
-
-
-def _metaworld_md(r: dict) -> list[str]:
-    return _bridge_md("## 7. Meta-World bridge (MuJoCo)", r)
-
-
 def _bridge_md(title: str, r: dict) -> list[str]:
     """A simulator bridge's section: its scalar quantities in one table (or why it was not measured)."""
     lines = [title, ""]
@@ -262,11 +254,10 @@ def write_report(results: dict, out_dir: Path) -> Path:
              f"- total run time {meta.get('elapsed_s', 0):.0f} s (this invocation). All times warm, compile excluded, block_until_ready, "
              "medians of interleaved repetitions.", ""]
     writers = {"limit": _limit_md, "others": _others_md, "resampling": _resampling_md, "scaling": _scaling_md,
-               "compile": _compile_md, "appendix_i": _appendix_md, "maniskill": _maniskill_md,
-               "metaworld": _metaworld_md,
-               "torch_bridge": _torch_bridge_md}
-    for name in ("limit", "others", "resampling", "scaling", "compile", "appendix_i", "maniskill", "torch_bridge",
-                 "metaworld"):
+               "compile": _compile_md, "appendix_i": _appendix_md,
+               "maniskill": lambda r: _bridge_md("## 5. ManiSkill bridge", r), "torch_bridge": _torch_bridge_md,
+               "metaworld": lambda r: _bridge_md("## 7. Meta-World bridge (MuJoCo)", r)}  # in the report's order
+    for name, writer in writers.items():
         r = results.get(name)
         if r is None:
             continue
@@ -274,7 +265,7 @@ def write_report(results: dict, out_dir: Path) -> Path:
             lines += [f"## {name}: FAILED", "", "```", r["error"], "```", ""]
             continue
         try:
-            lines += writers[name](r)
+            lines += writer(r)
         except (KeyError, TypeError, ZeroDivisionError) as err:
             lines += [f"## {name}: could not be rendered ({type(err).__name__}: {err})", ""]
     try:

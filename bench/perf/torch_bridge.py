@@ -28,8 +28,7 @@ def measure(env: dict[str, Any]) -> dict:
     from policies.torch_bridge import PolicyDecode, TorchChunkPolicy
     from policies.torch_mlp import TorchMLPHead
 
-    prof, world, s0 = env["profile"], env["world"], env["state0"]
-    pol = env["policies"][env["main_policy"]]
+    prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     n = prof.particles_n
     p = prof.horizon
     cfg = psmc.PowerSMCConfig(num_particles=n, horizon=p)  # Table A1 (the config's defaults) at these sizes
