@@ -31,6 +31,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from worldmodels.rollout import unroll
+
 QPOS, IS_GRASPED, TCP, GOAL, OBJ = slice(0, 9), 18, slice(19, 22), slice(26, 29), slice(29, 32)
 
 
@@ -72,27 +74,27 @@ def expert_action(obs: jax.Array, config: PickCubeExpertConfig = PickCubeExpertC
 
 
 def _rollout(world1, config: PickCubeExpertConfig, steps: int):
-    """jit(vmap) closed-loop expert episodes on a chunk_len=1 world: (key[E]) -> obs, clean, success."""
+    """jit(vmap) closed-loop expert episodes on a chunk_len=1 world: (key[E]) -> obs, clean, success, kicked
+    (``worldmodels.rollout.unroll``, one step per chunk; the executed action is the clean one with
+    noise added every ``noise_every`` steps)."""
 
     every = int(config.noise_every)
 
     def episode(key):
         k_reset, k_noise, k_phase = jax.random.split(key, 3)
-        state = world1.reset(k_reset)
         phase = jax.random.randint(k_phase, (), 0, every)
 
-        def body(s, xs):
+        def act(s, xs):
             k, t = xs
             obs = world1.observe(s)
             clean = expert_action(obs, config)
             kick = (t + phase) % every == 0
             noisy = clean.at[:3].add(jnp.where(kick, config.noise, 0.0) * jax.random.normal(k, (3,)))
-            noisy = jnp.clip(noisy, -1.0, 1.0)
-            s2, info = world1.step(s, noisy[None], k)
-            return s2, (obs, clean, info["success"][0], kick & (config.noise > 0))
+            return jnp.clip(noisy, -1.0, 1.0)[None], k, (obs, clean, kick & (config.noise > 0))
 
-        _, out = jax.lax.scan(body, state, (jax.random.split(k_noise, steps), jnp.arange(steps)))
-        return out
+        _, out = unroll(world1, act, world1.reset(k_reset), (jax.random.split(k_noise, steps), jnp.arange(steps)))
+        obs, clean, kicked = out.aux
+        return obs, clean, out.info["success"][:, 0], kicked
 
     return jax.jit(jax.vmap(episode))
 

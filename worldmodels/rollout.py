@@ -1,7 +1,8 @@
 """One closed-loop rollout for every jitted episode loop (in the style of gymnax's RolloutWrapper and
 Brax's unroll): the toy policy's evaluation, the learned model's real rollouts and its training data
 (exploring and planned), the execution of a plan's chunks in the batched benchmark episodes, and the
-ManiSkill policy's DAgger episodes (``policies.maniskill_dagger``).
+ManiSkill policy's expert demonstrations and DAgger episodes (``policies.maniskill_expert``,
+``policies.maniskill_dagger``).
 
 ``unroll(world, act, state0, keys)`` scans the chunk keys: at each chunk boundary
 ``act(state, key) -> (actions float[K, A], step_key)`` chooses the chunk (a decoded policy sample, a plan's

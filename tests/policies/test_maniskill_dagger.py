@@ -1,5 +1,6 @@
 """DAgger rounds on the real simulator (policies.maniskill_dagger): the learner's decoded chunk moves
-the episode on, and each chunk boundary is labelled with the expert's exact plan from that state."""
+the episode on, and each chunk boundary is labelled with the expert's exact plan from that state; the
+expert's noisy demonstrations (policies.maniskill_expert) record what the expert saw and chose."""
 from __future__ import annotations
 
 import dataclasses
@@ -11,7 +12,7 @@ import pytest
 
 
 from policies.maniskill_dagger import dagger_examples, expert_plan, learner_episodes
-from policies.maniskill_expert import expert_action
+from policies.maniskill_expert import PickCubeExpertConfig, collect_demonstrations, expert_action
 from policies.maniskill_policy import random_chunk_policy
 from worldmodels.maniskill import settings as ms
 
@@ -57,6 +58,23 @@ def test_learner_moves_the_episode_and_the_expert_labels_each_boundary(world1):
     x, labels = dagger_examples(world1, policy, jax.random.PRNGKey(3), 2, STEPS, K, 0.6)
     np.testing.assert_array_equal(x, obs.reshape(4, -1))
     np.testing.assert_array_equal(labels, plan.reshape(4, K, 4))
+
+
+def test_demonstrations_record_the_state_before_each_step_and_the_clean_choice_there(world1):
+    key = jax.random.PRNGKey(5)
+    config = PickCubeExpertConfig(noise_every=3)
+    obs, clean, success, kicked = collect_demonstrations(world1, key, 2, steps=STEPS, config=config, batch=2)
+    assert obs.shape == (2, STEPS, world1.base.layout.obs_dim) and clean.shape == (2, STEPS, 4)
+    assert success.shape == kicked.shape == (2, STEPS)
+    for e, k in enumerate(jax.random.split(key, 2)):
+        # the first record is the reset state (observed before the step), every action the expert's choice there
+        np.testing.assert_array_equal(obs[e, 0], np.asarray(world1.observe(world1.reset(jax.random.split(k, 3)[0]))))
+        want = np.stack([np.asarray(expert_action(jnp.asarray(o), config)) for o in obs[e]])
+        np.testing.assert_allclose(clean[e], want, rtol=0, atol=1e-6)  # jit + vmap vs eager: float32 rounding
+        # one kick every noise_every steps, at a phase of its own
+        assert sorted(np.diff(np.flatnonzero(kicked[e])).tolist()) == [3] * (int(kicked[e].sum()) - 1)
+    quiet = collect_demonstrations(world1, key, 2, steps=STEPS, config=dataclasses.replace(config, noise=0.0))
+    assert not quiet[3].any()
 
 
 def test_bad_arguments_are_named(world1):
