@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import psmc
 from bench.methods import MethodSpec
 
 @dataclasses.dataclass(frozen=True)
@@ -77,8 +78,14 @@ def _methods(psmc_fields: dict, mh_fields: dict) -> tuple:
     return decoders() + (MethodSpec.mh("mh", **mh_fields), MethodSpec.power_smc("psmc", **psmc_fields))
 
 
-PAPER_PSMC = dict(num_particles=64, horizon=10, alpha=2.5, ess_threshold=0.5, ramp_chunks=7, resample_every=2)
-PAPER_MH = dict(horizon=10, block_size=10, num_steps=64, alpha=2.5, temperature=0.6)
+def _defaults(config_class, names: tuple) -> dict:
+    """The named fields' defaults of a psmc config class: Table A1 lives there, once."""
+    return {f.name: f.default for f in dataclasses.fields(config_class) if f.name in names}
+
+
+PAPER_PSMC = _defaults(psmc.PowerSMCConfig, ("num_particles", "horizon", "alpha", "ess_threshold", "ramp_chunks",
+                                             "resample_every"))
+PAPER_MH = _defaults(psmc.MHConfig, ("horizon", "block_size", "num_steps", "alpha", "temperature"))
 
 ADAPTIVE = dict(schedule="adaptive", adaptive_ess=0.5)
 

@@ -90,7 +90,7 @@ def main(argv=None) -> int:
     env = clonable(make_world("unseen_receptacles"))
     key = jax.random.PRNGKey(args.seed)
     state = env.reset(jax.random.fold_in(key, 0))
-    config = psmc.PowerSMCConfig(num_particles=32, horizon=10, alpha=2.5)
+    config = psmc.PowerSMCConfig(num_particles=32)  # Table A1 but N
     out = jax.jit(psmc.power_smc)(jax.random.fold_in(key, 1), policy, env, state, config)
     draw(out, config, args.out)
     print(f"wrote {args.out}: resampled after chunks {np.flatnonzero(np.asarray(out.resampled)) + 1}, "

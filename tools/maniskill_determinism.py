@@ -74,8 +74,7 @@ def replay(policy_stem: str, episodes: int = 8, particles: int = 16, backend: st
     rows = []
     try:
         world = SettingWorld(base, "training")
-        cfg = psmc.PowerSMCConfig(num_particles=particles, horizon=10, alpha=2.5, ess_threshold=0.5,
-                                  ramp_chunks=7, resample_every=2)
+        cfg = psmc.PowerSMCConfig(num_particles=particles)  # Table A1 but N
         plan = jax.jit(psmc.power_smc, static_argnums=(4,))
         cube = base.layout.slice_of("cube")
         for e in range(episodes):

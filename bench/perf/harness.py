@@ -138,11 +138,11 @@ def _setup(profile: PerfProfile, random_only: bool) -> PerfEnv:
     return PerfEnv(world, state0, policies, "bc" if bc is not None else "random", source, profile)
 
 
-def _psmc_config(profile: PerfProfile, num_particles: int | None = None, horizon: int | None = None, alpha=2.5):
+def _psmc_config(profile: PerfProfile, num_particles: int, horizon: int | None = None, **fields):
+    """Table A1 (the config's defaults) at the sizes measured (and any field a section varies)."""
     import psmc
 
-    # Table A1 (the config's defaults) but for the sizes and alpha measured
-    return psmc.PowerSMCConfig(num_particles=num_particles or 64, horizon=horizon or profile.horizon, alpha=alpha)
+    return psmc.PowerSMCConfig(num_particles=num_particles, horizon=horizon or profile.horizon, **fields)
 
 
 # ---------------------------------------------------------------- sections
@@ -271,7 +271,7 @@ def section_others(env: PerfEnv) -> dict:
     sanity = {"torch_log_evidence": float(run_torch()["log_evidence"]),
               "particles_log_evidence": float(run_particles()["log_evidence"]),
               "psmc_log_evidence": float(np.asarray(c_psmc(key, pol, world, s0, cfg).log_evidence))}
-    return {"num_particles": n, "horizon": p, "times": res, "speedup_of_psmc": speedup,
+    return {"num_particles": n, "horizon": p, "alpha": float(cfg.alpha), "times": res, "speedup_of_psmc": speedup,
             "torch_threads": torch.get_num_threads(), "torch_version": torch.__version__,
             "particles_version": pp.library_version(), "particles_first_call_s": particles_first,
             "one_run_log_evidence": sanity, "load_average": pt.load_average()}
@@ -369,6 +369,7 @@ def section_appendix_i(env: PerfEnv) -> dict:
     import psmc
     from bench.perf import limit as pl
     from bench.perf import timing as pt
+    from bench.profiles import decoders
 
     prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     p = prof.horizon
@@ -377,8 +378,8 @@ def section_appendix_i(env: PerfEnv) -> dict:
     block = p
     key = jax.random.key(41)
     cfg = _psmc_config(prof, n, p)
-    mh_cfg = psmc.MHConfig(horizon=p, block_size=block, num_steps=moves, alpha=2.5, temperature=0.6)
-    temp = jnp.float32(0.6)
+    mh_cfg = psmc.MHConfig(horizon=p, block_size=block, num_steps=moves)  # alpha, temperature: Table A1
+    temp = jnp.float32(decoders()[0].temperature)  # the baseline's T = 0.6
     progs = {
         "baseline": (jax.jit(functools.partial(baseline_planner, horizon=p)), (key, pol, world, s0, temp)),
         "mh": (jax.jit(psmc.mh_plan), (key, pol, world, s0, mh_cfg)),

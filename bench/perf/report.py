@@ -68,7 +68,7 @@ def _compile_md(r: dict) -> list[str]:
 
 
 def _others_md(r: dict) -> list[str]:
-    lines = [f"## 2. Against other implementations (N={r['num_particles']}, P={r['horizon']}, alpha=2.5, "
+    lines = [f"## 2. Against other implementations (N={r['num_particles']}, P={r['horizon']}, alpha={r['alpha']:g}, "
              "Table A1 schedule, same weights and world)", "",
              "| implementation | median ms | psmc speed-up |", "|---|---|---|",
              f"| psmc (jax.jit) | {_ms(r['times']['psmc'])} | 1 |"]
