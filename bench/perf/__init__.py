@@ -10,6 +10,6 @@
 
 Measured figures and how to read them: docs/performance.md.
 """
-from bench.perf.harness import DESCRIPTION, PROFILES, SECTIONS, add_arguments, main, run
+from bench.perf.harness import DESCRIPTION, PROFILES, SECTIONS, PerfEnv, add_arguments, main, run
 
-__all__ = ["DESCRIPTION", "PROFILES", "SECTIONS", "add_arguments", "main", "run"]
+__all__ = ["DESCRIPTION", "PROFILES", "SECTIONS", "PerfEnv", "add_arguments", "main", "run"]

@@ -287,8 +287,8 @@ def test_perf_section_measures_the_bridge_and_renders(tmp_path):
     from bench.perf import report as perf_report
     from bench.perf import torch_bridge as perf_torch_bridge
 
-    env = {"profile": perf.PROFILES["tiny"], "world": TinyPointWorld(), "state0": S0,
-           "policies": {"random": _small_jax_policy()}, "main_policy": "random"}
+    env = perf.PerfEnv(TinyPointWorld(), S0, {"random": _small_jax_policy()}, "random", "a random head",
+                       perf.PROFILES["tiny"])
     r = perf_torch_bridge.measure(env)
     assert r["torch_calls_per_plan"] == [8] * 3 and r["same_plan_as_jax"]
     assert r["max_logit_difference_relative"] <= 2e-6
