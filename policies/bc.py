@@ -8,8 +8,6 @@ minibatch order are all drawn from it, and training runs as one jitted ``lax.sca
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 from functools import partial
 
 import jax
@@ -19,6 +17,7 @@ import optax
 
 from policies import mlp
 from policies.binned import actions_to_tokens, make_policy
+from policies.cache import bytes_digest, json_digest
 from policies.validate import check_fields
 from policies.toy_expert import ToyExpertConfig, chunk_dataset, generate_demonstrations
 
@@ -76,7 +75,7 @@ class TrainConfig(HeadFitConfig):
 
     def digest(self) -> str:
         """Short stable hash of the config (the cache key)."""
-        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+        return json_digest(self.to_json())
 
 
 def make_dataset(config: TrainConfig):
@@ -100,10 +99,7 @@ def make_dataset(config: TrainConfig):
 
 def data_hash(obs, tokens) -> str:
     """sha256 of the training arrays' bytes (provenance recorded next to the cached weights)."""
-    h = hashlib.sha256()
-    h.update(np.ascontiguousarray(np.asarray(obs, np.float32)).tobytes())
-    h.update(np.ascontiguousarray(np.asarray(tokens, np.int32)).tobytes())
-    return h.hexdigest()
+    return bytes_digest([np.asarray(obs, np.float32), np.asarray(tokens, np.int32)])
 
 
 def cross_entropy(params, obs, tokens, fine_index=None):

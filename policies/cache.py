@@ -5,6 +5,7 @@ the one format of every cache (trained chunk policies here, learned world models
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from pathlib import Path
@@ -13,6 +14,21 @@ import jax.numpy as jnp
 import numpy as np
 
 from policies.binned import BinnedChunkPolicy, make_policy
+
+
+def json_digest(obj) -> str:
+    """The first 16 hex digits of the sha256 of ``obj`` as JSON with sorted keys: a cache key (the
+    training configs' ``digest``)."""
+    return hashlib.sha256(json.dumps(obj, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def bytes_digest(arrays) -> str:
+    """The sha256 (hex) of the arrays' bytes, in order: the provenance of a training set, recorded next
+    to the weights trained on it."""
+    h = hashlib.sha256()
+    for a in arrays:
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()
 
 
 def ensure_cache_dir(cache_dir: str | os.PathLike) -> Path:

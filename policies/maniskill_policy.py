@@ -18,7 +18,6 @@ on the first D rows). Strength and cost: docs/maniskill.md.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import sys
@@ -32,7 +31,7 @@ import numpy as np
 from policies import mlp
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
 from policies.bc import HeadFitConfig, cross_entropy, data_hash
-from policies.cache import ensure_cache_dir, load_policy, save_policy
+from policies.cache import ensure_cache_dir, json_digest, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import PickCubeExpertConfig, chunk_examples, collect_demonstrations
 from policies.validate import check_fields
@@ -80,7 +79,7 @@ class ManiSkillTrainConfig(HeadFitConfig):
         return self
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(dataclasses.asdict(self), sort_keys=True).encode()).hexdigest()[:16]
+        return json_digest(dataclasses.asdict(self))
 
 
 # ---- thin adapters over the toy helper's policy code (its constructor and cache format evolve) ----

@@ -20,7 +20,6 @@ Data (training setting only, each task's MT1 training distribution):
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import sys
@@ -35,7 +34,7 @@ import numpy as np
 from policies import mlp
 from policies.bc import HeadFitConfig, cross_entropy, data_hash
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
-from policies.cache import ensure_cache_dir, load_policy, save_policy
+from policies.cache import ensure_cache_dir, json_digest, load_policy, save_policy
 from policies.validate import check_fields
 from policies.maniskill_policy import action_bounds, fold_standardisation
 
@@ -117,7 +116,7 @@ class MetaWorldTrainConfig(HeadFitConfig):
         return d
 
     def digest(self) -> str:
-        return hashlib.sha256(json.dumps(self.to_json(), sort_keys=True).encode()).hexdigest()[:16]
+        return json_digest(self.to_json())
 
 
 def random_chunk_policy(num_tasks: int, seed: int, chunk_len: int = 8, hidden: int = 64) -> MetaWorldChunkPolicy:

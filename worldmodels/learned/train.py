@@ -29,8 +29,6 @@ data depend on the policy's weights), written atomically, no pickle (``allow_pic
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import os
 import sys
 import time
@@ -44,7 +42,7 @@ import optax
 
 from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
-from policies.cache import ensure_cache_dir, load_checkpoint, prefixed, save_checkpoint
+from policies.cache import bytes_digest, ensure_cache_dir, json_digest, load_checkpoint, prefixed, save_checkpoint
 from policies.validate import check_fields
 from worldmodels.learned.ensemble import EnsembleWorld, member
 from worldmodels.learned.data import (Exploration, Transitions, collect_planned_transitions, collect_transitions,
@@ -125,8 +123,7 @@ class LearnedTrainConfig:
 
     def digest(self, policy_id: str) -> str:
         """Short stable hash of the config and the policy id (the cache key)."""
-        text = json.dumps({"config": self.to_json(), "policy": policy_id}, sort_keys=True)
-        return hashlib.sha256(text.encode()).hexdigest()[:16]
+        return json_digest({"config": self.to_json(), "policy": policy_id})
 
 
 PRESETS = {
@@ -253,15 +250,10 @@ def heldout_metrics(params: LearnedParams, world, data: Transitions) -> dict:
     }
 
 
-def data_hash(data: Transitions) -> str:
-    """sha256 of the transitions' bytes (provenance recorded next to the weights)."""
-    h = hashlib.sha256()
-    for leaf in jax.tree_util.tree_leaves(data):
-        arr = np.asarray(leaf)
-        if jnp.issubdtype(arr.dtype, jax.dtypes.prng_key):
-            arr = np.asarray(jax.random.key_data(leaf))
-        h.update(np.ascontiguousarray(arr).tobytes())
-    return h.hexdigest()
+def transitions_hash(data: Transitions) -> str:
+    """sha256 of the transitions' bytes (provenance recorded next to the weights; keys as their data)."""
+    return bytes_digest(np.asarray(jax.random.key_data(leaf) if jnp.issubdtype(leaf.dtype, jax.dtypes.prng_key)
+                                   else leaf) for leaf in jax.tree_util.tree_leaves(data))
 
 
 def split(data: Transitions, num_episodes: int, heldout_fraction: float) -> tuple[Transitions, Transitions]:
@@ -345,7 +337,7 @@ def train(policy, config: LearnedTrainConfig = LearnedTrainConfig(), verbose: bo
                   f"{config.aggregation_episodes} training episodes; refitted on {train_data.actions.shape[0]} "
                   "transitions", file=sys.stderr, flush=True)
     info = {
-        "data_hash": data_hash(data),
+        "data_hash": transitions_hash(data),
         "train_transitions": int(train_data.actions.shape[0]),
         "heldout_transitions": int(heldout.actions.shape[0]),
         "initial_loss": float(losses[: min(10, len(losses))].mean()),
