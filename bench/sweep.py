@@ -161,23 +161,18 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
 # -- report ---------------------------------------------------------------------------------------
 
 def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
-    """Propagations and wall seconds per episode of one method's records (see the module doc)."""
+    """Propagations and wall seconds per episode of one method's records (see the module doc; the
+    seconds of serial and batched episodes as bench.report's ``timing_summary`` counts them)."""
+    from bench.report import timing_summary
+
     plans = [int(r["num_plans"]) for r in records]
-    if spec.get("kind") == "psmc":
-        per_plan = int(spec["num_particles"]) * int(spec["horizon"])
-    else:
-        per_plan = 0
-    walls = []
-    for r in records:
-        if r.get("batch"):
-            walls.append(float(r["batch"]["wall_s"]) / int(r["batch"]["episodes"]))
-        elif r.get("wall_s") is not None:
-            walls.append(float(r["wall_s"]))
-    serial = [float(r["wall_s"]) for r in records if r.get("wall_s") is not None]
+    per_plan = int(spec["num_particles"]) * int(spec["horizon"]) if spec.get("kind") == "psmc" else 0
+    t = timing_summary({"method": records})["method"]
+    timed = t["serial_episodes"] + t["batched_episodes"]
+    wall = ((t["serial_s"] or 0.0) * t["serial_episodes"] + (t["batched_s"] or 0.0) * t["batched_episodes"]) / timed \
+        if timed else None
     return {"propagations": per_plan * sum(plans) / len(plans) if plans else None,
-            "wall_s": sum(walls) / len(walls) if walls else None,
-            "latency_s": sum(serial) / len(serial) if serial else None,
-            "episodes": len(records)}
+            "wall_s": wall, "latency_s": t["serial_s"], "episodes": len(records)}
 
 
 def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) -> list[dict]:

@@ -137,3 +137,5 @@ def test_planner_cost_is_propagations_and_seconds_per_episode_by_hand():
     assert cost == {"propagations": pytest.approx(240.0), "wall_s": pytest.approx(5.5 / 3),
                     "latency_s": pytest.approx(1.5), "episodes": 3}
     assert planner_cost({"kind": "decode"}, records[:1])["propagations"] == 0
+    assert planner_cost({"kind": "decode"}, []) == {"propagations": None, "wall_s": None, "latency_s": None,
+                                                    "episodes": 0}
