@@ -14,6 +14,7 @@ nothing; temporary leftovers are ignored and removed. On resume, the episodes on
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import re
@@ -33,22 +34,30 @@ class ConfigMismatchError(RunFolderError):
     """--resume into a folder whose config.json differs from this run's config."""
 
 
-def write_text_atomic(path: str, text: str) -> None:
-    """Writes ``text`` to ``path`` via a temporary file in the same folder, flushed, then a rename: a
-    reader (or a kill) never sees half a file."""
+@contextlib.contextmanager
+def atomic_open(path: str):
+    """A text file to write ``path`` through: a temporary in the same folder, flushed to disk and renamed
+    to ``path`` when the block ends (``os.replace`` is atomic), so a reader or a kill never sees half a
+    file; a block that raises leaves ``path`` as it was."""
     folder = os.path.dirname(path) or "."
     os.makedirs(folder, exist_ok=True)
     tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")
     with open(tmp, "w") as f:
-        f.write(text)
+        yield f
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)
 
 
+def write_text_atomic(path: str, text: str) -> None:
+    with atomic_open(path) as f:
+        f.write(text)
+
+
 def write_json_atomic(path: str, obj: Any) -> None:
-    """``write_text_atomic`` of ``obj`` as compact JSON with sorted keys."""
-    write_text_atomic(path, json.dumps(obj, indent=None, separators=(",", ":"), sort_keys=True))
+    """``obj`` as compact JSON with sorted keys, streamed through ``atomic_open``."""
+    with atomic_open(path) as f:
+        json.dump(obj, f, indent=None, separators=(",", ":"), sort_keys=True)
 
 
 def normalise(obj: Any) -> Any:
