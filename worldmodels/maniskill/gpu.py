@@ -93,12 +93,14 @@ class GpuExecutor:
             outs.append({k: v[:hi - lo] for k, v in rec.items()})
         return {k: np.concatenate([o[k] for o in outs], axis=0) for k in outs[0]}
 
-    def reset(self, seed: int) -> dict:
+    def reset(self, seed: int, *extra) -> dict:
+        _no_extra("reset", extra)
         rec = self.sim.reset(seed)
         return {k: v[:1] for k, v in rec.items()}
 
-    def reset_many(self, seeds) -> dict:
+    def reset_many(self, seeds, *extra) -> dict:
         """One batched reset per group of num_envs seeds (ManiSkill seeds each row from the list)."""
+        _no_extra("reset_many", extra)
         seeds = [int(x) for x in np.asarray(seeds).reshape(-1)]
         outs = []
         for lo, hi in self._groups(len(seeds)):
@@ -109,3 +111,9 @@ class GpuExecutor:
 
     def close(self) -> None:
         self.sim.close()
+
+
+def _no_extra(op: str, extra: tuple) -> None:
+    """The protocol's extra reset arguments (Meta-World's setting) mean nothing to ManiSkill's GPU env."""
+    if extra:
+        raise ValueError(f"GpuExecutor.{op}: the ManiSkill GPU env takes no arguments after the seed, got {extra!r}")
