@@ -221,7 +221,7 @@ class LocalUnitExecutor:
 
     name = "local"
 
-    def run(self, exp: Any, units: Sequence[WorkUnit], warmup_s: dict, status=lambda s: None
+    def run(self, exp: Any, units: Sequence[WorkUnit], warmup_s: dict, status: Callable[[str | None], None]
             ) -> Iterator[tuple[WorkUnit, dict]]:
         for unit in units:
             for record in unit_records(exp, unit, warmup_s, status):
@@ -256,7 +256,7 @@ class RayUnitExecutor:
         return {"executor": "ray", "cluster_cpus": resources.get("CPU"), "nodes": len(self._ray.nodes()),
                 "max_retries": self.max_retries}
 
-    def run(self, exp: Any, units: Sequence[WorkUnit], warmup_s: dict, status=lambda s: None
+    def run(self, exp: Any, units: Sequence[WorkUnit], warmup_s: dict, status: Callable[[str | None], None]
             ) -> Iterator[tuple[WorkUnit, dict]]:
         ray = self._ray
         exp_ref = ray.put(exp)

@@ -109,3 +109,16 @@ def test_timing_rows_are_the_mean_wall_clock_and_the_batch_share_per_episode():
 
 def test_no_batched_episode_means_no_execution_section():
     assert timing_markdown(timing_summary({"psmc": [_serial(1.0)]})) == ""
+
+
+def test_both_unit_executors_have_the_protocol_methods_with_its_parameters():
+    import inspect
+
+    from bench.executors import LocalUnitExecutor, RayUnitExecutor, UnitExecutor
+
+    def parameters(fn):
+        return [(p.name, p.kind, p.default) for p in inspect.signature(fn).parameters.values()]
+
+    for cls in (LocalUnitExecutor, RayUnitExecutor):
+        for name in ("run", "describe", "close"):
+            assert parameters(getattr(cls, name)) == parameters(getattr(UnitExecutor, name)), f"{cls.__name__}.{name}"
