@@ -252,12 +252,10 @@ def section_others(env: PerfEnv) -> dict:
     c_psmc, _ = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
     t_pol, t_world = tr.TorchMLPHead(pol), tr.TorchToyWorld(world)
     t_s0 = tr.TorchToyWorld.state_from_jax(s0)
-    schedule = (cfg.alpha, cfg.ess_threshold, cfg.ramp_chunks, cfg.resample_every)
-    run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, n, p, *schedule)  # noqa: E731
-    run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, *schedule)  # noqa: E731
+    run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, cfg)  # noqa: E731
+    run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, cfg)  # noqa: E731
     torch_step = pp.TorchChunkStep(pol, world)
-    run_particles_torch = lambda: pp.particles_power_smc(key, pol, world, s0, n, p, *schedule,  # noqa: E731
-                                                         torch_step=torch_step)
+    run_particles_torch = lambda: pp.particles_power_smc(key, pol, world, s0, cfg, torch_step=torch_step)  # noqa: E731
     t0 = time.perf_counter()
     run_particles()  # compiles its jitted chunk step
     particles_first = time.perf_counter() - t0

@@ -85,15 +85,14 @@ class TorchChunkStep:
 class PowerSMCModel(particles.FeynmanKac):
     """Algorithm A1 (target "policy") as a Feynman-Kac model; T = horizon chunks."""
 
-    def __init__(self, key, policy: Any, world: Any, state0: Any, horizon: int = 10, alpha: float = 2.5,
-                 ess_threshold: float = 0.5, ramp_chunks: int = 7, resample_every: int = 2,
-                 torch_step: TorchChunkStep | None = None):
-        super().__init__(T=horizon)
+    def __init__(self, key, policy: Any, world: Any, state0: Any, config, torch_step: TorchChunkStep | None = None):
+        super().__init__(T=config.horizon)
         self.torch_step = torch_step
         self.key, self.policy, self.world, self.state0 = key, policy, world, state0
         self.treedef = jax.tree_util.tree_structure(state0)
-        self.exponents = np.asarray(chunk_exponents(alpha, horizon, ramp_chunks), dtype=np.float64)
-        self.ess_threshold, self.resample_every = float(ess_threshold), int(resample_every)
+        self.exponents = np.asarray(chunk_exponents(float(config.alpha), config.horizon, config.ramp_chunks),
+                                    dtype=np.float64)
+        self.ess_threshold, self.resample_every = float(config.ess_threshold), int(config.resample_every)
 
     def _extend(self, t: int, xp: ChunkParticles) -> ChunkParticles:
         a = xp.arrays
@@ -134,19 +133,17 @@ class PowerSMCModel(particles.FeynmanKac):
         return smc.t % self.resample_every == 0 and smc.aux.ESS < smc.N * self.ess_threshold
 
 
-def particles_power_smc(key, policy, world, state0, num_particles: int = 64, horizon: int = 10,
-                        alpha: float = 2.5, ess_threshold: float = 0.5, ramp_chunks: int = 7,
-                        resample_every: int = 2, seed: int | None = None,
+def particles_power_smc(key, policy, world, state0, config, seed: int | None = None,
                         torch_step: TorchChunkStep | None = None) -> dict:
-    """Runs ``particles.SMC`` on PowerSMCModel. ``seed`` seeds numpy's global RNG (the library's
+    """Runs ``particles.SMC`` on PowerSMCModel at ``config``'s N, P, alpha, kappa, ramp and ESS-check
+    interval (a ``psmc.PowerSMCConfig``). ``seed`` seeds numpy's global RNG (the library's
     resampling uses it). ``torch_step`` swaps the jitted JAX chunk step for an eager torch one
     (toy world only). Returns tokens int32[N, P, J], log_weights float[N] (normalised),
     log_evidence (the library's logLt), resampled flags as the library records them."""
     if seed is not None:
         np.random.seed(seed)
-    model = PowerSMCModel(key, policy, world, state0, horizon, alpha, ess_threshold, ramp_chunks, resample_every,
-                          torch_step)
-    smc = particles.SMC(fk=model, N=num_particles, resampling="systematic", store_history=False,
+    model = PowerSMCModel(key, policy, world, state0, config, torch_step)
+    smc = particles.SMC(fk=model, N=config.num_particles, resampling="systematic", store_history=False,
                         collect=None, verbose=False)
     smc.run()
     lw = smc.wgts.lw

@@ -263,18 +263,18 @@ def incremental_log_weight(logits: torch.Tensor, tokens: torch.Tensor, exponent:
 
 
 @torch.no_grad()
-def torch_power_smc(policy, world, state0: dict, num_particles: int = 64, horizon: int = 10, alpha: float = 2.5,
-                    ess_threshold: float = 0.5, ramp_chunks: int = 7, resample_every: int = 2,
-                    seed: int | None = None) -> dict[str, Any]:
-    """Algorithm A1 (target "policy") in eager torch. ``state0`` is one unbatched state dict.
+def torch_power_smc(policy, world, state0: dict, config, seed: int | None = None) -> dict[str, Any]:
+    """Algorithm A1 (target "policy") in eager torch at ``config``'s N, P, alpha, kappa, ramp and ESS-check
+    interval (a ``psmc.PowerSMCConfig``, read as Python numbers). ``state0`` is one unbatched state dict.
 
     Returns tokens long[N, P, J] (full plans), log_weights float[N] (normalised), log_evidence
     float, ess float[P] (before resampling), resampled bool[P]. ``seed`` seeds torch's global RNG.
     """
     if seed is not None:
         torch.manual_seed(seed)
-    n = num_particles
-    exps = chunk_exponents(alpha, horizon, ramp_chunks)
+    n, horizon, resample_every = config.num_particles, config.horizon, config.resample_every
+    ess_threshold = float(config.ess_threshold)
+    exps = chunk_exponents(float(config.alpha), horizon, config.ramp_chunks)
     states = broadcast_states(state0, n)
     log_w = torch.zeros(n)
     log_score = torch.zeros(n)

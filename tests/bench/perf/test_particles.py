@@ -25,10 +25,11 @@ def test_particles_model_targets_the_exact_power_distribution():
     tol = tv_tolerance(laws, n, runs)
     assert_tolerance_has_power(tol, log_target, neighbour_laws(prob, horizon, alpha))
     np.random.seed(0)
+    config = psmc.PowerSMCConfig(num_particles=n, horizon=horizon, alpha=alpha, ess_threshold=1.0, ramp_chunks=2,
+                                 resample_every=2)
     plans, weights, evid, flags = [], [], [], []
     for r in range(runs):
-        out = pp.particles_power_smc(jax.random.key(r), prob.policy, prob.world, prob.state0, n, horizon, alpha,
-                                     ess_threshold=1.0, ramp_chunks=2, resample_every=2)
+        out = pp.particles_power_smc(jax.random.key(r), prob.policy, prob.world, prob.state0, config)
         plans.append(out["tokens"])
         weights.append(out["log_weights"])
         evid.append(out["log_evidence"])

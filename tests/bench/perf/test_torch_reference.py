@@ -144,9 +144,10 @@ def test_torch_sampler_targets_the_exact_power_distribution(seed):
     policy = tr.TorchTabularPolicy(prob.logits)
     world = tr.TorchTabularWorld(np.log(np.maximum(prob.transition, 1e-300)), prob.num_bins)
     torch.manual_seed(seed)
+    config = psmc.PowerSMCConfig(num_particles=n, horizon=horizon, alpha=alpha)  # kappa 0.5, ramp 7, checks every 2
     plans, weights, evid = [], [], []
     for _ in range(runs):
-        out = tr.torch_power_smc(policy, world, {"s": torch.tensor(0)}, n, horizon, alpha, 0.5, 7, 2)
+        out = tr.torch_power_smc(policy, world, {"s": torch.tensor(0)}, config)
         plans.append(out["tokens"].numpy())
         weights.append(out["log_weights"].numpy())
         evid.append(out["log_evidence"])
