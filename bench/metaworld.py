@@ -239,7 +239,7 @@ def main(args: argparse.Namespace) -> int:
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),
                            "data_hash": meta["train"]["data_hash"]}
-        run_and_report(exp, out, args, lambda exp, store: pooled_and_per_task_report(exp, store, out, tasks, args))
+        run_and_report(exp, out, args, lambda e, store: pooled_and_per_task_report(e, store, out, tasks, args))
     finally:
         close_worlds()
     return 0

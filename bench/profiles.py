@@ -18,6 +18,7 @@ import dataclasses
 import psmc
 from bench.methods import MethodSpec
 
+
 @dataclasses.dataclass(frozen=True)
 class Profile:
     name: str

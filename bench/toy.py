@@ -142,7 +142,7 @@ def main(args: argparse.Namespace) -> int:
             members=args.learned_members, aggregation_rounds=args.learned_rounds, verbose=True)
         exp.world_info["learned_model"] = {**info, "fingerprint": pytree_fingerprint(params)}
 
-    def report(exp, store):
+    def report(exp, store):  # the learned model's quality per setting first, then the run's report
         if args.world_model == "learned":  # model quality per setting: model_quality.md / .json
             from worldmodels.clone import ResampledWorld, clonable
             from worldmodels.learned.quality import write_quality_report

@@ -423,6 +423,7 @@ def _simulator_bridge(module: str) -> dict:
 
 
 def _torch_bridge(env: PerfEnv) -> dict:
+    """bench.perf.torch_bridge.measure(): the torch policy bridge against the JAX-native head."""
     from bench.perf import torch_bridge
 
     return torch_bridge.measure(env)
