@@ -10,9 +10,9 @@ Plug-in convention for a run NAME (e.g. ``toy``, ``maniskill``, ``perf``):
   and optionally ``DESCRIPTION: str`` (shown above the options by ``python -m bench NAME --help``);
 - the module is imported only when NAME is selected, so ``python -m bench --help`` and every other
   run never import its dependencies (torch, ManiSkill, ...);
-- closed-loop runs reuse ``bench.options.add_run_options`` / ``resolve_run_options`` (the same
-  --profile/--methods/--settings/--episodes/--out/--resume/... as ``toy``), ``bench.experiment``
-  (runner, resumable store, report) and ``bench.profiles.Profile``;
+- closed-loop runs reuse ``bench.options.add_run_options`` / ``experiment_from_args`` (the same
+  --profile/--methods/--settings/--episodes/--out/--resume/... as ``toy``), ``bench.experiment.run_and_report``
+  (the resumable run folder, the episodes, the report) and ``bench.profiles.Profile``;
 - bad input: call ``parser.error`` (exit 2) for a bad option; raise ``bench.store.RunFolderError``
   for an unusable --out folder (printed as ``error: ...`` with exit 2, no traceback).
 """
