@@ -18,7 +18,10 @@ EXECUTORS = (executors.LocalExecutor, executors.WorkerPool, executors.RayActorEx
 
 
 def _parameters(fn) -> list[tuple]:
-    return [(p.name, p.kind, p.default) for p in inspect.signature(fn).parameters.values()]
+    # Ray adds a keyword-only ``_ray_trace_ctx=None`` to the methods of a class it has made an actor of
+    # (RayActorExecutor's actors are LocalExecutors), in this process once a Ray test ran here: not ours
+    return [(p.name, p.kind, p.default) for p in inspect.signature(fn).parameters.values()
+            if p.name != "_ray_trace_ctx"]
 
 
 @pytest.mark.parametrize("cls", EXECUTORS, ids=lambda c: c.__name__)
