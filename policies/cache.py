@@ -31,6 +31,16 @@ def bytes_digest(arrays) -> str:
     return h.hexdigest()
 
 
+def cached(stem: str | os.PathLike, load, expected: dict):
+    """``load(stem)`` -> (object, meta) when that entry exists and its meta holds ``expected`` (its config,
+    ...: what the cache key digests), else None (a missing or different entry is trained again)."""
+    try:
+        obj, meta = load(stem)
+    except FileNotFoundError:
+        return None
+    return (obj, meta) if all(meta.get(k) == v for k, v in expected.items()) else None
+
+
 def ensure_cache_dir(cache_dir: str | os.PathLike) -> Path:
     """``cache_dir``, created if missing. Called before a training starts, so that a folder that cannot be
     made (a file in the way, no permission) is an error naming ``cache_dir`` before minutes of work, not after."""

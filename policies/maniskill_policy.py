@@ -31,7 +31,7 @@ import numpy as np
 from policies import mlp
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
 from policies.bc import HeadFitConfig, cross_entropy, data_hash
-from policies.cache import ensure_cache_dir, json_digest, load_policy, save_policy
+from policies.cache import cached, ensure_cache_dir, json_digest, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import PickCubeExpertConfig, chunk_examples, collect_demonstrations
 from policies.validate import check_fields
@@ -185,12 +185,9 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
     """
     config.validate()
     stem = cache_stem(cache_dir, config)
-    try:
-        policy, meta = load_policy(stem)
-        if meta.get("config") == dataclasses.asdict(config):
-            return policy, meta
-    except FileNotFoundError:
-        pass
+    hit = cached(stem, load_policy, {"config": dataclasses.asdict(config)})
+    if hit is not None:
+        return hit
     ensure_cache_dir(cache_dir)
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if verbose else (lambda s: None)
     own = world1 is None

@@ -34,7 +34,7 @@ import numpy as np
 from policies import mlp
 from policies.bc import HeadFitConfig, cross_entropy, data_hash
 from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
-from policies.cache import ensure_cache_dir, json_digest, load_policy, save_policy
+from policies.cache import cached, ensure_cache_dir, json_digest, load_policy, save_policy
 from policies.validate import check_fields
 from policies.maniskill_policy import action_bounds, fold_standardisation
 
@@ -221,12 +221,9 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: MetaWorldTrainConfig = Me
 
     config.validate()
     stem = cache_stem(cache_dir, config)
-    try:
-        policy, meta = load(stem)
-        if meta.get("config") == config.to_json():
-            return policy, meta
-    except FileNotFoundError:
-        pass
+    hit = cached(stem, load, {"config": config.to_json()})
+    if hit is not None:
+        return hit
     ensure_cache_dir(cache_dir)
     log = (lambda s: print(s, file=sys.stderr, flush=True)) if verbose else (lambda s: None)
     T, K = len(config.tasks), config.chunk_len

@@ -23,7 +23,7 @@ import numpy as np
 import psmc
 from policies.bc import TrainConfig, train
 from policies.binned import BinnedChunkPolicy
-from policies.cache import ensure_cache_dir, load_policy, save_policy
+from policies.cache import cached, ensure_cache_dir, load_policy, save_policy
 from worldmodels.rollout import unroll
 
 DEFAULT_CACHE_DIR = ".cache/policies"
@@ -43,12 +43,9 @@ def load_or_train_toy_policy(cache_dir: str | os.PathLike = DEFAULT_CACHE_DIR, s
         config = TrainConfig(seed=seed)
     config.validate()
     stem = cache_stem(cache_dir, config)
-    try:
-        policy, meta = load_policy(stem)
-        if meta.get("config") == config.to_json():
-            return policy
-    except FileNotFoundError:
-        pass
+    hit = cached(stem, load_policy, {"config": config.to_json()})
+    if hit is not None:
+        return hit[0]
     ensure_cache_dir(cache_dir)
     t0 = time.time()
     if verbose:

@@ -124,6 +124,29 @@ def test_cache_round_trip_npz_json_no_pickle(tiny_cache, monkeypatch):
         cache.load_policy(d / "missing")
 
 
+class _Retrained(Exception):
+    pass
+
+
+def _retrain(*args, **kwargs):
+    raise _Retrained
+
+
+def test_an_entry_whose_config_differs_is_trained_again_not_used(tiny_cache, monkeypatch, tmp_path):
+    """The cache key is a digest of the config; an entry under it whose recorded config differs (a
+    collision, a hand-edited entry) is not used: ``policies.cache.cached`` compares the meta."""
+    d, policy = tiny_cache
+    stem = toy_bc.cache_stem(tmp_path, TINY)
+    meta = json.loads(toy_bc.cache_stem(d, TINY).with_suffix(".json").read_text())
+    cache.save_policy(stem, policy, {**meta, "config": {**meta["config"], "seed": 99}})
+    monkeypatch.setattr(toy_bc, "train", _retrain)
+    with pytest.raises(_Retrained):
+        toy_bc.load_or_train_toy_policy(tmp_path, config=TINY)
+    assert cache.cached(stem, cache.load_policy, {"config": meta["config"]}) is None
+    assert cache.cached(toy_bc.cache_stem(d, TINY), cache.load_policy, {"config": meta["config"]})[1] == meta
+    assert cache.cached(tmp_path / "missing", cache.load_policy, {"config": meta["config"]}) is None
+
+
 def test_trained_policy_beats_uniform_in_distribution(toy_policy):
     policy = toy_policy
     world = make_world("training")

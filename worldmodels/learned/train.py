@@ -42,7 +42,8 @@ import optax
 
 from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
-from policies.cache import bytes_digest, ensure_cache_dir, json_digest, load_checkpoint, prefixed, save_checkpoint
+from policies.cache import (bytes_digest, cached, ensure_cache_dir, json_digest, load_checkpoint, prefixed,
+                            save_checkpoint)
 from policies.validate import check_fields
 from worldmodels.learned.ensemble import EnsembleWorld, member
 from worldmodels.learned.data import (Exploration, Transitions, collect_planned_transitions, collect_transitions,
@@ -382,12 +383,9 @@ def load_or_train_learned_model(policy, policy_id: str, cache_dir: str | os.Path
     config = preset(config) if isinstance(config, str) else config
     config.validate()
     stem = cache_stem(cache_dir, config, policy_id)
-    try:
-        params, meta = load_model(stem)
-        if meta.get("config") == config.to_json() and meta.get("policy_id") == policy_id:
-            return params, meta
-    except FileNotFoundError:
-        pass
+    hit = cached(stem, load_model, {"config": config.to_json(), "policy_id": policy_id})
+    if hit is not None:
+        return hit
     ensure_cache_dir(cache_dir)
     if verbose:
         print(f"training learned toy world model {stem.name} ...", file=sys.stderr, flush=True)
