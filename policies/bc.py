@@ -4,6 +4,10 @@ Loss (per example): sum over the J slots of the cross-entropy between the head's
 and the bin of the expert's action (paper.md A.3 head; OpenVLA-OFT style tokenisation), averaged
 over a minibatch. Deterministic for ``TrainConfig.seed``: demonstrations, initialisation and
 minibatch order are all drawn from it, and training runs as one jitted ``lax.scan``.
+
+``fit_standardised_head`` is the same fit for the simulator policies (ManiSkill, Meta-World): inputs
+standardised, fine features tanh(x / FINE_SCALE), the standardisation folded into the first layer after
+(``fold_standardisation``), labels tokenised within ``action_bounds``.
 """
 from __future__ import annotations
 
@@ -156,3 +160,57 @@ def train(config: TrainConfig = TrainConfig()):
         "initial_loss": float(losses[:10].mean()),
     }
     return policy, info
+
+
+def fold_standardisation(params: dict, mean: np.ndarray, std: np.ndarray) -> dict:
+    """Parameters that take raw observations: the first ``D = len(mean)`` input rows of ``w1`` are
+    rescaled, ``mlp.apply(folded, x, fine) == mlp.apply(params, concat((x - mean) / std, f(x)))``
+    for any extra (fine-feature) rows ``f(x)`` after them."""
+    d = mean.shape[0]
+    w1 = params["w1"]
+    b1 = params["b1"] - (mean / std) @ w1[:d]
+    return dict(params, w1=jnp.concatenate([w1[:d] / std[:, None], w1[d:]], axis=0), b1=b1)
+
+
+def action_bounds(chunks: np.ndarray, bounds: str) -> tuple[np.ndarray, np.ndarray]:
+    """Per-dimension normalisation bounds (OpenVLA-OFT): "minmax" keeps every demonstrated action,
+    "q01q99" clips the rarest 1% at each end (and with it the expert's large corrections)."""
+    flat = chunks.reshape(-1, chunks.shape[-1])
+    if bounds == "minmax":
+        low, high = flat.min(axis=0), flat.max(axis=0)
+    else:
+        low, high = np.quantile(flat, 0.01, axis=0), np.quantile(flat, 0.99, axis=0)
+    high = np.where(high - low < 1e-6, low + 1.0, high)  # a constant dimension still gets a range
+    return low.astype(np.float32), high.astype(np.float32)
+
+
+def fit_standardised_head(config: HeadFitConfig, obs: np.ndarray, chunks: np.ndarray, low: np.ndarray,
+                          high: np.ndarray, fine=(), provenance: np.ndarray | None = None):
+    """BC of the binned MLP head on standardised inputs -> (BinnedChunkPolicy on raw inputs, info).
+
+    obs float[S, D] (the policy's inputs), chunks float[S, K, A] (the action labels, tokenised in
+    [low, high] with ``config.num_bins`` bins); the network sees (obs - mean) / std and tanh(obs[:, fine] /
+    FINE_SCALE), is fitted by ``_fit`` (per-slot cross-entropy, AdamW, cosine schedule; keys from
+    ``config.seed``), and the standardisation is folded into its first layer afterwards. ``config`` is a
+    policy's training config (a HeadFitConfig with ``seed`` and ``chunk_len``). info: the data hash of
+    ``provenance`` (default obs) and the tokens, the example count, the action bounds, the initial / final
+    training loss and the fitted network's loss on its first 512 examples."""
+    tokens = np.asarray(actions_to_tokens(jnp.asarray(chunks), jnp.asarray(low), jnp.asarray(high), config.num_bins))
+    mean, std = obs.mean(0), np.maximum(obs.std(0), 1e-3)
+    x = np.concatenate([(obs - mean) / std, np.tanh(obs[:, list(fine)] / mlp.FINE_SCALE)], axis=1).astype(np.float32)
+    num = x.shape[0]
+    head = mlp.MLPConfig(obs_dim=int(x.shape[1]), hidden=config.hidden, slot_embed=config.slot_embed,
+                         chunk_len=config.chunk_len, action_dim=int(low.shape[0]), num_bins=config.num_bins)
+    key = jax.random.PRNGKey(config.seed)
+    params = mlp.init(jax.random.fold_in(key, 2), head)
+    params, losses = _fit(params, jnp.asarray(x), jnp.asarray(tokens), jnp.zeros(0, jnp.int32),
+                          jax.random.fold_in(key, 3), config.steps, min(config.batch_size, num),
+                          config.learning_rate, config.weight_decay)
+    losses = np.asarray(losses)
+    probe = slice(0, min(num, 512))  # the loss of the fitted network on its own inputs (first 512 examples)
+    probe_loss = float(cross_entropy(params, jnp.asarray(x[probe]), jnp.asarray(tokens[probe])))
+    params = fold_standardisation(params, jnp.asarray(mean), jnp.asarray(std))
+    info = {"data_hash": data_hash(obs if provenance is None else provenance, tokens), "num_examples": int(num),
+            "action_low": low.tolist(), "action_high": high.tolist(), "initial_loss": float(losses[:10].mean()),
+            "final_loss": float(losses[-100:].mean()), "probe_loss": probe_loss}
+    return make_policy(params, low, high, fine), info

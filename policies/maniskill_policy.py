@@ -3,7 +3,8 @@ demonstrations (training setting only), cached on disk (.npz + JSON).
 
 Reuses ``policies.mlp`` (the head), ``policies.binned`` (the policy class and OpenVLA-OFT style
 tokenisation: 256 bins, per-dimension bounds, here ``minmax`` by default so the expert's large
-corrections stay representable), ``policies.bc`` (the AdamW fit) and ``policies.cache`` (the .npz +
+corrections stay representable), ``policies.bc`` (the standardised-head fit shared with the Meta-World
+policy) and ``policies.cache`` (the .npz +
 JSON cache). What is ManiSkill-specific lives here: the dataset (closed-loop demonstrations of
 :mod:`policies.maniskill_expert` through the bridge, DART kicks every ``noise_every`` steps, examples
 kept only where the 8 labels are the expert's exact chunk plan), DAgger rounds
@@ -29,8 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from policies import mlp
-from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
-from policies.bc import HeadFitConfig, cross_entropy, data_hash
+from policies.binned import BinnedChunkPolicy, make_policy
+from policies.bc import HeadFitConfig, action_bounds, fit_standardised_head
 from policies.cache import cached, ensure_cache_dir, json_digest, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import PickCubeExpertConfig, chunk_examples, collect_demonstrations
@@ -111,60 +112,13 @@ def make_dataset(config: ManiSkillTrainConfig, world1):
 FINE_INDEX = tuple(range(36, 42))  # tcp_to_obj, obj_to_goal: also fed as tanh(x / 0.05) (mm-scale offsets)
 
 
-def fold_standardisation(params: dict, mean: np.ndarray, std: np.ndarray) -> dict:
-    """Parameters that take raw observations: the first ``D = len(mean)`` input rows of ``w1`` are
-    rescaled, ``mlp.apply(folded, x, fine) == mlp.apply(params, concat((x - mean) / std, f(x)))``
-    for any extra (fine-feature) rows ``f(x)`` after them."""
-    d = mean.shape[0]
-    w1 = params["w1"]
-    b1 = params["b1"] - (mean / std) @ w1[:d]
-    return dict(params, w1=jnp.concatenate([w1[:d] / std[:, None], w1[d:]], axis=0), b1=b1)
-
-
-def action_bounds(chunks: np.ndarray, bounds: str) -> tuple[np.ndarray, np.ndarray]:
-    """Per-dimension normalisation bounds (OpenVLA-OFT): "minmax" keeps every demonstrated action,
-    "q01q99" clips the rarest 1% at each end (and with it the expert's large corrections)."""
-    flat = chunks.reshape(-1, chunks.shape[-1])
-    if bounds == "minmax":
-        low, high = flat.min(axis=0), flat.max(axis=0)
-    else:
-        low, high = np.quantile(flat, 0.01, axis=0), np.quantile(flat, 0.99, axis=0)
-    high = np.where(high - low < 1e-6, low + 1.0, high)  # a constant dimension still gets a range
-    return low.astype(np.float32), high.astype(np.float32)
-
-
 def train(config: ManiSkillTrainConfig, obs: np.ndarray, chunks: np.ndarray):
-    """BC (per-slot cross-entropy, ``policies.bc`` AdamW with a cosine schedule) -> (BinnedChunkPolicy, info).
-
-    The network sees the standardised observation (and, with ``fine_features``, tanh(x / 0.05) of
-    the raw relative positions ``FINE_INDEX``); the standardisation is folded into the first layer.
-    """
-    from policies.bc import _fit
-
+    """BC (``policies.bc.fit_standardised_head``) -> (BinnedChunkPolicy, info): the network sees the
+    standardised observation (and, with ``fine_features``, tanh(x / 0.05) of the raw relative positions
+    ``FINE_INDEX``); the standardisation is folded into the first layer."""
     config.validate()
     low, high = action_bounds(chunks, config.bounds)
-    tokens = np.asarray(actions_to_tokens(jnp.asarray(chunks), jnp.asarray(low), jnp.asarray(high), config.num_bins))
-    mean = obs.mean(0)
-    std = np.maximum(obs.std(0), 1e-3)
-    fine = FINE_INDEX if config.fine_features else ()
-    x = np.concatenate([(obs - mean) / std, np.tanh(obs[:, list(fine)] / mlp.FINE_SCALE)], axis=1).astype(np.float32)
-    num = x.shape[0]
-    head = mlp.MLPConfig(obs_dim=int(x.shape[1]), hidden=config.hidden, slot_embed=config.slot_embed,
-                         chunk_len=config.chunk_len, action_dim=int(low.shape[0]), num_bins=config.num_bins)
-    key = jax.random.PRNGKey(config.seed)
-    params = mlp.init(jax.random.fold_in(key, 2), head)
-    params, losses = _fit(params, jnp.asarray(x), jnp.asarray(tokens), jnp.zeros(0, jnp.int32),
-                          jax.random.fold_in(key, 3), config.steps, min(config.batch_size, num),
-                          config.learning_rate, config.weight_decay)
-    losses = np.asarray(losses)
-    probe = slice(0, min(num, 512))  # the loss of the fitted network on its own inputs (first 512 examples)
-    probe_loss = float(cross_entropy(params, jnp.asarray(x[probe]), jnp.asarray(tokens[probe])))
-    params = fold_standardisation(params, jnp.asarray(mean), jnp.asarray(std))
-    policy = make_policy(params, low, high, fine)
-    info = {"data_hash": data_hash(obs, tokens), "num_examples": int(num), "action_low": low.tolist(),
-            "action_high": high.tolist(), "initial_loss": float(losses[:10].mean()),
-            "final_loss": float(losses[-100:].mean()), "probe_loss": probe_loss}
-    return policy, info
+    return fit_standardised_head(config, obs, chunks, low, high, FINE_INDEX if config.fine_features else ())
 
 
 def cache_stem(cache_dir, config: ManiSkillTrainConfig) -> Path:

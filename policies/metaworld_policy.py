@@ -6,7 +6,7 @@ Input: the world's observation float32[39] followed by the task one-hot float32[
 ``MetaWorldWorld(instruction=...)`` observes). :class:`MetaWorldChunkPolicy` adds fixed features
 (hand-to-object, object-to-goal and hand-to-goal offsets, also fed as tanh(x / 0.05) fine features)
 and calls a plain ``BinnedChunkPolicy`` on them; the observation standardisation is folded into its
-first layer after training (``policies.maniskill_policy.fold_standardisation``).
+first layer after training (``policies.bc.fit_standardised_head``).
 
 Data (training setting only, each task's MT1 training distribution):
 * demonstrations: the expert drives with DART noise N(0, ``expert_noise``^2) on every executed action;
@@ -32,11 +32,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from policies import mlp
-from policies.bc import HeadFitConfig, cross_entropy, data_hash
-from policies.binned import BinnedChunkPolicy, actions_to_tokens, make_policy
+from policies.bc import HeadFitConfig, action_bounds, fit_standardised_head
+from policies.binned import BinnedChunkPolicy, make_policy
 from policies.cache import cached, ensure_cache_dir, json_digest, load_policy, save_policy
 from policies.validate import check_fields
-from policies.maniskill_policy import action_bounds, fold_standardisation
 
 TRAINING_VERSION = "metaworld-mt-bc-dagger-1"
 DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
@@ -169,31 +168,11 @@ def learner_rollouts(executor, policy, task_index: int, num_tasks: int, seeds, s
 # ---- fit -------------------------------------------------------------------------------------------------
 
 def train(config: MetaWorldTrainConfig, x: np.ndarray, plans: np.ndarray):
-    """BC fit (per-slot cross-entropy, AdamW, cosine schedule) -> (MetaWorldChunkPolicy, info)."""
-    from policies.bc import _fit
-
-    T = len(config.tasks)
+    """BC fit (``policies.bc.fit_standardised_head`` on ``features``) -> (MetaWorldChunkPolicy, info)."""
     low, high = action_bounds(plans, "minmax")
-    tokens = np.asarray(actions_to_tokens(jnp.asarray(plans), jnp.asarray(low), jnp.asarray(high), config.num_bins))
-    f = np.asarray(features(jnp.asarray(x), T))
-    mean, std = f.mean(0), np.maximum(f.std(0), 1e-3)
-    z = np.concatenate([(f - mean) / std, np.tanh(f[:, list(FINE_INDEX)] / mlp.FINE_SCALE)], axis=1).astype(np.float32)
-    head = mlp.MLPConfig(obs_dim=int(z.shape[1]), hidden=config.hidden, slot_embed=config.slot_embed,
-                         chunk_len=config.chunk_len, action_dim=4, num_bins=config.num_bins)
-    key = jax.random.PRNGKey(config.seed)
-    params = mlp.init(jax.random.fold_in(key, 2), head)
-    params, losses = _fit(params, jnp.asarray(z), jnp.asarray(tokens), jnp.zeros(0, jnp.int32),
-                          jax.random.fold_in(key, 3), config.steps, min(config.batch_size, z.shape[0]),
-                          config.learning_rate, config.weight_decay)
-    losses = np.asarray(losses)
-    probe = slice(0, min(z.shape[0], 512))
-    probe_loss = float(cross_entropy(params, jnp.asarray(z[probe]), jnp.asarray(tokens[probe])))
-    params = fold_standardisation(params, jnp.asarray(mean), jnp.asarray(std))
-    policy = MetaWorldChunkPolicy(make_policy(params, low, high, FINE_INDEX), T)
-    info = {"data_hash": data_hash(x, tokens), "num_examples": int(z.shape[0]), "action_low": low.tolist(),
-            "action_high": high.tolist(), "initial_loss": float(losses[:10].mean()),
-            "final_loss": float(losses[-100:].mean()), "probe_loss": probe_loss}
-    return policy, info
+    f = np.asarray(features(jnp.asarray(x), len(config.tasks)))
+    policy, info = fit_standardised_head(config, f, plans, low, high, FINE_INDEX, provenance=x)
+    return MetaWorldChunkPolicy(policy, len(config.tasks)), info
 
 
 def cache_stem(cache_dir, config: MetaWorldTrainConfig) -> Path:

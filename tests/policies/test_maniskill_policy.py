@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from policies import mlp
-from policies.maniskill_policy import (FINE_INDEX, ManiSkillTrainConfig, action_bounds, fold_standardisation,
-                                       train)
+from policies.bc import action_bounds, fold_standardisation
+from policies.maniskill_policy import FINE_INDEX, ManiSkillTrainConfig, train
 
 D = 42
 
