@@ -20,6 +20,10 @@ the rows. What is simulated comes from a *factory*: a picklable object with
     build(seed: int) -> sim     the simulator ops: ``layout``, ``step(batch, actions, edit)``,
                                 ``refresh(batch)``, ``reset(seed)``, ``reset_many(seeds)``, ``close()``
 
+A bridge's JAX world reaches its executor from host callbacks through an integer handle
+(``register_executor`` / ``registered`` / ``release_executor``; the world class mixes in
+:class:`OnRegisteredExecutor`), and a callback flattens its vmapped inputs with ``flatten_batch``.
+
 Fault handling in the pool: a worker that dies (EOF on its pipe, process gone) or does not answer
 within ``step_timeout`` seconds (hung) is killed, restarted with a fresh simulator, and its slice is
 sent again; every restart is logged with ``warnings.warn``. A slice that fails ``max_retries + 1``
@@ -33,6 +37,7 @@ same answer.
 """
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
 import os
@@ -63,6 +68,59 @@ class SimulatorExecutor(Protocol):
     def reset_many(self, seeds, *extra) -> dict: ...
 
     def close(self) -> None: ...
+
+
+# ---- handles: executors reachable from traced code -----------------------------------------------
+
+_REGISTERED: dict[int, Any] = {}
+_NEXT_HANDLE = itertools.count(1)
+
+
+def register_executor(executor) -> int:
+    """Make a host executor reachable from traced code (a bridge world's host callbacks); returns its
+    handle, an int the world keeps as static pytree metadata."""
+    handle = next(_NEXT_HANDLE)
+    _REGISTERED[handle] = executor
+    return handle
+
+
+def registered(handle: int):
+    """The executor behind ``handle``."""
+    return _REGISTERED[handle]
+
+
+def release_executor(handle: int) -> None:
+    """Close and forget an executor (its worlds stop working)."""
+    ex = _REGISTERED.pop(handle, None)
+    if ex is not None:
+        ex.close()
+
+
+class OnRegisteredExecutor:
+    """What a bridge world (ManiSkill, Meta-World) with a ``handle`` field gets: its ``executor`` and a
+    ``close`` that releases it (and every world sharing the handle)."""
+
+    @property
+    def executor(self):
+        return _REGISTERED[self.handle]
+
+    def close(self) -> None:
+        """Close the executor behind this world (and every world sharing its handle)."""
+        release_executor(self.handle)
+
+
+def flatten_batch(arrays, core_ranks):
+    """A host callback's inputs: the leading (vmapped) axes of all arrays broadcast to one batch shape
+    and flattened to n rows. Returns (batch shape, [array[n, *core]])."""
+    lead = [a.shape[: a.ndim - r] for a, r in zip(arrays, core_ranks)]
+    bshape = np.broadcast_shapes(*lead)
+    n = int(np.prod(bshape, dtype=np.int64))
+    flat = []
+    for a, r in zip(arrays, core_ranks):
+        a = np.asarray(a)
+        core = a.shape[a.ndim - r:]
+        flat.append(np.broadcast_to(a, bshape + core).reshape((n,) + core))
+    return bshape, flat
 
 
 class WorkerPoolError(RuntimeError):

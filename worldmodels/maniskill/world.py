@@ -25,18 +25,15 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import itertools
 from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from worldmodels.executors import OnRegisteredExecutor, flatten_batch, register_executor, registered
+from worldmodels.executors import release_executor  # noqa: F401  (re-exported: worldmodels.maniskill's API)
 from worldmodels.maniskill.env import BOUNDARY_FIELDS, EnvSpec, StateLayout
-
-_EXECUTORS: dict[int, Any] = {}
-_NEXT_HANDLE = itertools.count(1)
-
 
 class ManiSkillState(NamedTuple):
     """One particle at a replanning boundary (leading batch axes allowed on every leaf).
@@ -52,35 +49,18 @@ class ManiSkillState(NamedTuple):
     obs: jax.Array
 
 
-def _batch_shape(arrays, core_ranks) -> tuple:
-    lead = [a.shape[: a.ndim - r] for a, r in zip(arrays, core_ranks)]
-    return np.broadcast_shapes(*lead)
-
-
-def _flatten_batch(arrays, core_ranks):
-    """Broadcast leading (vmapped) axes of all arrays to one batch shape and flatten it to n."""
-    bshape = _batch_shape(arrays, core_ranks)
-    n = int(np.prod(bshape, dtype=np.int64))
-    flat = []
-    for a, r in zip(arrays, core_ranks):
-        a = np.asarray(a)
-        core = a.shape[a.ndim - r:]
-        flat.append(np.broadcast_to(a, bshape + core).reshape((n,) + core))
-    return bshape, flat
-
-
 def _host_step(handle, physics, controller, elapsed, task, actions, *edit):
     """pure_callback target: all (vmapped) particles of one chunk in one call.
 
     edit (optional): (start, stop) static ints bound by partial, then at int32[], values float32[E].
     """
-    executor = _EXECUTORS[handle]
+    executor = registered(handle)
     if edit:
         start, stop, at, values = edit
         arrays, ranks = (physics, controller, elapsed, task, actions, at, values), (1, 1, 0, 1, 2, 0, 1)
     else:
         arrays, ranks = (physics, controller, elapsed, task, actions), (1, 1, 0, 1, 2)
-    bshape, flat = _flatten_batch(arrays, ranks)
+    bshape, flat = flatten_batch(arrays, ranks)
     p, c, e, t, a = flat[:5]
     ed = None if not edit else {"at": flat[5], "start": start, "stop": stop, "values": flat[6]}
     out = executor.step(dict(physics=p, controller=c, elapsed=e, task=t), np.asarray(a, np.float32),
@@ -93,37 +73,23 @@ def _host_step_edit(handle, start, stop, physics, controller, elapsed, task, act
 
 
 def _host_reset(handle, seeds):
-    executor = _EXECUTORS[handle]
+    executor = registered(handle)
     seeds = np.asarray(seeds)
     out = executor.reset_many(seeds.reshape(-1))
     return tuple(out[k].reshape(seeds.shape + out[k].shape[1:]) for k in BOUNDARY_FIELDS)
 
 
 def _host_refresh(handle, physics, controller, elapsed, task):
-    executor = _EXECUTORS[handle]
-    bshape, (p, c, e, t) = _flatten_batch((physics, controller, elapsed, task), (1, 1, 0, 1))
+    executor = registered(handle)
+    bshape, (p, c, e, t) = flatten_batch((physics, controller, elapsed, task), (1, 1, 0, 1))
     out = executor.refresh(dict(physics=p, controller=c, elapsed=e, task=t))
     return tuple(out[k].reshape(bshape + out[k].shape[1:]) for k in BOUNDARY_FIELDS)
-
-
-def register_executor(executor) -> int:
-    """Make a host executor reachable from traced code; returns its handle."""
-    handle = next(_NEXT_HANDLE)
-    _EXECUTORS[handle] = executor
-    return handle
-
-
-def release_executor(handle: int) -> None:
-    """Close and forget an executor (its worlds stop working)."""
-    ex = _EXECUTORS.pop(handle, None)
-    if ex is not None:
-        ex.close()
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["action_noise"],
                    meta_fields=["handle", "layout", "chunk_len"])
 @dataclasses.dataclass(frozen=True)
-class ManiSkillWorld:
+class ManiSkillWorld(OnRegisteredExecutor):
     """WorldModel over a ManiSkill3 task (see module doc). Build with :func:`make_world`.
 
     handle: executor handle (static); layout: :class:`StateLayout` (static); chunk_len: K (static);
@@ -208,13 +174,6 @@ class ManiSkillWorld:
                                 seed, vmap_method="expand_dims")
         return ManiSkillState(*out)
 
-    @property
-    def executor(self):
-        return _EXECUTORS[self.handle]
-
-    def close(self) -> None:
-        """Close the executor behind this world (and every world sharing its handle)."""
-        release_executor(self.handle)
 
 
 def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos", *,

@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from worldmodels.maniskill.world import _EXECUTORS, _flatten_batch, register_executor, release_executor
+from worldmodels.executors import OnRegisteredExecutor, flatten_batch, register_executor, registered
 from worldmodels.metaworld.sim import ACT_DIM, OBS_DIM, REPOSITION_TRIES, SCRIPT_DIM, SETTINGS, SimLayout
 
 CHUNK_LEN = 8
@@ -63,11 +63,11 @@ def _records_out(out: dict, bshape: tuple) -> tuple:
 
 
 def _host_step(handle, sim, script, actions, u):
-    bshape, (s, sc, a, uu) = _flatten_batch((sim, script, actions, u), (1, 1, 2, 2))
+    bshape, (s, sc, a, uu) = flatten_batch((sim, script, actions, u), (1, 1, 2, 2))
     a = np.asarray(a, np.float32)
     if not np.all(np.isfinite(a)):
         raise ValueError("actions: non-finite values (NaN or inf) reached the Meta-World bridge")
-    out = _EXECUTORS[handle].step({"sim": bits_to_sim(s), "script": np.asarray(sc, np.float32)}, a,
+    out = registered(handle).step({"sim": bits_to_sim(s), "script": np.asarray(sc, np.float32)}, a,
                                   {"u": np.asarray(uu, np.float32), "at": np.zeros(len(a)), "values": np.asarray(uu)})
     k = a.shape[1]
     return _records_out(out, bshape) + (out["success"].reshape(bshape + (k,)),
@@ -76,14 +76,14 @@ def _host_step(handle, sim, script, actions, u):
 
 def _host_reset(handle, setting, seeds):
     seeds = np.asarray(seeds)
-    out = _EXECUTORS[handle].reset_many(seeds.reshape(-1), setting)
+    out = registered(handle).reset_many(seeds.reshape(-1), setting)
     return _records_out(out, seeds.shape)
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=[],
                    meta_fields=["handle", "layout", "setting", "chunk_len", "episode_steps", "instruction"])
 @dataclasses.dataclass(frozen=True)
-class MetaWorldWorld:
+class MetaWorldWorld(OnRegisteredExecutor):
     """WorldModel over one Meta-World v3 task and setting (see the module doc); build with :func:`make_world`.
 
     handle: executor handle; layout: :class:`worldmodels.metaworld.sim.SimLayout`; setting: the
@@ -147,13 +147,6 @@ class MetaWorldWorld:
             self, setting=setting, episode_steps=self.episode_steps if episode_steps is None else int(episode_steps),
             instruction=self.instruction if instruction is None else tuple(float(x) for x in np.asarray(instruction).reshape(-1)))
 
-    @property
-    def executor(self):
-        return _EXECUTORS[self.handle]
-
-    def close(self) -> None:
-        """Close the executor behind this world (and every world sharing its handle)."""
-        release_executor(self.handle)
 
 
 # episodes long enough for each task's scripted expert (docs/metaworld.md: first successes measured)
