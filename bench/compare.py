@@ -25,7 +25,7 @@ from typing import NamedTuple, Sequence
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS
 from bench.names import folder_setting, method_label, setting_label
-from bench.summary import Summary, summarize
+from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import format_difference, split_label
 
 DESCRIPTION = __doc__ + """
@@ -184,7 +184,7 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     lines += ["", "| Split | Metric | " + " | ".join(f"run {i} - run 0" for i in range(1, len(runs))) + " |",
               "|---|---|" + "---|" * (len(runs) - 1)]
     for label, key in _splits(runs[0].summary):  # the first run's splits, in its report's order
-        if (splits and key not in splits) or (key not in axes and key != "ood_average"):
+        if (splits and key not in splits) or (key not in axes and key != OOD_AVERAGE):
             continue
         block = summary.paired(key)
         for j, metric in enumerate(SPLIT_METRICS):

@@ -21,6 +21,7 @@ from typing import Any, Callable, Mapping, Sequence
 
 from bench.executors import run_units
 from bench.profiles import Profile
+from bench.report import build_report
 from bench.store import RunStore, normalise
 
 FORMAT_VERSION = 1
@@ -134,8 +135,6 @@ def run_and_report(exp: Experiment, out: str, args: Any, report: Callable[[Exper
     """A run's command: opens ``out`` (``--resume``), runs the missing episodes (``--stop-after``,
     ``--no-progress``), builds the report (``report(exp, store) -> markdown``; default bench.report's
     ``build_report`` with ``--bootstrap`` / ``--no-plot``), prints it and a line of counts. Returns the counts."""
-    from bench.report import build_report
-
     if report is None:
         report = lambda e, store: build_report(e, store, num_resamples=args.bootstrap,  # noqa: E731
                                                make_plot=not args.no_plot)

@@ -184,7 +184,7 @@ def per_task_reports(exp, report, world_model: str, tasks, num_resamples: int) -
     return "\n".join(md), js
 
 
-def pooled_and_per_task_report(exp, store, out, tasks, args) -> str:
+def pooled_and_per_task_report(exp, store, tasks, args) -> str:
     """The run's report (bench.report's ``run_report``: the pooled tables, axes over all tasks) with one
     table per task added to results.md and summary.json, and summary.json keyed "task/setting"."""
     import json
@@ -195,8 +195,8 @@ def pooled_and_per_task_report(exp, store, out, tasks, args) -> str:
     report = run_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
     task_md, task_js = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
     markdown = report.markdown + "\n" + task_md
-    write_text_atomic(os.path.join(out, "results.md"), markdown)
-    path = os.path.join(out, "summary.json")
+    write_text_atomic(os.path.join(store.out_dir, "results.md"), markdown)
+    path = os.path.join(store.out_dir, "summary.json")
     with open(path) as f:
         summary = json.load(f)
     summary["per_task"] = task_js
@@ -214,7 +214,7 @@ def main(args: argparse.Namespace) -> int:
     report_only, args.report_only = args.report_only, False
     exp, out = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes)
     if report_only:  # the report of the episodes on disk (pooled, per task, task/setting keys); nothing runs
-        print(pooled_and_per_task_report(exp, report_only_store(exp, out, PROFILES, args), out, tasks, args))
+        print(pooled_and_per_task_report(exp, report_only_store(exp, out, PROFILES, args), tasks, args))
         return 0
     profile = exp.profile
     from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
@@ -239,7 +239,7 @@ def main(args: argparse.Namespace) -> int:
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),
                            "data_hash": meta["train"]["data_hash"]}
-        run_and_report(exp, out, args, lambda e, store: pooled_and_per_task_report(e, store, out, tasks, args))
+        run_and_report(exp, out, args, lambda e, store: pooled_and_per_task_report(e, store, tasks, args))
     finally:
         close_worlds()
     return 0

@@ -172,6 +172,14 @@ def summary_to_json(summary, world_model: str | None = None) -> dict:
     return {"world_model": world_model, **summary.to_json()}
 
 
+def episode_seconds(record: Mapping) -> float | None:
+    """An episode's seconds: a batched one's share of its batch's wall clock (the batch shared evenly
+    among the episodes it computed), else its own wall clock (None when it has neither)."""
+    if record.get("batch"):
+        return float(record["batch"]["wall_s"]) / int(record["batch"]["episodes"])
+    return None if record.get("wall_s") is None else float(record["wall_s"])
+
+
 def timing_summary(records_by_method: Mapping[str, Sequence[Mapping]]) -> dict:
     """method -> serial and batched episode counts and seconds per episode (None when absent).
 
@@ -181,7 +189,7 @@ def timing_summary(records_by_method: Mapping[str, Sequence[Mapping]]) -> dict:
     out = {}
     for m, records in records_by_method.items():
         serial = [float(r["wall_s"]) for r in records if r.get("wall_s") is not None]
-        shares = [float(r["batch"]["wall_s"]) / int(r["batch"]["episodes"]) for r in records if r.get("batch")]
+        shares = [episode_seconds(r) for r in records if r.get("batch")]
         row = {"serial_episodes": len(serial), "serial_s": sum(serial) / len(serial) if serial else None,
                "batched_episodes": len(shares), "batched_s": sum(shares) / len(shares) if shares else None,
                "batch_sizes": sorted({int(r["batch"]["size"]) for r in records if r.get("batch")}),

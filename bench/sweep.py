@@ -161,18 +161,17 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
 # -- report ---------------------------------------------------------------------------------------
 
 def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
-    """Propagations and wall seconds per episode of one method's records (see the module doc; the
-    seconds of serial and batched episodes as bench.report's ``timing_summary`` counts them)."""
-    from bench.report import timing_summary
+    """Propagations and wall seconds per episode of one method's records (see the module doc; an
+    episode's seconds are bench.report's ``episode_seconds``)."""
+    from bench.report import episode_seconds
 
     plans = [int(r["num_plans"]) for r in records]
     per_plan = int(spec["num_particles"]) * int(spec["horizon"]) if spec.get("kind") == "psmc" else 0
-    t = timing_summary({"method": records})["method"]
-    timed = t["serial_episodes"] + t["batched_episodes"]
-    wall = ((t["serial_s"] or 0.0) * t["serial_episodes"] + (t["batched_s"] or 0.0) * t["batched_episodes"]) / timed \
-        if timed else None
+    walls = [w for w in map(episode_seconds, records) if w is not None]
+    serial = [float(r["wall_s"]) for r in records if r.get("wall_s") is not None]
     return {"propagations": per_plan * sum(plans) / len(plans) if plans else None,
-            "wall_s": wall, "latency_s": t["serial_s"], "episodes": len(records)}
+            "wall_s": sum(walls) / len(walls) if walls else None,
+            "latency_s": sum(serial) / len(serial) if serial else None, "episodes": len(records)}
 
 
 def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) -> list[dict]:
