@@ -22,6 +22,8 @@ import argparse
 import importlib
 import sys
 
+from bench.store import RunFolderError
+
 # name -> (module, one-line help)
 RUNS = {
     "toy": ("bench.toy", "closed-loop OOD benchmark on the analytic toy pick-and-place world "
@@ -79,7 +81,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.run is None:
         parser.print_help()
         return 2
-    from bench.store import RunFolderError
 
     try:
         status = modules[args.run].main(args)

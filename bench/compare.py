@@ -23,10 +23,11 @@ import sys
 from typing import NamedTuple, Sequence
 
 from bench.bootstrap import Estimate
-from bench.metrics import METRIC_LABELS
+from bench.metrics import METRIC_LABELS, episode_arrays
 from bench.names import folder_setting, method_label, setting_label
+from bench.store import RunStore
 from bench.summary import OOD_AVERAGE, Summary, summarize
-from bench.tables import format_difference, split_label
+from bench.tables import MISSING, format_difference, markdown_table, split_label
 
 DESCRIPTION = __doc__ + """
 Example:
@@ -69,13 +70,12 @@ def _splits(summary: Summary) -> list[tuple[str, str]]:
 
 
 def _value(est: Estimate | None, decimals: int) -> str:
-    return "—" if not est else f"{est.value:.{decimals}f}"
+    return MISSING if not est else f"{est.value:.{decimals}f}"
 
 
 def values_table(runs: Sequence[Run], splits: Sequence[str] | None = None) -> str:
     methods = list(dict.fromkeys(m for r in runs for m in r.summary.methods))
-    lines = ["| Run | Split | " + " | ".join(method_label(m) for m in methods) + " |",
-             "|---|---|" + "---|" * len(methods)]
+    rows = []
     for r in runs:
         s = r.summary
         for j, (label, key) in enumerate(_splits(s)):
@@ -87,22 +87,22 @@ def values_table(runs: Sequence[Run], splits: Sequence[str] | None = None) -> st
                 e = block.get(m) or {}
                 cells.append(" / ".join([_value(e.get("success_once"), 3), _value(e.get("success_at_end"), 3),
                                          _value(e.get("actions"), 1)]))
-            lines.append(f"| {r.label if j == 0 else ''} | {label} | " + " | ".join(cells) + " |")
+            rows.append([r.label if j == 0 else "", label, *cells])
         cost = []
         for m in methods:
             lat = (s.ood_average.get(m) or {}).get("latency") or next(
                 ((s.axes[a].get(m) or {}).get("latency") for a in s.axes), None)
             plans = r.meta.get("diagnostics", {}).get(m, {}).get("plans per episode")
-            cost.append(("—" if not lat else f"{lat.value:.2f}x") + ("" if plans is None else f", {plans:.3g} plans"))
-        lines.append("|  | cost: latency, plans/episode | " + " | ".join(cost) + " |")
-    return "\n".join(lines) + "\n"
+            cost.append((MISSING if not lat else f"{lat.value:.2f}x")
+                        + ("" if plans is None else f", {plans:.3g} plans"))
+        rows.append(["", "cost: latency, plans/episode", *cost])
+    return "\n".join(markdown_table(["Run", "Split", *map(method_label, methods)], rows)) + "\n"
 
 
 def differences_table(runs: Sequence[Run], splits: Sequence[str] | None = None) -> str:
     methods = list(dict.fromkeys(m for r in runs for m in r.summary.methods if m != r.summary.baseline))
     base = method_label(runs[0].summary.baseline or "baseline")
-    lines = ["| Run | Split | Metric | " + " | ".join(f"{method_label(m)} - {base}" for m in methods) + " |",
-             "|---|---|---|" + "---|" * len(methods)]
+    rows = []
     for r in runs:
         first = True
         for label, key in _splits(r.summary):
@@ -111,10 +111,10 @@ def differences_table(runs: Sequence[Run], splits: Sequence[str] | None = None) 
             block = r.summary.paired(key)
             for j, metric in enumerate(SPLIT_METRICS):
                 cells = [format_difference(metric, (block.get(m) or {}).get(metric)) for m in methods]
-                lines.append(f"| {r.label if first else ''} | {label if j == 0 else ''} | "
-                             f"{METRIC_LABELS[metric]} | " + " | ".join(cells) + " |")
+                rows.append([r.label if first else "", label if j == 0 else "", METRIC_LABELS[metric], *cells])
                 first = False
-    return "\n".join(lines) + "\n"
+    header = ["Run", "Split", "Metric", *(f"{method_label(m)} - {base}" for m in methods)]
+    return "\n".join(markdown_table(header, rows)) + "\n"
 
 
 def settings_table(run: Run, metric: str = "success_once") -> str:
@@ -124,17 +124,13 @@ def settings_table(run: Run, metric: str = "success_once") -> str:
     base = s.baseline or "baseline"
     others = [m for m in s.methods if m != base]
     decimals = 1 if metric == "actions" else 3
-    lines = [f"{METRIC_LABELS[metric]} per setting, {run.label}", "",
-             "| Setting | " + " | ".join(method_label(m) for m in s.methods) + " | "
-             + " | ".join(f"{method_label(m)} - {method_label(base)}" for m in others) + " |",
-             "|---|" + "---|" * (len(s.methods) + len(others))]
     diffs = (s.differences or {}).get("settings", {})
-    for settings in s.axis_settings.values():
-        for setting in settings:
-            values = [_value((s.settings[setting].get(m) or {}).get(metric), decimals) for m in s.methods]
-            cells = [format_difference(metric, (diffs.get(setting, {}).get(m) or {}).get(metric)) for m in others]
-            lines.append(f"| {setting_label(setting)} | " + " | ".join(values + cells) + " |")
-    return "\n".join(lines) + "\n"
+    rows = [[setting_label(setting),
+             *(_value((s.settings[setting].get(m) or {}).get(metric), decimals) for m in s.methods),
+             *(format_difference(metric, (diffs.get(setting, {}).get(m) or {}).get(metric)) for m in others)]
+            for settings in s.axis_settings.values() for setting in settings]
+    header = ["Setting", *map(method_label, s.methods), *(f"{method_label(m)} - {method_label(base)}" for m in others)]
+    return "\n".join([f"{METRIC_LABELS[metric]} per setting, {run.label}", ""] + markdown_table(header, rows)) + "\n"
 
 
 def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
@@ -150,9 +146,6 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
                     num_resamples: int = 2000) -> str:
     """The table of ``--across``: ``method`` of each later run minus the first run's, paired by
     (setting, episode), per split (see the module docstring)."""
-    from bench.metrics import episode_arrays
-    from bench.store import RunStore
-
     runs = [load_run(f) for f in folders]
     seeds = {r.meta.get("seed") for r in runs}
     if len(seeds) > 1:
@@ -181,16 +174,16 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     lines += [f"- run {i}: {folder} ({r.label})" for i, (folder, r) in enumerate(zip(folders, runs))]
     if restricted:
         lines.append(f"- paired over the settings every run holds: {', '.join(s for ss in axes.values() for s in ss)}")
-    lines += ["", "| Split | Metric | " + " | ".join(f"run {i} - run 0" for i in range(1, len(runs))) + " |",
-              "|---|---|" + "---|" * (len(runs) - 1)]
+    rows = []
     for label, key in _splits(runs[0].summary):  # the first run's splits, in its report's order
         if (splits and key not in splits) or (key not in axes and key != OOD_AVERAGE):
             continue
         block = summary.paired(key)
-        for j, metric in enumerate(SPLIT_METRICS):
-            cells_md = [format_difference(metric, (block.get(lab) or {}).get(metric)) for lab in labels[1:]]
-            lines.append(f"| {label if j == 0 else ''} | {METRIC_LABELS[metric]} | " + " | ".join(cells_md) + " |")
-    return "\n".join(lines) + "\n"
+        rows += [[label if j == 0 else "", METRIC_LABELS[metric],
+                  *(format_difference(metric, (block.get(lab) or {}).get(metric)) for lab in labels[1:])]
+                 for j, metric in enumerate(SPLIT_METRICS)]
+    header = ["Split", "Metric", *(f"run {i} - run 0" for i in range(1, len(runs)))]
+    return "\n".join(lines + [""] + markdown_table(header, rows)) + "\n"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -15,14 +15,18 @@ import sys
 import zlib
 from typing import Any, Callable, Mapping, Sequence
 
+import numpy as np
+from tqdm import tqdm
+
+from bench.runner import episode_keys, episode_shape, run_episode, warm_up
+from worldmodels.clone import clonable, planner_world
+
 
 class StopRun(Exception):
     """Raised internally when ``stop_after`` new episodes have been written."""
 
 
 def progress_bar(total: int, desc: str, enabled: bool):
-    from tqdm import tqdm
-
     return tqdm(total=total, desc=desc, unit="ep", disable=not enabled, dynamic_ncols=True,
                 file=sys.stderr, smoothing=0.1, mininterval=0.5)
 
@@ -33,8 +37,6 @@ def episode_order(methods: Sequence[str], seed: int, setting: str, episode: int)
     run the same method right after the heaviest planner (cold caches make that episode ~20-30%
     slower on this CPU); random permutations spread such position effects evenly over the methods,
     so they average out of the latency ratio."""
-    import numpy as np
-
     rng = np.random.default_rng([int(seed) % 2**32, zlib.crc32(setting.encode()), int(episode)])
     return [methods[i] for i in rng.permutation(len(methods))]
 
@@ -44,8 +46,6 @@ def environment_and_model(exp: Any, setting: str) -> tuple[Any, Any]:
     lives in its state) and the planners' world model named by ``exp.world_model``: the environment
     itself (``clone``), the same simulator with redrawn noise (``resampled``), or what
     ``model_world_for_setting`` builds (``learned``)."""
-    from worldmodels.clone import clonable, planner_world
-
     env = clonable(exp.world_for_setting(setting))
     if exp.model_world_for_setting is not None:
         return env, exp.model_world_for_setting(setting)
@@ -59,8 +59,6 @@ def run_setting(exp: Any, setting: str, pending: Mapping[str, Sequence[int]], pl
     warmed up (compiled) first (seconds into ``warmup_s["setting/method"]``), then episodes run in
     index order, the methods of an episode in ``episode_order``. ``status(text)`` reports progress
     (``None`` once the warm-up is over). Records lack ``session`` (the writer adds it)."""
-    from bench.runner import episode_keys, episode_shape, run_episode, warm_up
-
     world, model_world = environment_and_model(exp, setting)
     steps, _, chunks = episode_shape(world, exp.episode_steps, exp.chunk_len)
     for m in exp.methods:

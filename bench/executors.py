@@ -36,9 +36,13 @@ import os
 import socket
 import sys
 import time
+import warnings
 from typing import Any, Callable, Iterator, Mapping, NamedTuple, Protocol, Sequence
 
+from bench.batched import BATCH_MODES, run_batch
 from bench.episodes import StopRun, environment_and_model, progress_bar, run_setting
+from bench.methods import make_planner
+from bench.runner import episode_keys, episode_shape
 from worldmodels.ray_cluster import ensure_ray
 
 EXECUTORS = ("local", "ray")
@@ -67,8 +71,6 @@ class Execution:
     ray_num_cpus: int | None = None
 
     def __post_init__(self):
-        from bench.batched import BATCH_MODES
-
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
         if self.ray_address is not None and self.executor != "ray":
@@ -149,15 +151,11 @@ def unit_records(exp: Any, unit: WorkUnit, warmup_s: dict, status: Callable[[str
     if unit.kind not in UNIT_KINDS:
         raise ValueError(f"unit kind must be one of {UNIT_KINDS}, got {unit.kind!r}")
     if unit.kind == "serial":
-        from bench.methods import make_planner
-
         methods = {m for m, _ in unit.pairs}
         planners = {m: make_planner(exp.profile.method(m)) for m in methods}
         todo = {m: [e for mm, e in unit.pairs if mm == m] for m in exp.methods}
         yield from run_setting(exp, unit.setting, todo, planners, warmup_s, status)
         return
-    from bench.batched import run_batch
-    from bench.runner import episode_keys, episode_shape
 
     (method,) = {m for m, _ in unit.pairs}
     episodes = [e for _, e in unit.pairs]
@@ -320,9 +318,6 @@ def run_units(exp: Any, store: Any, pending: Mapping, session: dict, *, already:
               on_episode: Callable[[dict], None] | None = None) -> dict:
     """``bench.experiment.run_experiment``'s driver: units -> executor -> the store, for every execution
     (``exp.execution``; None: the default ``Execution()``, serial units in this process)."""
-    import warnings
-
-
     execution: Execution = exp.execution or Execution()  # None: serial units, one per setting, in this process
     units = make_units(exp, pending, execution)
     total = sum(len(v) for v in pending.values())

@@ -19,9 +19,13 @@ import sys
 import uuid
 from typing import Any, Callable, Mapping, Sequence
 
+import jax
+import numpy as np
+
 from bench.executors import run_units
 from bench.profiles import Profile
 from bench.report import build_report
+from bench.runner import check_replan_every
 from bench.store import RunStore, normalise
 
 FORMAT_VERSION = 1
@@ -55,7 +59,6 @@ class Experiment:
         if unknown:
             raise ValueError(f"methods {unknown} not in profile {self.profile.name!r} (known: {list(known)})")
         for m in self.methods:
-            from bench.runner import check_replan_every
             check_replan_every(self.replan_every, self.profile.method(m).plan_chunks, m)
 
     def selected_axes(self) -> dict[str, tuple[str, ...]]:
@@ -70,9 +73,6 @@ class Experiment:
 
 def pytree_fingerprint(tree: Any) -> str:
     """sha256 (first 16 hex) of a pytree's structure and leaf bytes: identifies policy weights."""
-    import jax
-    import numpy as np
-
     leaves, treedef = jax.tree_util.tree_flatten(tree)
     h = hashlib.sha256(str(treedef).encode())
     for leaf in leaves:

@@ -15,10 +15,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from bench.experiment import pytree_fingerprint, run_and_report
 from bench.methods import MethodSpec
 from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
 from bench.profiles import PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders, table_a1
-from worldmodels.maniskill.settings import AXES  # training, execution, dynamics
+from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train, random_chunk_policy
+from worldmodels.maniskill import settings as ms
+from worldmodels.maniskill.settings import AXES, CHUNK_LEN, SettingWorld, make_base_world
 
 QUICK_EPISODES = 4  # sized to ~30 min on the shared 2-core machine (docs/maniskill.md: psmc N=64 ~1 min/episode)
 QUICK_PSMC = dict(PAPER_PSMC)  # Table A1: N=64, P=10
@@ -62,8 +65,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def world_info() -> dict:
-    from worldmodels.maniskill import settings as ms
-
     constants = {k: getattr(ms, k) for k in ("TRAIN_HALF", "OOD_HALF", "ROBOT_INIT_NOISE", "REPOSITION_STEP",
                                              "REPOSITION_MIN_DIST", "HEAVY_CUBE_MASS", "SLIPPERY_FRICTION")}
     return {"name": "maniskill", "env_id": "PickCube-v1", "control_mode": "pd_ee_delta_pos",
@@ -72,17 +73,12 @@ def world_info() -> dict:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import pytree_fingerprint, run_and_report
-
     parser = args._parser
     prepared = experiment_from_args(parser, args, run="maniskill", profiles=PROFILES, axes=AXES)
     if prepared is None:
         return 0
     exp, out = prepared
     profile, settings = exp.profile, exp.settings
-
-    from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train, random_chunk_policy
-    from worldmodels.maniskill.settings import CHUNK_LEN, SettingWorld, make_base_world
 
     print(f"bench maniskill: profile {profile.name}: {profile.note}", file=sys.stderr)
     base = make_base_world(backend=args.backend, num_workers=args.workers, num_envs=args.num_envs,

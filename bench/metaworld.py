@@ -15,13 +15,25 @@ the report has the pooled tables (axes over all tasks) and one table per task.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 
+import numpy as np
+
+from bench.experiment import pytree_fingerprint, run_and_report
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
 from bench.options import (add_policy_options, add_run_options, experiment_from_args, positive_int,
                            report_only_store)
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
+from bench.report import run_report, summary_to_json
+from bench.store import write_json_atomic, write_text_atomic
+from bench.summary import summarize
+from bench.tables import report_markdown
+from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
+from worldmodels.metaworld import make_world, sim as mw
+from worldmodels.metaworld.sim import task_names
+from worldmodels.metaworld.world import CHUNK_LEN, DEFAULT_EPISODE_STEPS, EPISODE_STEPS
 
 DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
 SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_object",
@@ -91,8 +103,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _task_list(parser, given) -> tuple:
-    from worldmodels.metaworld.sim import task_names
-
     if not given:
         return DEFAULT_TASKS
     tasks = tuple(t for g in given for t in g.replace(",", " ").split())
@@ -130,16 +140,12 @@ class WorldForSetting:
         self.policy_tasks, self.backend, self.workers = tuple(policy_tasks), backend, int(workers)
 
     def base(self, task):
-        from worldmodels.metaworld import make_world
-
         key = (task, self.backend, self.workers)
         if key not in _BASES:
             _BASES[key] = make_world(task, "training", backend=self.backend, num_workers=self.workers)
         return _BASES[key]
 
     def __call__(self, key: str):
-        import numpy as np
-
         task, setting = key.split(TASK_SEP, 1)
         onehot = np.eye(len(self.policy_tasks), dtype=np.float32)[self.policy_tasks.index(task)]
         return self.base(task).with_setting(setting, instruction=onehot)
@@ -151,9 +157,6 @@ def close_worlds() -> None:
 
 
 def world_info(tasks, layouts) -> dict:
-    from worldmodels.metaworld import sim as mw
-    from worldmodels.metaworld.world import CHUNK_LEN, DEFAULT_EPISODE_STEPS, EPISODE_STEPS
-
     constants = {k: getattr(mw, k) for k in ("OOD_MARGIN", "ROBOT_INIT_XY", "ROBOT_INIT_Z", "REPOSITION_STEP",
                                              "REPOSITION_MIN_DIST", "HEAVY_FACTOR", "SLIPPERY_FRICTION")}
     return {"name": "metaworld", "tasks": list(tasks), "chunk_len": CHUNK_LEN,
@@ -164,10 +167,6 @@ def world_info(tasks, layouts) -> dict:
 def per_task_reports(exp, report, world_model: str, tasks, num_resamples: int) -> tuple[str, dict]:
     """One table per task (its settings, axes within the task) and their summary blocks, from the pooled
     report's episodes (``bench.report.RunReport``)."""
-    from bench.report import summary_to_json
-    from bench.summary import summarize
-    from bench.tables import report_markdown
-
     md, js = [], {}
     for t in tasks:
         axes = {a: tuple(s for s in ss if s.startswith(t + TASK_SEP) and s in exp.settings)
@@ -187,11 +186,6 @@ def per_task_reports(exp, report, world_model: str, tasks, num_resamples: int) -
 def pooled_and_per_task_report(exp, store, tasks, args) -> str:
     """The run's report (bench.report's ``run_report``: the pooled tables, axes over all tasks) with one
     table per task added to results.md and summary.json, and summary.json keyed "task/setting"."""
-    import json
-
-    from bench.report import run_report
-    from bench.store import write_json_atomic, write_text_atomic
-
     report = run_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
     task_md, task_js = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
     markdown = report.markdown + "\n" + task_md
@@ -205,8 +199,6 @@ def pooled_and_per_task_report(exp, store, tasks, args) -> str:
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import pytree_fingerprint, run_and_report
-
     parser = args._parser
     tasks = _task_list(parser, args.tasks)
     _expand_settings(args, tasks)
@@ -217,7 +209,6 @@ def main(args: argparse.Namespace) -> int:
         print(pooled_and_per_task_report(exp, report_only_store(exp, out, PROFILES, args), tasks, args))
         return 0
     profile = exp.profile
-    from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
 
     print(f"bench metaworld: profile {profile.name}: {profile.note}", file=sys.stderr)
     if args.policy_init == "random":

@@ -7,7 +7,11 @@ from __future__ import annotations
 import argparse
 from typing import Mapping, Sequence
 
+from bench.executors import Execution
+from bench.experiment import Experiment
 from bench.profiles import Profile
+from bench.report import build_report
+from bench.store import RunStore
 
 
 def _names(text: str) -> list[str]:
@@ -183,9 +187,6 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     With ``--report-only`` the report of the episodes already in ``--out`` is printed (under the
     profile recorded there) and nothing runs.
     """
-    from bench.experiment import Experiment
-    from bench.report import build_report
-
     profile, methods, settings, episodes, replan, out = resolve_run_options(
         parser, args, run=run, profiles=profiles, axes=axes)
     exp = Experiment(run=run, profile=profile, methods=methods, settings=settings, axes=axes,
@@ -201,8 +202,6 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
 def report_only_store(exp, out: str, profiles: Mapping[str, Profile], args: argparse.Namespace):
     """``--report-only``: the run folder ``out`` opened for reading, ``exp`` set to the profile recorded
     there and, unless --episodes was given, to every episode on disk (whatever the CLI's default)."""
-    from bench.store import RunStore
-
     store = RunStore.open_readonly(out)
     exp.profile = profiles.get(store.config.get("profile"), exp.profile)
     if args.episodes is None:
@@ -223,8 +222,6 @@ RAY_SHARD_EPISODES = 8  # serial episodes per Ray task: what a dying worker can 
 
 def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace):
     """The ``bench.executors.Execution`` of the options, or None for the default (serial, here)."""
-    from bench.executors import Execution
-
     executor = getattr(args, "executor", "local")
     address = getattr(args, "ray_address", None)
     batch = getattr(args, "batch_episodes", None)

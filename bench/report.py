@@ -10,8 +10,13 @@ import os
 import platform
 from typing import Any, Mapping, NamedTuple, Sequence
 
+import jax
+
 from bench.metrics import CONVENTIONS, episode_arrays
+from bench.plot import plot_summary
 from bench.store import RunStore, write_json_atomic, write_text_atomic
+from bench.summary import summarize
+from bench.tables import MISSING, format_or_missing, markdown_table, report_markdown
 
 
 def describe_method(name: str, spec: Mapping) -> str:
@@ -32,8 +37,6 @@ def describe_method(name: str, spec: Mapping) -> str:
 
 def machine_line() -> str:
     try:
-        import jax
-
         backend = f"jax {jax.__version__} on {jax.default_backend()}"
     except Exception:  # noqa: BLE001 - the report must still render
         backend = "jax unavailable"
@@ -97,9 +100,6 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
                level: float = 0.95) -> RunReport:
     """Reads the selection's episodes from ``store`` and writes DIR/results.md, DIR/summary.json and
     DIR/summary.png."""
-    from bench.summary import summarize
-    from bench.tables import report_markdown
-
     cells = {}
     horizon = chunk_len = None
     sessions = set()
@@ -142,8 +142,6 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
     summary_json["timing"] = timing
     write_json_atomic(os.path.join(out, "summary.json"), summary_json)
     if make_plot and cells:
-        from bench.plot import plot_summary
-
         plot_summary(summary, os.path.join(out, "summary.png"),
                      title=f"{exp.run} / {exp.profile.name}: 95% bootstrap intervals")
     return RunReport(markdown, summary, cells, by_method)
@@ -216,15 +214,12 @@ def timing_markdown(timing: Mapping[str, Mapping]) -> str:
     lines = ["### Execution: serial latency subset vs batched episodes", "",
              "Seconds per episode: serial = mean wall clock of a serially run episode (reset, plans, chunks, host "
              "transfers); batched = a batch's wall clock divided by the episodes it ran (compilation excluded). "
-             "Measured in the processes that ran them (see sessions.jsonl for hosts and load).", "",
-             "| Method | serial episodes | s / episode (serial) | batched episodes | batch size, mode | "
-             "s / episode (batched) | speed-up |", "|---|---|---|---|---|---|---|"]
-
-    def fmt(x, pattern):
-        return "—" if x is None else pattern.format(x)
-
-    for m, t in timing.items():
-        lines.append(f"| {m} | {t['serial_episodes']} | {fmt(t['serial_s'], '{:.4f}')} | {t['batched_episodes']} | "
-                     f"{','.join(map(str, t['batch_sizes'])) or '—'} {','.join(t['batch_modes'])} | "
-                     f"{fmt(t['batched_s'], '{:.4f}')} | {fmt(t['speedup'], '{:.1f}x')} |")
+             "Measured in the processes that ran them (see sessions.jsonl for hosts and load).", ""]
+    lines += markdown_table(
+        ("Method", "serial episodes", "s / episode (serial)", "batched episodes", "batch size, mode",
+         "s / episode (batched)", "speed-up"),
+        [(m, t["serial_episodes"], format_or_missing(t["serial_s"], "{:.4f}"), t["batched_episodes"],
+          f"{','.join(map(str, t['batch_sizes'])) or MISSING} {','.join(t['batch_modes'])}",
+          format_or_missing(t["batched_s"], "{:.4f}"), format_or_missing(t["speedup"], "{:.1f}x"))
+         for m, t in timing.items()])
     return "\n".join(lines) + "\n"

@@ -27,17 +27,25 @@ shared among its episodes for batched episodes (throughput), else the episode's 
 from __future__ import annotations
 
 import argparse
+import datetime
 import math
 import os
 import sys
 from typing import Mapping, Sequence
 
+from bench.experiment import Experiment, run_and_report
 from bench.methods import MethodSpec
+from bench.metrics import METRIC_LABELS
+from bench.names import TRAINING_AXIS, axis_label
 from bench.options import (add_execution_options, add_output_options, add_policy_options, add_settings_option,
-                           expand_names, positive_int)
+                           execution_from_args, expand_names, positive_int)
 from bench.plot import save_figure
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile
-from bench.toy import toy_axes
+from bench.report import episode_seconds, machine_line, run_report
+from bench.store import RunStore, write_json_atomic, write_text_atomic
+from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, estimate_json, summarize
+from bench.tables import MISSING, format_or_missing, markdown_table
+from bench.toy import attach_toy_world, load_policy, toy_axes
 
 DESCRIPTION = __doc__ + """
 Examples:
@@ -163,8 +171,6 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
 def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
     """Propagations and wall seconds per episode of one method's records (see the module doc; an
     episode's seconds are bench.report's ``episode_seconds``)."""
-    from bench.report import episode_seconds
-
     plans = [int(r["num_plans"]) for r in records]
     per_plan = int(spec["num_particles"]) * int(spec["horizon"]) if spec.get("kind") == "psmc" else 0
     walls = [w for w in map(episode_seconds, records) if w is not None]
@@ -177,8 +183,6 @@ def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
 def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) -> list[dict]:
     """One dict per method (baseline first): parameters, cost, absolute values and paired differences
     (method - baseline) per split ("training" or an axis, or "ood_average")."""
-    from bench.summary import DIFFERENCE_METRICS, estimate_json
-
     rows = []
     for m in summary.methods:
         spec = config["methods"][m]
@@ -196,38 +200,30 @@ def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) 
 
 def _fmt_diff(d: Mapping | None, digits: int) -> str:
     if d is None:
-        return "—"
+        return MISSING
     return f"{d['value']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]"
 
 
 SPLIT_LABELS = {"training": "Training", "ood_average": "OOD avg."}
+DIFFERENCE_DIGITS = (("success_once", 3), ("success_at_end", 3), ("actions", 1))
 
 
 def sweep_markdown(rows: Sequence[Mapping], splits: Sequence[str], header: str) -> str:
-    from bench.names import axis_label
-
     label = {s: SPLIT_LABELS.get(s, axis_label(s)) for s in splits}
-    cols = []
-    for s in splits:
-        cols += [f"{label[s]} S@once", f"{label[s]} ΔS@once", f"{label[s]} ΔS@end", f"{label[s]} ΔActions"]
-    lines = ["## Power-SMC sweep vs decoding (T=0.6)", "", header, "",
-             "| Method | alpha | N | P | kappa | propagations / ep | s / ep | latency s / ep | " + " | ".join(cols) + " |",
-             "|" + "---|" * (8 + len(cols))]
-
-    def num(x, pattern):
-        return "—" if x is None else pattern.format(x)
-
+    cols = [f"{label[s]} {c}" for s in splits for c in ("S@once", "ΔS@once", "ΔS@end", "ΔActions")]
+    table = []
     for r in rows:
         cells = []
         for s in splits:
             v = r["values"][s]["success_once"]
-            cells.append(num(v and v["value"], "{:.3f}"))
-            for k, digits in (("success_once", 3), ("success_at_end", 3), ("actions", 1)):
-                cells.append("" if r["kind"] == "decode" else _fmt_diff(r["differences"][s][k], digits))
-        lines.append(f"| {r['method']} | {num(r['alpha'], '{:g}')} | {num(r['num_particles'], '{}')} | "
-                     f"{num(r['horizon'], '{}')} | {num(r['ess_threshold'], '{:g}')} | "
-                     f"{num(r['propagations'], '{:.0f}')} | {num(r['wall_s'], '{:.4f}')} | "
-                     f"{num(r['latency_s'], '{:.4f}')} | " + " | ".join(cells) + " |")
+            cells.append(format_or_missing(v and v["value"], "{:.3f}"))
+            cells += ["" if r["kind"] == "decode" else _fmt_diff(r["differences"][s][k], digits)
+                      for k, digits in DIFFERENCE_DIGITS]
+        table.append([r["method"], *(format_or_missing(r[k], p) for k, p in (
+            ("alpha", "{:g}"), ("num_particles", "{}"), ("horizon", "{}"), ("ess_threshold", "{:g}"),
+            ("propagations", "{:.0f}"), ("wall_s", "{:.4f}"), ("latency_s", "{:.4f}"))), *cells])
+    lines = ["## Power-SMC sweep vs decoding (T=0.6)", "", header, ""] + markdown_table(
+        ["Method", "alpha", "N", "P", "kappa", "propagations / ep", "s / ep", "latency s / ep", *cols], table)
     return "\n".join(lines) + "\n"
 
 
@@ -239,23 +235,18 @@ def schedule_pairs(methods: Sequence[str]) -> list[tuple[str, str]]:
 
 def schedule_markdown(rows: Sequence[Mapping], splits: Sequence[str]) -> str:
     """The adaptive schedule against the fixed ramp at the same grid point, on the same episodes."""
-    from bench.names import axis_label
+
+    def ratio(a, b):
+        return MISSING if a is None or not b else f"{a / b:.2f}"
 
     lines = ["## Adaptive exponent schedule vs the fixed ramp (same grid point, same episodes)", "",
              "Δ = adaptive minus ramp, 95% paired percentile bootstrap as above; cost ratio = s / ep of "
-             "adaptive over ramp (latency: the serial episodes).", "",
-             "| Grid point | N | cost ratio (s / ep) | latency ratio | " + " | ".join(
-                 f"{SPLIT_LABELS.get(s, axis_label(s))} {k}" for s in splits for k in ("ΔS@once", "ΔS@end", "ΔActions"))
-             + " |", "|" + "---|" * (4 + 3 * len(splits))]
-
-    def ratio(a, b):
-        return "—" if a is None or not b else f"{a / b:.2f}"
-
-    for r in rows:
-        cells = [_fmt_diff(r["differences"][s][k], d) for s in splits
-                 for k, d in (("success_once", 3), ("success_at_end", 3), ("actions", 1))]
-        lines.append(f"| {r['ramp']} | {r['num_particles']} | {ratio(r['wall_s'], r['ramp_wall_s'])} | "
-                     f"{ratio(r['latency_s'], r['ramp_latency_s'])} | " + " | ".join(cells) + " |")
+             "adaptive over ramp (latency: the serial episodes).", ""] + markdown_table(
+        ["Grid point", "N", "cost ratio (s / ep)", "latency ratio",
+         *(f"{SPLIT_LABELS.get(s, axis_label(s))} {k}" for s in splits for k in ("ΔS@once", "ΔS@end", "ΔActions"))],
+        [[r["ramp"], r["num_particles"], ratio(r["wall_s"], r["ramp_wall_s"]),
+          ratio(r["latency_s"], r["ramp_latency_s"]),
+          *(_fmt_diff(r["differences"][s][k], d) for s in splits for k, d in DIFFERENCE_DIGITS)] for r in rows])
     return "\n".join(lines) + "\n"
 
 
@@ -267,8 +258,6 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from bench.metrics import METRIC_LABELS
 
     metrics = ("success_once", "success_at_end", "actions")
     costs = (("propagations", "chunk propagations / episode"), ("wall_s", "wall s / episode"))
@@ -315,13 +304,6 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
 def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = True) -> str:
     """The benchmark report of the run (results.md, summary.json) and the sweep's own: sweep.md,
     sweep.json and sweep.png in the run folder; returns sweep.md's text."""
-    import datetime
-
-    from bench.names import TRAINING_AXIS
-    from bench.report import machine_line, run_report
-    from bench.store import write_json_atomic, write_text_atomic
-    from bench.summary import OOD_AVERAGE, summarize
-
     report = run_report(exp, store, num_resamples=num_resamples, make_plot=False)
     summary, cells, axes = report.summary, report.cells, exp.selected_axes()
     costs = {m: planner_cost(store.config["methods"][m], report.records.get(m, [])) for m in exp.methods}
@@ -362,9 +344,6 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
 # -- main -----------------------------------------------------------------------------------------
 
 def make_experiment(parser: argparse.ArgumentParser, args: argparse.Namespace):
-    from bench.experiment import Experiment
-    from bench.options import execution_from_args
-
     methods, settings, replan = resolve(parser, args)
     profile = sweep_profile(methods, args.episodes, replan)
     return Experiment(run="sweep", profile=profile, methods=profile.method_names, settings=settings,
@@ -373,17 +352,13 @@ def make_experiment(parser: argparse.ArgumentParser, args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import run_and_report
-    from bench.store import RunStore
-    from bench.toy import _load_policy, attach_toy_world
-
     exp = make_experiment(args._parser, args)
     report = lambda e, store: build_sweep_report(e, store, num_resamples=args.bootstrap,  # noqa: E731
                                                  make_plot=not args.no_plot)
     if args.report_only:
         print(report(exp, RunStore.open_readonly(args.out)))
         return 0
-    attach_toy_world(exp, _load_policy(args), args)
+    attach_toy_world(exp, load_policy(args), args)
     print(f"bench sweep: {len(exp.methods) - 1} grid points + baseline x {len(exp.settings)} settings x "
           f"{exp.episodes} episodes -> {args.out}", file=sys.stderr)
     run_and_report(exp, args.out, args, report, files="sweep.md, sweep.png, results.md")

@@ -13,10 +13,25 @@ from typing import Sequence
 from bench.bootstrap import Estimate
 from bench.metrics import HIGHER_IS_BETTER, METRIC_LABELS, METRICS
 from bench.names import TRAINING_AXIS, axis_label, axis_short_label, method_label, setting_label
-from bench.summary import OOD_AVERAGE, Summary
+from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, Summary
 
 DECIMALS = {"success_once": 3, "success_at_end": 3, "actions": 2, "latency": 3}
 MISSING = "—"
+
+
+def markdown_row(cells: Sequence) -> str:
+    """``| a | b |``: one row of a markdown table, each cell written with ``str``."""
+    return "| " + " | ".join(map(str, cells)) + " |"
+
+
+def markdown_table(header: Sequence, rows: Sequence[Sequence] = ()) -> list[str]:
+    """The lines of a markdown table: the header row, the separator (one column per header cell), the rows."""
+    return [markdown_row(header), "|" + "---|" * len(header)] + [markdown_row(r) for r in rows]
+
+
+def format_or_missing(x, pattern: str) -> str:
+    """``pattern.format(x)``, or the missing-value mark when ``x`` is None."""
+    return MISSING if x is None else pattern.format(x)
 
 
 def format_value(metric: str, value: float) -> str:
@@ -49,7 +64,7 @@ def _metric_rows(split: str, by_method: dict, methods: Sequence[str], intervals:
         row = [by_method.get(m, {}).get(metric) for m in methods]
         best = _best(metric, row)
         cells = [format_cell(metric, e, i in best, intervals) for i, e in enumerate(row)]
-        rows.append("| " + " | ".join([split if j == 0 else "", METRIC_LABELS[metric], *cells]) + " |")
+        rows.append(markdown_row([split if j == 0 else "", METRIC_LABELS[metric], *cells]))
     return rows
 
 
@@ -58,8 +73,7 @@ def _table(title: str, header: str, blocks: list[tuple[str, dict]], methods: Seq
     lines = [f"### {title}", ""]
     if header:
         lines += [header, ""]
-    lines.append("| Split | Metric | " + " | ".join(method_label(m) for m in methods) + " |")
-    lines.append("|---|---|" + "---|" * len(methods))
+    lines += markdown_table(["Split", "Metric", *map(method_label, methods)])
     for split, by_method in blocks:
         lines += _metric_rows(split, by_method, methods, intervals)
     return "\n".join(lines) + "\n"
@@ -109,8 +123,6 @@ def differences_table(summary: Summary, header: str = "") -> str:
     methods = [m for m in summary.methods if m != summary.baseline]
     if not summary.baseline or not methods or not diffs.get("axes"):
         return ""
-    from bench.summary import DIFFERENCE_METRICS
-
     blocks = [(split_label(k, "OOD average (axis-balanced)"), summary.paired(k)) for k in summary.split_keys()]
     base = method_label(summary.baseline)
     lines = ["### Paired differences to the baseline (method - baseline)", ""]
@@ -118,12 +130,10 @@ def differences_table(summary: Summary, header: str = "") -> str:
         lines += [header, ""]
     lines += ["Same episodes (initial states and environment noise) for every method; 95% paired "
               "bootstrap intervals; **bold**: the interval excludes 0. Actions: lower is better.", ""]
-    lines.append("| Split | Metric | " + " | ".join(f"{method_label(m)} - {base}" for m in methods) + " |")
-    lines.append("|---|---|" + "---|" * len(methods))
-    for split, by_method in blocks:
-        for j, metric in enumerate(DIFFERENCE_METRICS):
-            cells = [format_difference(metric, by_method.get(m, {}).get(metric)) for m in methods]
-            lines.append("| " + " | ".join([split if j == 0 else "", METRIC_LABELS[metric], *cells]) + " |")
+    lines += markdown_table(["Split", "Metric", *(f"{method_label(m)} - {base}" for m in methods)],
+                            [[split if j == 0 else "", METRIC_LABELS[metric],
+                              *(format_difference(metric, by_method.get(m, {}).get(metric)) for m in methods)]
+                             for split, by_method in blocks for j, metric in enumerate(DIFFERENCE_METRICS)])
     return "\n".join(lines) + "\n"
 
 

@@ -14,8 +14,20 @@ from __future__ import annotations
 import argparse
 import sys
 
+import jax
+import jax.numpy as jnp
+
+from bench.experiment import pytree_fingerprint, run_and_report
 from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
 from bench.profiles import PROFILES
+from bench.report import build_report
+from policies import mlp
+from policies.binned import BinnedChunkPolicy
+from policies.toy_policy import load_or_train_toy_policy
+from worldmodels import toy
+from worldmodels.clone import ResampledWorld, clonable
+from worldmodels.learned.quality import write_quality_report
+from worldmodels.learned.train import planner_models
 
 DESCRIPTION = __doc__ + """
 Examples:
@@ -29,8 +41,6 @@ Examples:
 
 def toy_axes() -> dict:
     """axis -> [setting, ...] of the toy world (paper.md E.1's settings, in the order of Tables A2-A5)."""
-    from worldmodels import toy
-
     return {a: list(ss) for a, ss in toy.AXES.items()}
 
 
@@ -74,18 +84,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(_parser=parser)
 
 
-def _load_policy(args: argparse.Namespace):
+def load_policy(args: argparse.Namespace):
+    """The toy policy the options name: the BC-trained one (cached in --policy-cache) or, with
+    ``--policy-init random``, the same head with untrained weights."""
     if args.policy_init == "random":
-        import jax
-        import jax.numpy as jnp
-
-        from policies import mlp
-        from policies.binned import BinnedChunkPolicy
-
         print("bench toy: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
         params = mlp.init(jax.random.PRNGKey(args.policy_seed), mlp.MLPConfig())
         return BinnedChunkPolicy(params, -jnp.ones(3, jnp.float32), jnp.ones(3, jnp.float32))
-    from policies.toy_policy import load_or_train_toy_policy
 
     print(f"bench toy: loading (or training) the toy policy in {args.policy_cache} ...", file=sys.stderr)
     return load_or_train_toy_policy(cache_dir=args.policy_cache, seed=args.policy_seed, verbose=True)
@@ -95,9 +100,6 @@ def attach_toy_world(exp, policy, args: argparse.Namespace):
     """Puts the toy world (one cached ``make_world`` per setting), ``policy`` and their fingerprints
     (config.json's ``world`` / ``policy``) on ``exp``; returns ``world_for_setting``. Shared by
     ``bench toy`` and ``bench sweep``."""
-    from bench.experiment import pytree_fingerprint
-    from worldmodels import toy
-
     worlds: dict = {}
 
     def world_for_setting(name: str):
@@ -115,9 +117,6 @@ def attach_toy_world(exp, policy, args: argparse.Namespace):
 
 
 def main(args: argparse.Namespace) -> int:
-    from bench.experiment import pytree_fingerprint, run_and_report
-    from bench.report import build_report
-
     parser = args._parser
     axes = toy_axes()
     apply_learned_defaults(parser, args)
@@ -126,7 +125,7 @@ def main(args: argparse.Namespace) -> int:
         return 0
     exp, out = prepared
 
-    policy = _load_policy(args)
+    policy = load_policy(args)
     if args.policy == "torch-mlp":  # the same head and weights in torch, through policies.torch_bridge
         from policies.torch_mlp import torch_mlp_policy
 
@@ -135,8 +134,6 @@ def main(args: argparse.Namespace) -> int:
     if args.policy != "jax-mlp":  # (jax-mlp runs keep the config they had before --policy existed)
         exp.policy_info["logits"] = args.policy
     if args.world_model == "learned":  # plan in a model trained from data (worldmodels/learned/model.py)
-        from worldmodels.learned.train import planner_models
-
         exp.model_world_for_setting, info, params = planner_models(
             policy, exp.policy_info["fingerprint"], world_for_setting, args.learned_cache, args.learned_model,
             members=args.learned_members, aggregation_rounds=args.learned_rounds, verbose=True)
@@ -144,9 +141,6 @@ def main(args: argparse.Namespace) -> int:
 
     def report(exp, store):  # the learned model's quality per setting first, then the run's report
         if args.world_model == "learned":  # model quality per setting: model_quality.md / .json
-            from worldmodels.clone import ResampledWorld, clonable
-            from worldmodels.learned.quality import write_quality_report
-
             write_quality_report(out, lambda s: clonable(world_for_setting(s)),
                                  {"learned": exp.model_world_for_setting,
                                   "resampled": lambda s: ResampledWorld(world_for_setting(s))},

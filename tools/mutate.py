@@ -154,7 +154,7 @@ MUTATIONS = (
 
     # -- bench/ ------------------------------------------------------------------------------------
     Mutation("timing: a batch's wall clock shared by its size, not its episodes", "bench/report.py",
-             (('/ int(r["batch"]["episodes"])', '/ int(r["batch"]["size"])'),),
+             (('/ int(record["batch"]["episodes"])', '/ int(record["batch"]["size"])'),),
              (f"{TIMING}::test_timing_rows_are_the_mean_wall_clock_and_the_batch_share_per_episode",),
              "padded batches: seconds per batched episode (throughput, speed-up) too low"),
     Mutation("units: latency subset boundary off by one", "bench/executors.py",
@@ -281,7 +281,7 @@ MUTATIONS = (
                "args = [state.physics, state.controller, state.elapsed, state.task, actions]"),),
              (f"{HOST}::test_log_prob_is_the_gaussian_density_of_the_executed_noise",),
              "log_prob of a noise the simulator never saw"),
-    Mutation("maniskill world: unbatched leaves not broadcast to the batch", "worldmodels/maniskill/world.py",
+    Mutation("bridge worlds: unbatched leaves not broadcast to the batch", "worldmodels/executors.py",
              (("flat.append(np.broadcast_to(a, bshape + core).reshape((n,) + core))", "flat.append(a.reshape((-1,) + core))"),),
              (f"{HOST}::test_unbatched_leaves_are_broadcast_to_every_particle",),
              "a state shared by all particles (unbatched leaves) reaches the host once, not once per particle"),

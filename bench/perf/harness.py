@@ -24,6 +24,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import datetime
+import functools
+import importlib
 import json
 import os
 import platform
@@ -32,6 +34,20 @@ import time
 import traceback
 from pathlib import Path
 from typing import Any, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import psmc
+from bench.perf import limit as pl
+from bench.perf import report as perf_report
+from bench.perf import timing as pt
+from bench.profiles import decoders
+from bench.store import write_text_atomic
+from policies import mlp
+from policies.binned import make_policy
+from worldmodels.toy import make_world
 
 DESCRIPTION = __doc__
 
@@ -109,13 +125,6 @@ class PerfEnv(NamedTuple):
 
 
 def _setup(profile: PerfProfile, random_only: bool) -> PerfEnv:
-    import jax
-    import numpy as np
-
-    from policies import mlp
-    from policies.binned import make_policy
-    from worldmodels.toy import make_world
-
     world = make_world("training")
     state0 = world.reset(jax.random.key(0))
     bc, source = None, "random-weight MLP (BC policy not loaded)"
@@ -140,8 +149,6 @@ def _setup(profile: PerfProfile, random_only: bool) -> PerfEnv:
 
 def _psmc_config(profile: PerfProfile, num_particles: int, horizon: int | None = None, **fields):
     """Table A1 (the config's defaults) at the sizes measured (and any field a section varies)."""
-    import psmc
-
     return psmc.PowerSMCConfig(num_particles=num_particles, horizon=horizon or profile.horizon, **fields)
 
 
@@ -149,12 +156,6 @@ def _psmc_config(profile: PerfProfile, num_particles: int, horizon: int | None =
 
 def section_limit(env: PerfEnv) -> dict:
     """psmc.power_smc / limit at N = 64, P = 10 for each policy; the ladder of psmc's pieces (full profile)."""
-    import jax
-
-    import psmc
-    from bench.perf import limit as pl
-    from bench.perf import timing as pt
-
     prof, world, s0 = env.profile, env.world, env.state0
     n, p = prof.particles_n, prof.horizon
     cfg = _psmc_config(prof, n, p)
@@ -183,12 +184,6 @@ def section_limit(env: PerfEnv) -> dict:
 
 def section_compile(env: PerfEnv) -> dict:
     """Cold compile of the Table A1 configuration (toy world, BC policy) and the no-retrace proof."""
-    import jax
-    import numpy as np
-
-    import psmc
-    from bench.perf import timing as pt
-
     prof, world, s0 = env.profile, env.world, env.state0
     n = prof.particles_n
     pol0, other = env.policy, env.policies["random"]
@@ -236,13 +231,9 @@ def section_compile(env: PerfEnv) -> dict:
 
 def section_others(env: PerfEnv) -> dict:
     """psmc against eager torch (bench.perf.torch_reference) and the particles library, same everything."""
-    import jax
-    import numpy as np
     import torch
 
-    import psmc
     from bench.perf import particles as pp
-    from bench.perf import timing as pt
     from bench.perf import torch_reference as tr
 
     prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
@@ -278,11 +269,7 @@ def section_others(env: PerfEnv) -> dict:
 def section_resampling(env: PerfEnv) -> dict:
     """psmc.systematic_resample(key, log_w, N) against blackjax.smc.resampling.systematic(key, w, N)."""
     import blackjax
-    import jax
     from blackjax.smc import resampling as bres
-
-    import psmc
-    from bench.perf import timing as pt
 
     prof = env.profile
     rows = []
@@ -311,11 +298,6 @@ def section_resampling(env: PerfEnv) -> dict:
 
 def section_scaling(env: PerfEnv) -> dict:
     """psmc planner time and XLA memory over N (P = 10) and over P (N = 64)."""
-    import jax
-
-    import psmc
-    from bench.perf import timing as pt
-
     prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     base_n = prof.particles_n
     configs = [(n, prof.horizon) for n in prof.scaling_n] + [(base_n, p) for p in prof.scaling_p]
@@ -344,10 +326,6 @@ def section_scaling(env: PerfEnv) -> dict:
 
 def baseline_planner(key, policy, world, state0, temperature, horizon: int):
     """Single-trajectory decoding of a P-chunk plan (Appendix I's baseline): sample_chunk at T, step."""
-    import jax
-
-    import psmc
-
     def chunk(state, k):
         k_tok, k_world = jax.random.split(k)
         tokens = psmc.sample_chunk(k_tok, policy, world.observe(state), temperature)
@@ -359,16 +337,6 @@ def baseline_planner(key, policy, world, state0, temperature, horizon: int):
 
 def section_appendix_i(env: PerfEnv) -> dict:
     """Appendix I measured: planner-side times over the baseline, and s_eff(N) = N tau(1) / tau(N)."""
-    import functools
-
-    import jax
-    import jax.numpy as jnp
-
-    import psmc
-    from bench.perf import limit as pl
-    from bench.perf import timing as pt
-    from bench.profiles import decoders
-
     prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     p = prof.horizon
     n = prof.particles_n
@@ -413,8 +381,6 @@ def section_appendix_i(env: PerfEnv) -> dict:
 def _simulator_bridge(module: str) -> dict:
     """{"available": True, **module.measure()}, or why not (the simulator's extra not installed, or it
     failed): reported, never breaking the perf run."""
-    import importlib
-
     try:
         return {"available": True, **importlib.import_module(module).measure()}
     except Exception as err:  # noqa: BLE001 - report, never break the perf run
@@ -440,10 +406,6 @@ assert tuple(SECTION_FUNCTIONS) == SECTIONS  # one function per section, in the 
 # ---------------------------------------------------------------- driver
 
 def machine_info() -> dict:
-    import jax
-
-    from bench.perf import timing as pt
-
     return {"date": datetime.date.today().isoformat(), "platform": platform.platform(),
             "machine": platform.machine(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
             "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
@@ -453,9 +415,6 @@ def machine_info() -> dict:
 def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_only: bool = False,
         command: str = "", resume: bool = False) -> dict:
     """Runs the chosen sections, writing ``perf.json`` after each and the report at the end."""
-    from bench.perf import report as perf_report
-    from bench.store import write_text_atomic
-
     out_dir.mkdir(parents=True, exist_ok=True)
     t_start = time.perf_counter()
     env = _setup(profile, random_only)
@@ -492,9 +451,7 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
             print(f"bench perf: section {name} failed: {err}", file=sys.stderr)
         results[name]["section_seconds"] = time.perf_counter() - t0
         save()
-    from bench.perf.timing import load_average
-
-    results["meta"]["load_average_end"] = load_average()
+    results["meta"]["load_average_end"] = pt.load_average()
     save()
     perf_report.write_report(results, out_dir)
     print(f"bench perf: wrote {out_dir / 'report.md'}, {json_path} and plots "

@@ -8,6 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from bench.plot import save_figure
+from bench.tables import markdown_row, markdown_table
+
 GOAL_LIMIT = 1.05
 GOAL_SPEEDUP = 10.0
 GOAL_COMPILE_S = 5.0
@@ -31,22 +34,20 @@ def _limit_md(r: dict) -> list[str]:
              "`ladder_resampling` = `run_chunks` as configured: + systematic resampling; `psmc` = "
              "`psmc.power_smc`: + the genealogy.", ""]
     for pname, pr in r["policies"].items():
-        lines += [f"**policy: {pname}** (load average {pr['load_average']:.1f})", "",
-                  "| program | median ms | / limit | extra ms per chunk over limit |", "|---|---|---|---|"]
         t_lim = pr["times"]["limit"]["median_s"]
-        for name, s in pr["times"].items():
-            extra = (s["median_s"] - t_lim) / r["horizon"] * 1e3
-            lines.append(f"| {name} | {_ms(s)} | {pr['ratio_to_limit'][name]:.3f} | {extra:+.2f} |")
+        lines += [f"**policy: {pname}** (load average {pr['load_average']:.1f})", ""] + markdown_table(
+            ("program", "median ms", "/ limit", "extra ms per chunk over limit"),
+            [(name, _ms(s), f"{pr['ratio_to_limit'][name]:.3f}", f"{(s['median_s'] - t_lim) / r['horizon'] * 1e3:+.2f}")
+             for name, s in pr["times"].items()])
         ratio = pr["ratio_to_limit"]["psmc"]
         lines += ["", f"psmc / limit = **{ratio:.3f}** (goal <= {GOAL_LIMIT}: {_ok(ratio <= GOAL_LIMIT)})"]
         lines.append("")
     comp = r.get("compile", {})
     if comp:
-        lines += ["| program | trace s | lower s | XLA compile s | XLA temp MiB |", "|---|---|---|---|---|"]
-        for name, c in comp.items():
-            mem = c.get("memory", {}).get("temp_size_in_bytes", 0) / 2**20
-            lines.append(f"| {name} | {c['trace_s']:.2f} | {c['lower_s']:.2f} | {c['compile_s']:.2f} | {mem:.1f} |")
-        lines.append("")
+        lines += markdown_table(("program", "trace s", "lower s", "XLA compile s", "XLA temp MiB"),
+                                [(name, f"{c['trace_s']:.2f}", f"{c['lower_s']:.2f}", f"{c['compile_s']:.2f}",
+                                  f"{c.get('memory', {}).get('temp_size_in_bytes', 0) / 2**20:.1f}")
+                                 for name, c in comp.items()]) + [""]
     return lines
 
 
@@ -54,10 +55,9 @@ def _compile_md(r: dict) -> list[str]:
     lines = ["## 3b. Compile time and no-retrace proof", "",
              f"First call of `jax.jit(psmc.power_smc)` (Table A1 configuration, N={r['num_particles']}; trace + "
              f"compile + one run): **{r['first_call_compile_and_run_s']:.1f} s** (goal < {GOAL_COMPILE_S} s: "
-             f"{_ok(r['first_call_compile_and_run_s'] < GOAL_COMPILE_S)}; load average {r['load_average']:.1f}).", "",
-             "| later call | new traces | seconds |", "|---|---|---|"]
-    for c in r["calls"]:
-        lines.append(f"| {c['call']} | {c['new_traces']} | {c['seconds']:.3f} |")
+             f"{_ok(r['first_call_compile_and_run_s'] < GOAL_COMPILE_S)}; load average {r['load_average']:.1f}).", ""]
+    lines += markdown_table(("later call", "new traces", "seconds"),
+                            [(c["call"], c["new_traces"], f"{c['seconds']:.3f}") for c in r["calls"]])
     lines += ["", f"Total traces over {1 + len(r['calls'])} calls: **{r['total_traces']}**; jit cache entries: "
               f"{r['jit_cache_size']}.", ""]
     if r["component_compile_s"]:
@@ -69,9 +69,9 @@ def _compile_md(r: dict) -> list[str]:
 
 def _others_md(r: dict) -> list[str]:
     lines = [f"## 2. Against other implementations (N={r['num_particles']}, P={r['horizon']}, alpha={r['alpha']:g}, "
-             "Table A1 schedule, same weights and world)", "",
-             "| implementation | median ms | psmc speed-up |", "|---|---|---|",
-             f"| psmc (jax.jit) | {_ms(r['times']['psmc'])} | 1 |"]
+             "Table A1 schedule, same weights and world)", ""]
+    lines += markdown_table(("implementation", "median ms", "psmc speed-up"),
+                            [("psmc (jax.jit)", _ms(r["times"]["psmc"]), 1)])
     names = {"torch_eager": f"eager PyTorch {r['torch_version']} ({r['torch_threads']} threads), bench/perf/torch_reference.py",
              "particles": f"particles {r['particles_version']} FeynmanKac + jitted JAX chunk step, bench/perf/particles.py",
              "particles_torch_step": f"particles {r['particles_version']} FeynmanKac + eager torch chunk step"}
@@ -79,34 +79,29 @@ def _others_md(r: dict) -> list[str]:
         if k not in r["speedup_of_psmc"]:
             continue
         sp = r["speedup_of_psmc"][k]
-        lines.append(f"| {label} | {_ms(r['times'][k])} | **{sp:.1f}x** ({_ok(sp >= GOAL_SPEEDUP)}) |")
+        lines.append(markdown_row((label, _ms(r["times"][k]), f"**{sp:.1f}x** ({_ok(sp >= GOAL_SPEEDUP)})")))
     return lines + ["", f"(load average {r['load_average']:.1f})", ""]
 
 
 def _resampling_md(r: dict) -> list[str]:
-    lines = [f"## 2c. Systematic resampling: psmc vs BlackJAX {r['blackjax_version']}", "",
-             "| N | psmc (log weights) ms | blackjax (weights) ms | blackjax (log weights, + softmax) ms | "
-             "psmc / blackjax | psmc / blackjax (+softmax) |", "|---|---|---|---|---|---|"]
-    for row in r["rows"]:
-        t = row["times"]
-        lines.append(f"| {row['num_particles']} | {t['psmc_from_log_weights']['median_s'] * 1e3:.3f} | "
-                     f"{t['blackjax_from_weights']['median_s'] * 1e3:.3f} | "
-                     f"{t['blackjax_from_log_weights']['median_s'] * 1e3:.3f} | {row['psmc_over_blackjax']:.2f} | "
-                     f"{row['psmc_over_blackjax_from_log_weights']:.2f} |")
+    times = ("psmc_from_log_weights", "blackjax_from_weights", "blackjax_from_log_weights")
+    lines = [f"## 2c. Systematic resampling: psmc vs BlackJAX {r['blackjax_version']}", ""] + markdown_table(
+        ("N", "psmc (log weights) ms", "blackjax (weights) ms", "blackjax (log weights, + softmax) ms",
+         "psmc / blackjax", "psmc / blackjax (+softmax)"),
+        [(row["num_particles"], *(f"{row['times'][k]['median_s'] * 1e3:.3f}" for k in times),
+          f"{row['psmc_over_blackjax']:.2f}", f"{row['psmc_over_blackjax_from_log_weights']:.2f}")
+         for row in r["rows"]])
     return lines + ["", "psmc takes unnormalised log weights (and handles NaN / -inf / float32 cumsum ends); "
                     "BlackJAX takes normalised weights. Ratio < 1: psmc faster.", ""]
 
 
 def _scaling_md(r: dict) -> list[str]:
-    lines = ["## 3. Scaling of psmc.power_smc", "",
-             "| N | P | median ms | us per particle-chunk | compile s | XLA temp MiB | XLA args+out+temp MiB |",
-             "|---|---|---|---|---|---|---|"]
-    for row in r["rows"]:
-        m = row.get("memory", {})
-        star = "*" if row.get("single_call") else ""
-        lines.append(f"| {row['num_particles']} | {row['horizon']} | {row['median_s'] * 1e3:.1f}{star} | "
-                     f"{row['per_particle_chunk_us']:.1f} | {row['compile_s']:.1f} | "
-                     f"{m.get('temp_size_in_bytes', 0) / 2**20:.1f} | {m.get('peak_estimate_bytes', 0) / 2**20:.1f} |")
+    mib = lambda row, k: f"{row.get('memory', {}).get(k, 0) / 2**20:.1f}"  # noqa: E731
+    lines = ["## 3. Scaling of psmc.power_smc", ""] + markdown_table(
+        ("N", "P", "median ms", "us per particle-chunk", "compile s", "XLA temp MiB", "XLA args+out+temp MiB"),
+        [(row["num_particles"], row["horizon"], f"{row['median_s'] * 1e3:.1f}" + ("*" if row.get("single_call") else ""),
+          f"{row['per_particle_chunk_us']:.1f}", f"{row['compile_s']:.1f}", mib(row, "temp_size_in_bytes"),
+          mib(row, "peak_estimate_bytes")) for row in r["rows"]])
     return lines + ["", "\\* a single call (the first after compilation): the configuration is too slow to repeat "
                     "within the profile's budget. Compile 0.0: served from the in-process cache (same shapes "
                     "compiled by an earlier section).", "",
@@ -116,12 +111,12 @@ def _scaling_md(r: dict) -> list[str]:
 def _appendix_md(r: dict) -> list[str]:
     m, p = r["measured_over_baseline"], r["predicted_over_baseline"]
     return [f"## 4. Appendix I measured (P={r['horizon']}, B={r['block_size']}, M={r['mh_moves']}, "
-            f"N={r['num_particles']})", "",
-            "| planner | median ms | measured / baseline | predicted / baseline |", "|---|---|---|---|",
-            f"| baseline (T=0.6) | {_ms(r['times']['baseline'])} | 1 | 1 |",
-            f"| MH | {_ms(r['times']['mh'])} | {m['mh']:.1f} | {p['mh_paper']:.1f} = 1 + M(G+1)/4 "
-            f"(this implementation's expectation: {p['mh_this_implementation']:.1f}) |",
-            f"| Power-SMC | {_ms(r['times']['psmc'])} | {m['psmc']:.2f} | {p['psmc']:.2f} = N / s_eff(N) |", "",
+            f"N={r['num_particles']})", "", *markdown_table(
+                ("planner", "median ms", "measured / baseline", "predicted / baseline"),
+                [("baseline (T=0.6)", _ms(r["times"]["baseline"]), 1, 1),
+                 ("MH", _ms(r["times"]["mh"]), f"{m['mh']:.1f}", f"{p['mh_paper']:.1f} = 1 + M(G+1)/4 "
+                  f"(this implementation's expectation: {p['mh_this_implementation']:.1f})"),
+                 ("Power-SMC", _ms(r["times"]["psmc"]), f"{m['psmc']:.2f}", f"{p['psmc']:.2f} = N / s_eff(N)")]), "",
             f"s_eff({r['num_particles']}) measured on this CPU = N tau(1) / tau(N) = **{r['s_eff']:.1f}** "
             f"(tau(b): the propagation limit at batch b). MH acceptance rate {r['mh_acceptance_rate']:.2f}. "
             f"The Power-SMC/MH wall-clock ratio is {m['psmc'] / m['mh']:.3f}.", ""]
@@ -133,11 +128,8 @@ def _bridge_md(title: str, r: dict) -> list[str]:
     if not r.get("available"):
         return lines + [f"Not measured: {r.get('reason', 'unavailable')}.", ""]
     keys = [k for k in r if k not in ("available", "section_seconds") and not isinstance(r[k], (dict, list))]
-    lines += ["| quantity | value |", "|---|---|"]
-    for k in keys:
-        v = r[k]
-        lines.append(f"| {k} | {v:.3f} |" if isinstance(v, float) else f"| {k} | {v} |")
-    return lines + [""]
+    return lines + markdown_table(("quantity", "value"),
+                                  [(k, f"{r[k]:.3f}" if isinstance(r[k], float) else r[k]) for k in keys]) + [""]
 
 
 def _torch_bridge_md(r: dict) -> list[str]:
@@ -148,9 +140,9 @@ def _torch_bridge_md(r: dict) -> list[str]:
             ("psmc_jax", f"jit(psmc.power_smc), JAX head (P={r['horizon']})"),
             ("psmc_bridge", f"jit(psmc.power_smc), torch head through the bridge (P={r['horizon']})"),
             ("tiny_openvla", "tiny OpenVLA-OFT stand-in (2-layer Llama) through the bridge, 56 x 256 logits")]
-    lines = [f"## 6. Torch policy bridge (N={r['num_particles']}, toy world, same weights)", "",
-             "| program | median ms | min ms |", "|---|---|---|"]
-    lines += [f"| {label} | {t[k]['median_s'] * 1e3:.3f} | {t[k]['min_s'] * 1e3:.3f} |" for k, label in rows if k in t]
+    lines = [f"## 6. Torch policy bridge (N={r['num_particles']}, toy world, same weights)", ""] + markdown_table(
+        ("program", "median ms", "min ms"),
+        [(label, f"{t[k]['median_s'] * 1e3:.3f}", f"{t[k]['min_s'] * 1e3:.3f}") for k, label in rows if k in t])
     min_overhead = (t["psmc_bridge"]["min_s"] - t["psmc_jax"]["min_s"]) / r["horizon"] * 1e3
     calls = r["torch_calls_per_plan"]
     one_call = calls == [r["num_particles"]] * r["horizon"]
@@ -233,8 +225,6 @@ def _plot_all(results: dict, out_dir: Path) -> list[str]:
 
 def _saved(fig, out_dir: Path, name: str) -> str:
     """Writes ``fig`` to out_dir/name (bench.plot.save_figure: atomically, then closed); returns ``name``."""
-    from bench.plot import save_figure
-
     save_figure(fig, str(out_dir / name), "", dpi=110)
     return name
 

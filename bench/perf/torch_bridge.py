@@ -17,14 +17,16 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
+import numpy as np
+
+import psmc
+from bench.perf import timing as pt
+
 
 def measure(env: dict[str, Any]) -> dict:
-    import jax
-    import numpy as np
     import torch
 
-    import psmc
-    from bench.perf import timing as pt
     from policies.torch_bridge import PolicyDecode, TorchChunkPolicy
     from policies.torch_mlp import TorchMLPHead
 
@@ -91,9 +93,6 @@ def measure(env: dict[str, Any]) -> dict:
 def _tiny_openvla(n: int):
     """A warm callable: the tiny OpenVLA stand-in's logits for n observations through the bridge
     (None when transformers is missing)."""
-    import jax
-
-    from bench.perf import timing as pt
     from policies.openvla import tiny_openvla_policy
 
     try:

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import bench.batched as batched
+import bench.executors as executors
 from bench.executors import Execution
 from bench.experiment import Experiment
 from bench.report import build_report
@@ -205,7 +206,7 @@ def test_the_driver_reports_a_batched_episode_that_differs_from_its_serial_recor
             r["success"] = [1 - s for s in r["success"]]
         return records, timing
 
-    monkeypatch.setattr(batched, "run_batch", wrong_batch)
+    monkeypatch.setattr(executors, "run_batch", wrong_batch)  # where the driver looks it up
     exp = make_experiment(Execution(batch_episodes=4, latency_episodes=1), episodes=4)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
