@@ -1,7 +1,7 @@
-"""Command-line options shared by the closed-loop runs (``bench toy``; ``bench maniskill`` may reuse
-them): ``add_run_options`` adds them to a subparser, ``resolve_run_options`` validates them against
-the run's profiles, methods and settings and reports a bad value with ``parser.error`` (exit 2,
-naming the option) before any work starts."""
+"""Command-line options shared by the closed-loop runs (toy, ManiSkill, Meta-World; the sweep takes the
+output, execution, settings and policy groups): ``add_run_options`` adds them to a subparser,
+``resolve_run_options`` validates them against the run's profiles, methods and settings and reports a
+bad value with ``parser.error`` (exit 2, naming the option) before any work starts."""
 from __future__ import annotations
 
 import argparse

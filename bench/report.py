@@ -36,11 +36,8 @@ def describe_method(name: str, spec: Mapping) -> str:
 
 
 def machine_line() -> str:
-    try:
-        backend = f"jax {jax.__version__} on {jax.default_backend()}"
-    except Exception:  # noqa: BLE001 - the report must still render
-        backend = "jax unavailable"
-    return f"{os.cpu_count()}-core {platform.machine()} {platform.system()}, {backend}"
+    return (f"{os.cpu_count()}-core {platform.machine()} {platform.system()}, "
+            f"jax {jax.__version__} on {jax.default_backend()}")
 
 
 WORLD_MODEL_TEXT = {

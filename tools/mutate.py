@@ -171,7 +171,7 @@ MUTATIONS = (
              ("tests/bench/perf/test_timing_and_rows.py::test_median_ratio_is_the_median_of_per_round_ratios",),
              "interleaved rounds no longer cancel a load spike that hits one round"),
     Mutation("perf: extra time per chunk not divided by the horizon", "bench/perf/report.py",
-             (('extra = (s["median_s"] - t_lim) / r["horizon"] * 1e3', 'extra = (s["median_s"] - t_lim) * 1e3'),),
+             (("(s['median_s'] - t_lim) / r['horizon'] * 1e3", "(s['median_s'] - t_lim) * 1e3"),),
              ("tests/bench/perf/test_timing_and_rows.py::test_limit_table_rows_are_ratios_and_extra_milliseconds_per_chunk",),
              "the limit table's 'extra ms per chunk' is the extra per plan"),
     Mutation("compare: Success@end column shows Success@once", "bench/compare.py",
