@@ -15,7 +15,6 @@ the report has the pooled tables (axes over all tasks) and one table per task.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 
@@ -23,11 +22,10 @@ import numpy as np
 
 from bench.experiment import pytree_fingerprint, run_and_report
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
-from bench.options import (add_policy_options, add_run_options, experiment_from_args, positive_int,
-                           report_only_store)
+from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 from bench.report import run_report, summary_to_json
-from bench.store import write_json_atomic, write_text_atomic
+from bench.store import normalise, write_json_atomic, write_text_atomic
 from bench.summary import summarize
 from bench.tables import report_markdown
 from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
@@ -190,11 +188,8 @@ def pooled_and_per_task_report(exp, store, tasks, args) -> str:
     task_md, task_js = per_task_reports(exp, report, store.config["world_model"], tasks, args.bootstrap)
     markdown = report.markdown + "\n" + task_md
     write_text_atomic(os.path.join(store.out_dir, "results.md"), markdown)
-    path = os.path.join(store.out_dir, "summary.json")
-    with open(path) as f:
-        summary = json.load(f)
-    summary["per_task"] = task_js
-    write_json_atomic(path, rekey(summary, tasks))
+    summary = {**normalise(report.summary_json), "per_task": task_js}
+    write_json_atomic(os.path.join(store.out_dir, "summary.json"), rekey(summary, tasks))
     return markdown
 
 
@@ -203,11 +198,11 @@ def main(args: argparse.Namespace) -> int:
     tasks = _task_list(parser, args.tasks)
     _expand_settings(args, tasks)
     axes = axes_for(tasks)
-    report_only, args.report_only = args.report_only, False
-    exp, out = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes)
-    if report_only:  # the report of the episodes on disk (pooled, per task, task/setting keys); nothing runs
-        print(pooled_and_per_task_report(exp, report_only_store(exp, out, PROFILES, args), tasks, args))
+    report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
+    prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report)
+    if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs
         return 0
+    exp, out = prepared
     profile = exp.profile
 
     print(f"bench metaworld: profile {profile.name}: {profile.note}", file=sys.stderr)
@@ -230,7 +225,7 @@ def main(args: argparse.Namespace) -> int:
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),
                            "data_hash": meta["train"]["data_hash"]}
-        run_and_report(exp, out, args, lambda e, store: pooled_and_per_task_report(e, store, tasks, args))
+        run_and_report(exp, out, args, report)
     finally:
         close_worlds()
     return 0

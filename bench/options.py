@@ -181,11 +181,12 @@ def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespac
 
 
 def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace, *, run: str,
-                         profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]]):
+                         profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]], report=None):
     """The validated ``Experiment`` and output folder of a run; ``None`` after ``--report-only``.
 
     With ``--report-only`` the report of the episodes already in ``--out`` is printed (under the
-    profile recorded there) and nothing runs.
+    profile recorded there: ``report(exp, store) -> markdown``, the run's own as in ``run_and_report``;
+    default bench.report's ``build_report``) and nothing runs.
     """
     profile, methods, settings, episodes, replan, out = resolve_run_options(
         parser, args, run=run, profiles=profiles, axes=axes)
@@ -193,8 +194,9 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
                      episodes=episodes, seed=args.seed, replan_every=replan, world_model=args.world_model,
                      execution=execution_from_args(parser, args))
     if args.report_only:
-        print(build_report(exp, report_only_store(exp, out, profiles, args), num_resamples=args.bootstrap,
-                           make_plot=not args.no_plot))
+        store = report_only_store(exp, out, profiles, args)
+        print(report(exp, store) if report is not None else
+              build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
         return None
     return exp, out
 

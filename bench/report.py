@@ -85,6 +85,7 @@ class RunReport(NamedTuple):
     summary: Any  # bench.summary.Summary of the selection (baseline "baseline")
     cells: dict  # (setting, method) -> bench.metrics.episode_arrays of its episodes
     records: dict  # method -> its episode records over the settings
+    summary_json: dict  # what summary.json holds
 
 
 def build_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool = True,
@@ -141,7 +142,7 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
     if make_plot and cells:
         plot_summary(summary, os.path.join(out, "summary.png"),
                      title=f"{exp.run} / {exp.profile.name}: 95% bootstrap intervals")
-    return RunReport(markdown, summary, cells, by_method)
+    return RunReport(markdown, summary, cells, by_method, summary_json)
 
 
 DIAGNOSTIC_LABELS = {

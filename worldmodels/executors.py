@@ -102,7 +102,7 @@ class OnRegisteredExecutor:
 
     @property
     def executor(self):
-        return _REGISTERED[self.handle]
+        return registered(self.handle)
 
     def close(self) -> None:
         """Close the executor behind this world (and every world sharing its handle)."""

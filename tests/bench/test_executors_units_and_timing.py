@@ -112,13 +112,8 @@ def test_no_batched_episode_means_no_execution_section():
 
 
 def test_both_unit_executors_have_the_protocol_methods_with_its_parameters():
-    import inspect
-
     from bench.executors import LocalUnitExecutor, RayUnitExecutor, UnitExecutor
-
-    def parameters(fn):
-        return [(p.name, p.kind, p.default) for p in inspect.signature(fn).parameters.values()]
+    from tests.helpers.protocols import mismatched_methods
 
     for cls in (LocalUnitExecutor, RayUnitExecutor):
-        for name in ("run", "describe", "close"):
-            assert parameters(getattr(cls, name)) == parameters(getattr(UnitExecutor, name)), f"{cls.__name__}.{name}"
+        assert not mismatched_methods(cls, UnitExecutor, ("run", "describe", "close"))

@@ -35,6 +35,7 @@ from worldmodels.executors import OnRegisteredExecutor, flatten_batch, register_
 from worldmodels.executors import release_executor  # noqa: F401  (re-exported: worldmodels.maniskill's API)
 from worldmodels.maniskill.env import BOUNDARY_FIELDS, EnvSpec, StateLayout
 
+
 class ManiSkillState(NamedTuple):
     """One particle at a replanning boundary (leading batch axes allowed on every leaf).
 
@@ -173,7 +174,6 @@ class ManiSkillWorld(OnRegisteredExecutor):
         out = jax.pure_callback(functools.partial(_host_reset, self.handle), self._record_shapes(),
                                 seed, vmap_method="expand_dims")
         return ManiSkillState(*out)
-
 
 
 def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos", *,

@@ -148,7 +148,6 @@ class MetaWorldWorld(OnRegisteredExecutor):
             instruction=self.instruction if instruction is None else tuple(float(x) for x in np.asarray(instruction).reshape(-1)))
 
 
-
 # episodes long enough for each task's scripted expert (docs/metaworld.md: first successes measured)
 EPISODE_STEPS = {"pick-place-v3": 120, "push-v3": 120, "drawer-open-v3": 160, "button-press-topdown-v3": 120}
 DEFAULT_EPISODE_STEPS = 160
