@@ -25,7 +25,7 @@ from typing import NamedTuple, Sequence
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS, episode_arrays
 from bench.names import folder_setting, method_label, setting_label
-from bench.store import RunStore
+from bench.store import RunStore, write_text_atomic
 from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import MISSING, format_difference, markdown_table, split_label
 
@@ -208,7 +208,6 @@ def main(args: argparse.Namespace) -> int:
         markdown = compare_markdown([load_run(f) for f in args.folders], args.splits, args.per_setting)
     print(markdown)
     if args.out:
-        with open(args.out, "w") as f:
-            f.write(markdown)
+        write_text_atomic(args.out, markdown)
         print(f"bench compare: written to {args.out}", file=sys.stderr)
     return 0
