@@ -235,13 +235,14 @@ def section_others(env: PerfEnv) -> dict:
 
     from bench.perf import particles as pp
     from bench.perf import torch_reference as tr
+    from policies.torch_mlp import TorchMLPHead
 
     prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     n, p = prof.particles_n, prof.horizon
     cfg = _psmc_config(prof, n, p)
     key = jax.random.key(21)
     c_psmc, _ = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
-    t_pol, t_world = tr.TorchMLPHead(pol), tr.TorchToyWorld(world)
+    t_pol, t_world = TorchMLPHead(pol), tr.TorchToyWorld(world)
     t_s0 = tr.TorchToyWorld.state_from_jax(s0)
     run_torch = lambda: tr.torch_power_smc(t_pol, t_world, t_s0, cfg)  # noqa: E731
     run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, cfg)  # noqa: E731

@@ -61,9 +61,10 @@ class TorchChunkStep:
 
     def __init__(self, jax_policy, jax_world):
         from bench.perf import torch_reference as tr
+        from policies.torch_mlp import TorchMLPHead
 
         self.tr = tr
-        self.policy, self.world = tr.TorchMLPHead(jax_policy), tr.TorchToyWorld(jax_world)
+        self.policy, self.world = TorchMLPHead(jax_policy), tr.TorchToyWorld(jax_world)
 
     def initial(self, jax_state, num: int) -> dict:
         s0 = self.tr.TorchToyWorld.state_from_jax(jax_state)

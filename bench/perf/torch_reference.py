@@ -8,8 +8,8 @@ torch's global RNG (seeded with ``torch.manual_seed``). It is NOT part of psmc a
 imports it. Target "policy" only (the benchmarks' target).
 
 Ported from the JAX code with the same weights and constants:
-- ``TorchChunkPolicy``: ``policies.torch_mlp.TorchMLPHead``, the MLP chunk head of ``policies.mlp`` + the bin
-  decoding of ``policies.binned`` (not the bridge ``policies.torch_bridge.TorchChunkPolicy``);
+- the policy: ``policies.torch_mlp.TorchMLPHead``, the MLP chunk head of ``policies.mlp`` + the bin
+  decoding of ``policies.binned`` (the torch bridge's parity port uses the same module);
 - ``TorchToyWorld``: ``worldmodels.toy.ToyWorld.observe`` / ``step`` (per-step noise passed
   explicitly to ``step_once`` so tests can feed the JAX world's noise and compare transitions);
 - ``TorchTabularPolicy`` / ``TorchTabularWorld``: ``policies.tabular`` / ``worldmodels.discrete``
@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from policies.torch_mlp import TorchMLPHead
 from worldmodels import toy as toy_mod
 
 
@@ -33,10 +32,6 @@ def _t(x, dtype=None) -> torch.Tensor:
 
 
 # ---------------------------------------------------------------- policies
-
-# The MLP chunk head in torch lives in policies/ (the torch bridge's parity port uses it too).
-TorchChunkPolicy = TorchMLPHead  # the name this module's callers and tests/bench/perf/test_torch_reference.py use
-
 
 class TorchTabularPolicy:
     """policies.tabular.TabularPolicy in torch: logits = table[state]; tokens are the actions."""

@@ -15,6 +15,7 @@ import torch
 
 import psmc
 from bench.perf import torch_reference as tr
+from policies.torch_mlp import TorchMLPHead
 from psmc import chunk_distribution as cd
 from tests.helpers.smc_asymptotics import asymptotics, evidence_tolerance, limiting_schedules, tv_tolerance
 from tests.helpers.tabular_problems import assert_tolerance_has_power, neighbour_laws, random_problem
@@ -104,7 +105,7 @@ def test_chunk_head_and_decoding_match_jax():
     pol = make_policy(mlp.init(jax.random.key(3), cfg), [-0.5, -1.0, -1.0], [0.5, 1.0, 1.0], fine_index=(4, 5, 6))
     obs = jax.random.normal(jax.random.key(4), (16, 52))
     logits = jax.jit(jax.vmap(pol.logits))(obs)
-    tp = tr.TorchChunkPolicy(pol)
+    tp = TorchMLPHead(pol)
     # float32 matmuls of different libraries: 1e-4 relative to logits of size ~10
     np.testing.assert_allclose(np.asarray(logits), tp(torch.as_tensor(np.asarray(obs))).numpy(), atol=1e-3, rtol=1e-4)
     tokens = jax.random.randint(jax.random.key(5), (16, 24), 0, 256)
