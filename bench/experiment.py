@@ -54,7 +54,7 @@ class Experiment:
     def __post_init__(self):
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        known = getattr(self.profile, "all_method_names", self.profile.method_names)
+        known = self.profile.all_method_names
         unknown = [m for m in self.methods if m not in known]
         if unknown:
             raise ValueError(f"methods {unknown} not in profile {self.profile.name!r} (known: {list(known)})")

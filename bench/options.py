@@ -159,7 +159,7 @@ def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespac
                         profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]]):
     """Validates the options; returns (profile, methods, settings, episodes, replan_every, out)."""
     profile = profiles[args.profile]
-    if getattr(args, "horizon", None) is not None:
+    if args.horizon is not None:
         profile = profile.with_horizon(args.horizon)
     settings_all = [s for ss in axes.values() for s in ss]
     methods = expand_names(parser, "--methods", args.methods, profile.all_method_names)
@@ -224,17 +224,13 @@ RAY_SHARD_EPISODES = 8  # serial episodes per Ray task: what a dying worker can 
 
 def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace):
     """The ``bench.executors.Execution`` of the options, or None for the default (serial, here)."""
-    executor = getattr(args, "executor", "local")
-    address = getattr(args, "ray_address", None)
-    batch = getattr(args, "batch_episodes", None)
-    latency = getattr(args, "latency_episodes", 4)
-    if address is not None and executor != "ray":
+    if args.ray_address is not None and args.executor != "ray":
         parser.error("argument --ray-address: needs --executor ray")
-    if executor == "local" and batch is None:
+    if args.executor == "local" and args.batch_episodes is None:
         return None
-    return Execution(executor=executor, ray_address=address, batch_episodes=batch,
-                     batch_mode=getattr(args, "batch_mode", "map"), latency_episodes=latency,
-                     shard_episodes=RAY_SHARD_EPISODES if executor == "ray" else None)
+    return Execution(executor=args.executor, ray_address=args.ray_address, batch_episodes=args.batch_episodes,
+                     batch_mode=args.batch_mode, latency_episodes=args.latency_episodes,
+                     shard_episodes=RAY_SHARD_EPISODES if args.executor == "ray" else None)
 
 
 def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_where: str,

@@ -36,7 +36,7 @@ class TorchMLPHead(torch.nn.Module):
         super().__init__()
         for name in ("w1", "b1", "w2", "b2", "w_slot", "b_slot", "w_bin", "b_bin"):
             self.register_buffer(name, _t(jax_policy.params[name], torch.float32))
-        fine = getattr(jax_policy, "fine_index", None)
+        fine = jax_policy.fine_index
         self.register_buffer("fine_index", _t(np.zeros(0) if fine is None else fine, torch.int64))
         self.register_buffer("low", _t(jax_policy.action_low, torch.float32))
         self.register_buffer("high", _t(jax_policy.action_high, torch.float32))
