@@ -60,8 +60,8 @@ def _execute_chunk(policy, world, state, tokens, key):
 
 def episode_shape(world, episode_steps: int | None = None, chunk_len: int | None = None) -> tuple[int, int, int]:
     """(episode_steps T, chunk_len K, chunks C = ceil(T / K)) from the world's attributes or overrides."""
-    steps = int(episode_steps if episode_steps is not None else getattr(world, "episode_steps"))
-    k = int(chunk_len if chunk_len is not None else getattr(world, "chunk_len"))
+    steps = int(episode_steps if episode_steps is not None else world.episode_steps)
+    k = int(chunk_len if chunk_len is not None else world.chunk_len)
     if steps < 1:
         raise ValueError(f"episode_steps must be >= 1, got {steps}")
     if k < 1:
