@@ -40,7 +40,7 @@ from bench.names import TRAINING_AXIS, axis_label
 from bench.options import (add_execution_options, add_output_options, add_policy_options, add_settings_option,
                            execution_from_args, expand_names, positive_int)
 from bench.plot import save_figure
-from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile
+from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile, decoders
 from bench.report import episode_seconds, machine_line, run_report
 from bench.store import RunStore, write_json_atomic, write_text_atomic
 from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, estimate_json, summarize
@@ -56,7 +56,7 @@ Examples:
   python -m bench sweep --out results/sweep-toy --report-only ...   # tables and plot from disk
 """
 
-BASELINE = MethodSpec.decoding("baseline", 0.6)
+BASELINE = decoders()[0]  # decoding at T = 0.6, every benchmark's baseline
 FIXED = {k: v for k, v in PAPER_PSMC.items() if k not in ("num_particles", "horizon", "alpha", "ess_threshold")}
 SWEEP_NOTE = ("Power-SMC sweep: grid points psmc-a<alpha>-N<N>-P<P>-k<kappa> (other fields Table A1: "
               f"{', '.join(f'{k}={v}' for k, v in sorted(FIXED.items()))}) vs decoding T=0.6")
