@@ -417,12 +417,12 @@ def planner_models(policy, policy_id: str, world_for_setting, cache_dir: str | o
         config = dataclasses.replace(config, aggregation_rounds=aggregation_rounds)
     params, meta = load_or_train_learned_model(policy, policy_id, cache_dir, config, verbose)
 
-    members = meta["config"].get("members", 1)
+    members = config.members  # the cache entry was found for this config (its JSON omits the defaults)
 
     def model_world_for_setting(setting: str):
         return planner_world(params, world_for_setting(setting), members)
 
-    rounds = meta["config"].get("aggregation_rounds", 0)
+    rounds = config.aggregation_rounds
     info = {"name": "learned", "preset": name, "digest": meta["digest"], "version": meta["config"]["version"],
             **({"members": members} if members > 1 else {}), **({"aggregation_rounds": rounds} if rounds else {})}
     return model_world_for_setting, info, params
