@@ -47,6 +47,7 @@ from bench.profiles import decoders
 from bench.store import write_text_atomic
 from policies import mlp
 from policies.binned import make_policy
+from policies.toy_policy import load_or_train_toy_policy
 from worldmodels.toy import make_world
 
 DESCRIPTION = __doc__
@@ -130,8 +131,6 @@ def _setup(profile: PerfProfile, random_only: bool) -> PerfEnv:
     bc, source = None, "random-weight MLP (BC policy not loaded)"
     if not random_only:
         try:
-            from policies.toy_policy import load_or_train_toy_policy
-
             bc = load_or_train_toy_policy(verbose=True)
             source = "BC policy (policies.toy_policy.load_or_train_toy_policy)"
         except Exception as err:  # noqa: BLE001 - the perf run still works with a random MLP
