@@ -8,6 +8,12 @@ STAMP  := $(VENV)/.installed-stamp
 
 .PHONY: test bench perf mutate clean
 
+# Python writes the bytecode of the modules it imports (into .venv and ignored __pycache__ folders): this machine's
+# environment sets PYTHONDONTWRITEBYTECODE=1, and uv installs no bytecode, so every process of the suite (two
+# workers, notebook kernels, subprocesses, pool workers, Ray's processes) compiled jax, numpy, torch, ... from
+# source again (import jax, scipy, matplotlib: 5.3 s against 2.4 s once written; docs/testing.md).
+unexport PYTHONDONTWRITEBYTECODE
+
 # The install runs through uv (from PyPI; ~10 s here against ~75 s for pip, the same versions). uv does not
 # read pip's configuration: pip's local wheel folders (where this machine keeps the CPU torch wheel) are
 # passed on from PIP_FIND_LINKS and from pip's config files.
