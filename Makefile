@@ -11,7 +11,8 @@ STAMP  := $(VENV)/.installed-stamp
 # Python writes the bytecode of the modules it imports (into .venv and ignored __pycache__ folders): this machine's
 # environment sets PYTHONDONTWRITEBYTECODE=1, and uv installs no bytecode, so every process of the suite (two
 # workers, notebook kernels, subprocesses, pool workers, Ray's processes) compiled jax, numpy, torch, ... from
-# source again (import jax, scipy, matplotlib: 5.3 s against 2.4 s once written; the whole suite: no gain beyond noise, docs/testing.md).
+# source again (import jax, scipy, matplotlib: 5.3 s against 2.4 s once written; the whole suite: no gain beyond
+# this machine's noise, docs/testing.md).
 unexport PYTHONDONTWRITEBYTECODE
 
 # The install runs through uv (from PyPI; ~10 s here against ~75 s for pip, the same versions). uv does not
