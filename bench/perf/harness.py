@@ -43,6 +43,7 @@ import psmc
 from bench.perf import limit as pl
 from bench.perf import report as perf_report
 from bench.perf import timing as pt
+from bench.perf import torch_bridge
 from bench.profiles import decoders
 from bench.store import write_text_atomic
 from policies import mlp
@@ -164,10 +165,9 @@ def section_limit(env: PerfEnv) -> dict:
         programs.update({f"ladder_{rung}": pl.jit_rung(rung) for rung in pl.RUNGS[1:]})
     programs["psmc"] = jax.jit(psmc.power_smc)
     out = {"num_particles": n, "horizon": p, "compile": {}, "policies": {}}
-    pol0 = env.policy
     compiled = {}
     for name, fn in programs.items():
-        compiled[name], out["compile"][name] = pt.compile_and_warm(fn, key, pol0, world, s0, cfg)
+        compiled[name], out["compile"][name] = pt.compile_and_warm(fn, key, env.policy, world, s0, cfg)
         print(f"  compiled {name}: {out['compile'][name]['total_compile_s']:.1f} s", file=sys.stderr, flush=True)
     for pname, pol in env.policies.items():
         cands = {name: (lambda c=c, pol=pol: c(key, pol, world, s0, cfg)) for name, c in compiled.items()}
@@ -194,9 +194,7 @@ def section_compile(env: PerfEnv) -> dict:
 
     f = jax.jit(counted)
     key = jax.random.key(11)
-    t0 = time.perf_counter()
-    pt.block(f(key, pol0, world, s0, _psmc_config(prof, n)))
-    first = time.perf_counter() - t0
+    first = pt.timed_call(lambda: f(key, pol0, world, s0, _psmc_config(prof, n)))
     calls = [("new key", jax.random.key(12), pol0, _psmc_config(prof, n)),
              ("new policy weights (random MLP)", key, other, _psmc_config(prof, n)),
              ("new alpha = 4.0", key, pol0, _psmc_config(prof, n, alpha=4.0)),
@@ -205,24 +203,21 @@ def section_compile(env: PerfEnv) -> dict:
     for what, k, pol, cfg in calls:
         before = traces["count"]
         t0 = time.perf_counter()
-        out = f(k, pol, world, s0, cfg)
-        pt.block(out)
+        out = pt.block(f(k, pol, world, s0, cfg))
         log.append({"call": what, "new_traces": traces["count"] - before, "seconds": time.perf_counter() - t0,
                     "finite_log_evidence": bool(np.isfinite(np.asarray(out.log_evidence)))})
     cache_size = f._cache_size() if hasattr(f, "_cache_size") else None
     # component compile times: what in the program takes the XLA time
-    comp = {}
     states = psmc.smc.broadcast_state(s0, n)
-    acts = jax.numpy.zeros((n, world.chunk_len, world.action_dim))
+    acts = jnp.zeros((n, world.chunk_len, world.action_dim))
     obs = jax.vmap(world.observe)(states)
-    for name, fn, args in () if not prof.ladder else (  # full profile only: 3 more compiles
+    components = () if not prof.ladder else (  # full profile only: 3 more compiles
         ("world.step (vmapped)", lambda w, st, a, k: jax.vmap(w.step)(st, a, jax.random.split(k, n)),
          (world, states, acts, key)),
         ("world.observe (vmapped)", lambda w, st: jax.vmap(w.observe)(st), (world, states)),
         ("policy.logits (vmapped)", lambda pol, o: jax.vmap(pol.logits)(o), (pol0, obs)),
-    ):
-        _, info = pt.compile_and_warm(jax.jit(fn), *args)
-        comp[name] = info["total_compile_s"]
+    )
+    comp = {name: pt.compile_and_warm(jax.jit(fn), *args)[1]["total_compile_s"] for name, fn, args in components}
     return {"first_call_compile_and_run_s": first, "traces_after_first_call": 1, "calls": log,
             "total_traces": traces["count"], "jit_cache_size": cache_size,
             "component_compile_s": comp, "num_particles": n, "load_average": pt.load_average()}
@@ -247,9 +242,7 @@ def section_others(env: PerfEnv) -> dict:
     run_particles = lambda: pp.particles_power_smc(key, pol, world, s0, cfg)  # noqa: E731
     torch_step = pp.TorchChunkStep(pol, world)
     run_particles_torch = lambda: pp.particles_power_smc(key, pol, world, s0, cfg, torch_step=torch_step)  # noqa: E731
-    t0 = time.perf_counter()
-    run_particles()  # compiles its jitted chunk step
-    particles_first = time.perf_counter() - t0
+    particles_first = pt.timed_call(run_particles)  # compiles its jitted chunk step
     run_torch()
     run_particles_torch()
     cands = {"psmc": lambda: c_psmc(key, pol, world, s0, cfg), "torch_eager": run_torch,
@@ -280,11 +273,11 @@ def section_resampling(env: PerfEnv) -> dict:
         lw = jax.random.normal(jax.random.key(n), (n,)) * 2.0
         w = jax.nn.softmax(lw)
         key = jax.random.key(5)
-        for fn, args in ((f_psmc, (key, lw, n)), (f_bj, (key, w, n)), (f_bj_log, (key, lw, n))):
-            pt.block(fn(*args))
         cands = {"psmc_from_log_weights": lambda lw=lw, n=n: f_psmc(key, lw, n),
                  "blackjax_from_weights": lambda w=w, n=n: f_bj(key, w, n),
                  "blackjax_from_log_weights": lambda lw=lw, n=n: f_bj_log(key, lw, n)}
+        for fn in cands.values():  # compiles
+            pt.block(fn())
         reps = max(5, min(50, prof.rounds * 3))
         times = pt.interleaved(cands, reps, budget_s=prof.section_budget_s / 4)
         rows.append({"num_particles": n, "times": {k: pt.summary(v) for k, v in times.items()},
@@ -301,11 +294,8 @@ def section_scaling(env: PerfEnv) -> dict:
     prof, world, s0, pol = env.profile, env.world, env.state0, env.policy
     base_n = prof.particles_n
     configs = [(n, prof.horizon) for n in prof.scaling_n] + [(base_n, p) for p in prof.scaling_p]
-    seen, rows = set(), []
-    for n, p in configs:
-        if (n, p) in seen:
-            continue
-        seen.add((n, p))
+    rows = []
+    for n, p in dict.fromkeys(configs):  # each (N, P) once, in order
         cfg = _psmc_config(prof, n, p)
         key = jax.random.key(31)
         c, info = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
@@ -353,17 +343,12 @@ def section_appendix_i(env: PerfEnv) -> dict:
         "limit_n1": (pl.jit_rung("limit"), (key, pol, world, s0, _psmc_config(prof, 1, p))),
         f"limit_n{n}": (pl.jit_rung("limit"), (key, pol, world, s0, cfg)),
     }
-    compiled = {}
-    for name, (fn, args) in progs.items():
-        c, _ = pt.compile_and_warm(fn, *args)
-        compiled[name] = (c, args)
-    cands = {name: (lambda c=c, args=args: c(*args)) for name, (c, args) in compiled.items()}
+    cands = {name: functools.partial(pt.compile_and_warm(fn, *args)[0], *args) for name, (fn, args) in progs.items()}
     times = pt.interleaved(cands, prof.rounds, budget_s=2 * prof.section_budget_s)
-    base = times["baseline"]
-    measured = {name: pt.median_ratio(ts, base) for name, ts in times.items()}
+    measured = {name: pt.median_ratio(ts, times["baseline"]) for name, ts in times.items()}
     s_eff = n * pt.median(times["limit_n1"]) / pt.median(times[f"limit_n{n}"])
     g = p / block
-    mh_out = compiled["mh"][0](*compiled["mh"][1])
+    mh_out = cands["mh"]()
     # exact expectation for this implementation: r ~ Unif{0..L-1}, regenerated suffix L - r
     expected_chunks_mh = p + moves * sum((min((b + 1) * block, p) + 1) / 2 for b in range(int(-(-p // block))))
     return {
@@ -388,17 +373,10 @@ def _simulator_bridge(module: str) -> dict:
                 "traceback": traceback.format_exc(limit=3)}
 
 
-def _torch_bridge(env: PerfEnv) -> dict:
-    """bench.perf.torch_bridge.measure(): the torch policy bridge against the JAX-native head."""
-    from bench.perf import torch_bridge
-
-    return torch_bridge.measure(env)
-
-
 SECTION_FUNCTIONS = {"limit": section_limit, "compile": section_compile, "others": section_others,
                      "resampling": section_resampling, "scaling": section_scaling, "appendix_i": section_appendix_i,
                      "maniskill": lambda env: _simulator_bridge("worldmodels.maniskill.perf"),
-                     "torch_bridge": _torch_bridge,
+                     "torch_bridge": torch_bridge.measure,
                      "metaworld": lambda env: _simulator_bridge("worldmodels.metaworld.perf")}
 assert tuple(SECTION_FUNCTIONS) == SECTIONS  # one function per section, in the report's order
 
@@ -464,6 +442,6 @@ def main(args: argparse.Namespace) -> int:
     if args.profile and args.quick and args.profile != "quick":
         raise SystemExit("python -m bench perf: error: --quick and --profile disagree")
     sections = _parse_sections(args.sections)
-    command = "python -m bench perf " + " ".join(sys.argv[2:]) if len(sys.argv) > 2 else "python -m bench perf"
+    command = " ".join(["python -m bench perf", *sys.argv[2:]])
     run(Path(args.out), PROFILES[name], sections, args.random_policy_only, command, args.resume)
     return 0

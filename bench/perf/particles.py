@@ -14,7 +14,6 @@ follow psmc's schedule: ESS checked after chunks m + 1 = D, 2D, ... (``time_to_r
 """
 from __future__ import annotations
 
-import functools
 from typing import Any
 
 import jax
@@ -99,16 +98,14 @@ class PowerSMCModel(particles.FeynmanKac):
         a = xp.arrays
         if self.torch_step is not None:
             tokens, log_q, log_q_beta, out = self.torch_step(float(self.exponents[t]), a)
-            return self._append(a, out, tokens, log_q, log_q_beta, t)
-        leaves = [jnp.asarray(a[f"state{i}"]) for i in range(self.treedef.num_leaves)]
-        states = jax.tree_util.tree_unflatten(self.treedef, leaves)
-        tokens, log_q, log_q_beta, nxt = _jitted_chunk_step(jax.random.fold_in(self.key, t), self.policy,
-                                                            self.world, states, np.float32(self.exponents[t]))
-        tokens, log_q, log_q_beta = np.asarray(tokens), np.asarray(log_q, np.float64), np.asarray(log_q_beta, np.float64)
-        out = {f"state{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(nxt))}
-        return self._append(a, out, tokens, log_q, log_q_beta, t)
-
-    def _append(self, a: dict, out: dict, tokens, log_q, log_q_beta, t: int) -> ChunkParticles:
+        else:
+            leaves = [jnp.asarray(a[f"state{i}"]) for i in range(self.treedef.num_leaves)]
+            states = jax.tree_util.tree_unflatten(self.treedef, leaves)
+            tokens, log_q, log_q_beta, nxt = _jitted_chunk_step(jax.random.fold_in(self.key, t), self.policy,
+                                                                self.world, states, np.float32(self.exponents[t]))
+            tokens = np.asarray(tokens)
+            log_q, log_q_beta = np.asarray(log_q, np.float64), np.asarray(log_q_beta, np.float64)
+            out = {f"state{i}": np.asarray(x) for i, x in enumerate(jax.tree_util.tree_leaves(nxt))}
         path = a.get("tokens")
         out["tokens"] = tokens[:, None] if path is None else np.concatenate([path, tokens[:, None]], axis=1)
         out["log_score"] = a.get("log_score", 0.0) + log_q
@@ -117,9 +114,10 @@ class PowerSMCModel(particles.FeynmanKac):
 
     def M0(self, N):  # noqa: N802 - the library's name
         if self.torch_step is not None:
-            return self._extend(0, ChunkParticles(self.torch_step.initial(self.state0, N)))
-        leaves = jax.tree_util.tree_leaves(self.state0)
-        start = {f"state{i}": np.broadcast_to(np.asarray(x), (N,) + np.shape(x)).copy() for i, x in enumerate(leaves)}
+            start = self.torch_step.initial(self.state0, N)
+        else:
+            start = {f"state{i}": np.broadcast_to(np.asarray(x), (N,) + np.shape(x)).copy()
+                     for i, x in enumerate(jax.tree_util.tree_leaves(self.state0))}
         return self._extend(0, ChunkParticles(start))
 
     def M(self, t, xp):  # noqa: N802
@@ -152,6 +150,5 @@ def particles_power_smc(key, policy, world, state0, config, seed: int | None = N
             "log_evidence": float(smc.logLt), "resampled": list(smc.summaries.rs_flags)}
 
 
-@functools.lru_cache(maxsize=None)
 def library_version() -> str:
     return getattr(particles, "__version__", "unknown")

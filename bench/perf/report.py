@@ -40,8 +40,7 @@ def _limit_md(r: dict) -> list[str]:
             [(name, _ms(s), f"{pr['ratio_to_limit'][name]:.3f}", f"{(s['median_s'] - t_lim) / r['horizon'] * 1e3:+.2f}")
              for name, s in pr["times"].items()])
         ratio = pr["ratio_to_limit"]["psmc"]
-        lines += ["", f"psmc / limit = **{ratio:.3f}** (goal <= {GOAL_LIMIT}: {_ok(ratio <= GOAL_LIMIT)})"]
-        lines.append("")
+        lines += ["", f"psmc / limit = **{ratio:.3f}** (goal <= {GOAL_LIMIT}: {_ok(ratio <= GOAL_LIMIT)})", ""]
     comp = r.get("compile", {})
     if comp:
         lines += markdown_table(("program", "trace s", "lower s", "XLA compile s", "XLA temp MiB"),
@@ -62,9 +61,7 @@ def _compile_md(r: dict) -> list[str]:
               f"{r['jit_cache_size']}.", ""]
     if r["component_compile_s"]:
         lines += ["Compile time of the components alone (s):", ""]
-    for k, v in r["component_compile_s"].items():
-        lines.append(f"- {k}: {v:.2f}")
-    return lines + [""]
+    return lines + [f"- {k}: {v:.2f}" for k, v in r["component_compile_s"].items()] + [""]
 
 
 def _others_md(r: dict) -> list[str]:
@@ -76,10 +73,9 @@ def _others_md(r: dict) -> list[str]:
              "particles": f"particles {r['particles_version']} FeynmanKac + jitted JAX chunk step, bench/perf/particles.py",
              "particles_torch_step": f"particles {r['particles_version']} FeynmanKac + eager torch chunk step"}
     for k, label in names.items():
-        if k not in r["speedup_of_psmc"]:
-            continue
-        sp = r["speedup_of_psmc"][k]
-        lines.append(markdown_row((label, _ms(r["times"][k]), f"**{sp:.1f}x** ({_ok(sp >= GOAL_SPEEDUP)})")))
+        if k in r["speedup_of_psmc"]:
+            sp = r["speedup_of_psmc"][k]
+            lines.append(markdown_row((label, _ms(r["times"][k]), f"**{sp:.1f}x** ({_ok(sp >= GOAL_SPEEDUP)})")))
     return lines + ["", f"(load average {r['load_average']:.1f})", ""]
 
 
@@ -146,7 +142,7 @@ def _torch_bridge_md(r: dict) -> list[str]:
     min_overhead = (t["psmc_bridge"]["min_s"] - t["psmc_jax"]["min_s"]) / r["horizon"] * 1e3
     calls = r["torch_calls_per_plan"]
     one_call = calls == [r["num_particles"]] * r["horizon"]
-    lines += ["", f"Bridge overhead inside Power-SMC: **{r['bridge_overhead_per_chunk_ms']:+.2f} ms per chunk** "
+    return lines + ["", f"Bridge overhead inside Power-SMC: **{r['bridge_overhead_per_chunk_ms']:+.2f} ms per chunk** "
               f"(medians; from the minima {min_overhead:+.2f} ms; psmc_bridge / psmc_jax = {r['psmc_bridge_over_jax']:.2f}, "
               f"median of per-round ratios); crossing cost (bridge_logits - "
               f"torch_forward): {r['crossing_ms']:+.3f} ms per call. Torch calls per plan: {len(calls)} of batch "
@@ -154,7 +150,6 @@ def _torch_bridge_md(r: dict) -> list[str]:
               f"same plan as the JAX head for the same key: {r['same_plan_as_jax']}; max |logit difference| / "
               f"max |logit|: {r['max_logit_difference_relative']:.1e}. torch {r['torch_version']}, "
               f"{r['torch_threads']} threads, load average {r['load_average']:.1f}.", ""]
-    return lines
 
 
 def _plot_all(results: dict, out_dir: Path) -> list[str]:
@@ -253,11 +248,11 @@ def write_report(results: dict, out_dir: Path) -> Path:
             continue
         if "error" in r:
             lines += [f"## {name}: FAILED", "", "```", r["error"], "```", ""]
-            continue
-        try:
-            lines += writer(r)
-        except (KeyError, TypeError, ZeroDivisionError) as err:
-            lines += [f"## {name}: could not be rendered ({type(err).__name__}: {err})", ""]
+        else:
+            try:
+                lines += writer(r)
+            except (KeyError, TypeError, ZeroDivisionError) as err:
+                lines += [f"## {name}: could not be rendered ({type(err).__name__}: {err})", ""]
     try:
         plots = _plot_all(results, out_dir)
     except Exception as err:  # noqa: BLE001 - a plotting problem must not lose the report

@@ -44,9 +44,8 @@ def compile_and_warm(jitted, *args) -> tuple[Any, dict]:
     compiled = lowered.compile()
     t3 = time.perf_counter()
     first = timed_call(lambda: compiled(*args))
-    info = {"trace_s": t1 - t0, "lower_s": t2 - t1, "compile_s": t3 - t2,
-            "total_compile_s": t3 - t0, "first_call_s": first, "memory": memory_stats(compiled)}
-    return compiled, info
+    return compiled, {"trace_s": t1 - t0, "lower_s": t2 - t1, "compile_s": t3 - t2,
+                      "total_compile_s": t3 - t0, "first_call_s": first, "memory": memory_stats(compiled)}
 
 
 def memory_stats(compiled) -> dict:

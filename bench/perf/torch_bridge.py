@@ -23,6 +23,8 @@ import numpy as np
 import psmc
 from bench.perf import timing as pt
 
+_batched_logits = jax.jit(lambda pl, o: jax.vmap(pl.logits)(o))  # the logits of a batch of observations
+
 
 def measure(env: dict[str, Any]) -> dict:
     import torch
@@ -52,8 +54,8 @@ def measure(env: dict[str, Any]) -> dict:
     obs_torch = torch.from_numpy(np.array(obs))
     key = jax.random.key(31)
 
-    logits_jax, _ = pt.compile_and_warm(jax.jit(lambda pl, o: jax.vmap(pl.logits)(o)), pol, obs)
-    logits_bridge, _ = pt.compile_and_warm(jax.jit(lambda pl, o: jax.vmap(pl.logits)(o)), bridge, obs)
+    logits_jax, _ = pt.compile_and_warm(_batched_logits, pol, obs)
+    logits_bridge, _ = pt.compile_and_warm(_batched_logits, bridge, obs)
     plan_jax, _ = pt.compile_and_warm(jax.jit(psmc.power_smc), key, pol, world, s0, cfg)
     plan_bridge, _ = pt.compile_and_warm(jax.jit(psmc.power_smc), key, bridge, world, s0, cfg)
 
@@ -62,8 +64,7 @@ def measure(env: dict[str, Any]) -> dict:
             return head(obs_torch)
 
     calls.clear()
-    out_b = plan_bridge(key, bridge, world, s0, cfg)
-    pt.block(out_b)
+    out_b = pt.block(plan_bridge(key, bridge, world, s0, cfg))
     calls_per_plan = list(calls)
     out_j = plan_jax(key, pol, world, s0, cfg)
     same_plan = bool(np.array_equal(np.asarray(out_b.tokens), np.asarray(out_j.tokens)))
@@ -100,5 +101,5 @@ def _tiny_openvla(n: int):
     except ImportError:  # transformers is the `torch` extra
         return None
     obs = jax.random.normal(jax.random.key(0), (n, 14))
-    f, _ = pt.compile_and_warm(jax.jit(lambda pl, o: jax.vmap(pl.logits)(o)), pol, obs)
+    f, _ = pt.compile_and_warm(_batched_logits, pol, obs)
     return lambda: f(pol, obs)

@@ -66,12 +66,9 @@ class TorchToyWorld:
 
     def __init__(self, jax_world):
         w = jax_world
-        f32 = lambda x: _t(x, torch.float32)  # noqa: E731
-        self.obj_appearance, self.obj_name = f32(w.obj_appearance), f32(w.obj_name)
-        self.grasp_offset, self.rec_appearance = f32(w.grasp_offset), f32(w.rec_appearance)
-        self.rec_name, self.table_appearance = f32(w.rec_name), f32(w.table_appearance)
-        self.phrase_maps, self.textures = f32(w.phrase_maps), f32(w.textures)
-        self.noise_patterns, self.perception_scale = f32(w.noise_patterns), f32(w.perception_scale)
+        for name in ("obj_appearance", "obj_name", "grasp_offset", "rec_appearance", "rec_name", "table_appearance",
+                     "phrase_maps", "textures", "noise_patterns", "perception_scale"):
+            setattr(self, name, _t(getattr(w, name), torch.float32))
         self.texture_mix, self.noise_mix = float(w.texture_mix), float(w.noise_mix)
         self.reposition_step = int(w.reposition_step)
         for name in ("v_max", "sigma_motion", "grasp_p_max", "grasp_sigma", "slip_base", "slip_speed",
@@ -116,7 +113,6 @@ class TorchToyWorld:
             tex_idx = torch.randint(0, toy_mod.NUM_PATTERNS, (n, toy_mod.MAX_OBJECTS))
         if noise_idx is None:
             noise_idx = torch.randint(0, toy_mod.NUM_PATTERNS, (n,))
-        x = x.clone()
         for k in range(toy_mod.MAX_OBJECTS):
             sl = self.layout[f"obj{k}_appearance"]
             m = s["obj_present"][:, k].float()[:, None]
@@ -221,8 +217,7 @@ class TorchTabularWorld:
         return s["s"]
 
     def step(self, s: dict, tokens: torch.Tensor) -> tuple[dict, dict]:
-        j = tokens.shape[-1]
-        radix = self.num_bins ** torch.arange(j - 1, -1, -1)
+        radix = self.num_bins ** torch.arange(tokens.shape[-1] - 1, -1, -1)
         chunk = (tokens * radix).sum(-1)
         row = self.log_transition[s["s"], chunk]
         nxt = torch.distributions.Categorical(logits=row).sample()
@@ -279,8 +274,7 @@ def torch_power_smc(policy, world, state0: dict, config, seed: int | None = None
     for m in range(horizon):
         a_now, a_next = exps[m], exps[m + 1]
         logits = policy(world.observe(states))
-        proposal = torch.distributions.Categorical(logits=logits * a_now)
-        tokens = proposal.sample()
+        tokens = torch.distributions.Categorical(logits=logits * a_now).sample()
         inc, log_q, _ = incremental_log_weight(logits, tokens, a_now)
         states, _ = world.step(states, policy.decode(tokens))
         history = tokens[:, None] if history is None else torch.cat([history, tokens[:, None]], dim=1)
