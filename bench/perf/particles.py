@@ -132,15 +132,12 @@ class PowerSMCModel(particles.FeynmanKac):
         return smc.t % self.resample_every == 0 and smc.aux.ESS < smc.N * self.ess_threshold
 
 
-def particles_power_smc(key, policy, world, state0, config, seed: int | None = None,
-                        torch_step: TorchChunkStep | None = None) -> dict:
+def particles_power_smc(key, policy, world, state0, config, torch_step: TorchChunkStep | None = None) -> dict:
     """Runs ``particles.SMC`` on PowerSMCModel at ``config``'s N, P, alpha, kappa, ramp and ESS-check
-    interval (a ``psmc.PowerSMCConfig``). ``seed`` seeds numpy's global RNG (the library's
-    resampling uses it). ``torch_step`` swaps the jitted JAX chunk step for an eager torch one
+    interval (a ``psmc.PowerSMCConfig``). The library's resampling draws from numpy's global RNG
+    (``np.random.seed``). ``torch_step`` swaps the jitted JAX chunk step for an eager torch one
     (toy world only). Returns tokens int32[N, P, J], log_weights float[N] (normalised),
     log_evidence (the library's logLt), resampled flags as the library records them."""
-    if seed is not None:
-        np.random.seed(seed)
     model = PowerSMCModel(key, policy, world, state0, config, torch_step)
     smc = particles.SMC(fk=model, N=config.num_particles, resampling="systematic", store_history=False,
                         collect=None, verbose=False)

@@ -260,9 +260,6 @@ def write_report(results: dict, out_dir: Path) -> Path:
         lines += [f"(plots failed: {type(err).__name__}: {err})", ""]
     if plots:
         lines += ["## Plots", ""] + [f"![{p}]({p})" for p in plots] + [""]
-    notes = results.get("notes")
-    if notes:
-        lines += ["## Profiling notes", ""] + list(notes) + [""]
     path = out_dir / "report.md"
     path.write_text("\n".join(lines))
     return path

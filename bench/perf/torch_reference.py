@@ -253,15 +253,13 @@ def incremental_log_weight(logits: torch.Tensor, tokens: torch.Tensor, exponent:
 
 
 @torch.no_grad()
-def torch_power_smc(policy, world, state0: dict, config, seed: int | None = None) -> dict[str, Any]:
+def torch_power_smc(policy, world, state0: dict, config) -> dict[str, Any]:
     """Algorithm A1 (target "policy") in eager torch at ``config``'s N, P, alpha, kappa, ramp and ESS-check
     interval (a ``psmc.PowerSMCConfig``, read as Python numbers). ``state0`` is one unbatched state dict.
 
     Returns tokens long[N, P, J] (full plans), log_weights float[N] (normalised), log_evidence
-    float, ess float[P] (before resampling), resampled bool[P]. ``seed`` seeds torch's global RNG.
+    float, ess float[P] (before resampling), resampled bool[P]. Draws from torch's global RNG.
     """
-    if seed is not None:
-        torch.manual_seed(seed)
     n, horizon, resample_every = config.num_particles, config.horizon, config.resample_every
     ess_threshold = float(config.ess_threshold)
     exps = chunk_exponents(float(config.alpha), horizon, config.ramp_chunks)
