@@ -142,7 +142,7 @@ def _torch_bridge_md(r: dict) -> list[str]:
     min_overhead = (t["psmc_bridge"]["min_s"] - t["psmc_jax"]["min_s"]) / r["horizon"] * 1e3
     calls = r["torch_calls_per_plan"]
     one_call = calls == [r["num_particles"]] * r["horizon"]
-    return lines + ["", f"Bridge overhead inside Power-SMC: **{r['bridge_overhead_per_chunk_ms']:+.2f} ms per chunk** "
+    lines += ["", f"Bridge overhead inside Power-SMC: **{r['bridge_overhead_per_chunk_ms']:+.2f} ms per chunk** "
               f"(medians; from the minima {min_overhead:+.2f} ms; psmc_bridge / psmc_jax = {r['psmc_bridge_over_jax']:.2f}, "
               f"median of per-round ratios); crossing cost (bridge_logits - "
               f"torch_forward): {r['crossing_ms']:+.3f} ms per call. Torch calls per plan: {len(calls)} of batch "
@@ -150,6 +150,7 @@ def _torch_bridge_md(r: dict) -> list[str]:
               f"same plan as the JAX head for the same key: {r['same_plan_as_jax']}; max |logit difference| / "
               f"max |logit|: {r['max_logit_difference_relative']:.1e}. torch {r['torch_version']}, "
               f"{r['torch_threads']} threads, load average {r['load_average']:.1f}.", ""]
+    return lines
 
 
 def _plot_all(results: dict, out_dir: Path) -> list[str]:
