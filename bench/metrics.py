@@ -67,9 +67,8 @@ def episode_arrays(records: Iterable[Mapping], horizon: int | None = None) -> di
     rows = [episode_metrics(r["success"], r.get("horizon", horizon)) for r in ordered]
     return {
         "episode": np.array([int(r["episode"]) for r in ordered], dtype=np.int64),
-        "success_once": np.array([row["success_once"] for row in rows], dtype=np.float64),
-        "success_at_end": np.array([row["success_at_end"] for row in rows], dtype=np.float64),
-        "actions": np.array([row["actions"] for row in rows], dtype=np.float64),
+        **{k: np.array([row[k] for row in rows], dtype=np.float64)
+           for k in ("success_once", "success_at_end", "actions")},
         # NaN for an episode without a wall clock of its own (run in a batch, bench.batched)
         "wall_s": np.array([np.nan if r.get("wall_s") is None else float(r["wall_s"]) for r in ordered],
                            dtype=np.float64),

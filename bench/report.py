@@ -99,7 +99,7 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
     """Reads the selection's episodes from ``store`` and writes DIR/results.md, DIR/summary.json and
     DIR/summary.png."""
     cells = {}
-    horizon = chunk_len = None
+    horizon = None
     sessions = set()
     diagnostics: dict = {}
     by_method: dict = {}
@@ -116,8 +116,7 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
                 horizon = horizon or int(records[0].get("horizon", 0)) or None
                 sessions.update(r.get("session") for r in records)
     chunk_len = exp.chunk_len or store.config.get("world", {}).get("chunk_len")
-    axes = exp.selected_axes()
-    summary = summarize(cells, axes, exp.methods, baseline="baseline", num_resamples=num_resamples,
+    summary = summarize(cells, exp.selected_axes(), exp.methods, baseline="baseline", num_resamples=num_resamples,
                         level=level, seed=exp.seed)
 
     timing = timing_summary(by_method)  # serial latency subset vs batched episodes (below)
@@ -132,12 +131,11 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
         markdown += "\n" + timing_markdown(timing)
     out = store.out_dir
     write_text_atomic(os.path.join(out, "results.md"), markdown)
-    summary_json = summary_to_json(summary, world_model)
-    summary_json["diagnostics"] = {m: {k: sum(v) / len(v) for k, v in by_key.items()}
-                                   for m, by_key in diagnostics.items()}
-    summary_json["replan_every"] = store.config.get("replan_every")
-    summary_json["profile"] = store.config.get("profile")
-    summary_json["timing"] = timing
+    summary_json = {**summary_to_json(summary, world_model),
+                    "diagnostics": {m: {k: sum(v) / len(v) for k, v in by_key.items()}
+                                    for m, by_key in diagnostics.items()},
+                    "replan_every": store.config.get("replan_every"), "profile": store.config.get("profile"),
+                    "timing": timing}
     write_json_atomic(os.path.join(out, "summary.json"), summary_json)
     if make_plot and cells:
         plot_summary(summary, os.path.join(out, "summary.png"),
@@ -157,9 +155,8 @@ DIAGNOSTIC_LABELS = {
 def diagnostics_markdown(diagnostics: Mapping[str, Mapping[str, list]]) -> str:
     """Planner diagnostics averaged over all episodes of the report, one line per method."""
     lines = ["### Planner diagnostics (means over the report's episodes)", ""]
-    for m, by_key in diagnostics.items():
-        parts = [f"{DIAGNOSTIC_LABELS.get(k, k)} {sum(v) / len(v):.3g}" for k, v in by_key.items()]
-        lines.append(f"- {m}: " + "; ".join(parts))
+    lines += [f"- {m}: " + "; ".join(f"{DIAGNOSTIC_LABELS.get(k, k)} {sum(v) / len(v):.3g}" for k, v in by_key.items())
+              for m, by_key in diagnostics.items()]
     return "\n".join(lines) + "\n"
 
 

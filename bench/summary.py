@@ -112,13 +112,11 @@ def _cell_replicates(cells: Mapping, setting: str, methods: Sequence[str], basel
                      num_resamples: int, seed: int) -> dict:
     """method -> metric -> (point float, replicates float[B]) for one setting (paired draws)."""
     rng = np.random.default_rng(_setting_seed(seed, setting))
-    draws: dict[int, np.ndarray] = {}
     present = [m for m in methods if (setting, m) in cells and cells[(setting, m)]["episode"].size]
     timed = {m: np.isfinite(cells[(setting, m)]["wall_s"]) for m in present}  # batched episodes: NaN
     sizes = {cells[(setting, m)]["episode"].size for m in present}
     sizes |= {int(t.sum()) for t in timed.values() if 0 < t.sum() < t.size}
-    for n in sorted(sizes):
-        draws[n] = resample_indices(rng, n, num_resamples)
+    draws = {n: resample_indices(rng, n, num_resamples) for n in sorted(sizes)}
     out: dict = {}
     walls = {}
     for m in present:
@@ -129,16 +127,10 @@ def _cell_replicates(cells: Mapping, setting: str, methods: Sequence[str], basel
         if timed[m].any():  # latency from the episodes with a wall clock of their own (serially run)
             wall = arr["wall_s"][timed[m]]
             walls[m] = (float(wall.mean()), bootstrap_mean(wall, draws[wall.size]))
-    if baseline in walls:
+    if baseline in walls:  # a method without a serially run episode gets no latency
         base_point, base_reps = walls[baseline]
-        for m in present:
-            if m not in walls:  # no serially run episode: no latency
-                continue
-            point, reps = walls[m]
-            if m == baseline:
-                out[m]["latency"] = (1.0, np.ones_like(reps))
-            else:
-                out[m]["latency"] = (point / base_point, reps / base_reps)
+        for m, (point, reps) in walls.items():
+            out[m]["latency"] = (1.0, np.ones_like(reps)) if m == baseline else (point / base_point, reps / base_reps)
     return out
 
 
@@ -179,9 +171,8 @@ def _aggregate(per_setting: Mapping, axis_settings: Mapping, methods: Sequence[s
     for a, ss in axis_settings.items():
         for m in methods:
             for k in metrics:
-                reps, axes_est[a][m][k] = mean([per_setting[s].get(m, {}).get(k) for s in ss], episodes(m, ss))
-                if reps is not None:
-                    axis_reps[a][m][k] = reps
+                axis_reps[a][m][k], axes_est[a][m][k] = mean([per_setting[s].get(m, {}).get(k) for s in ss],
+                                                             episodes(m, ss))
     ood_axes = [a for a in axis_settings if a != TRAINING_AXIS]
     ood_settings = [s for a in ood_axes for s in axis_settings[a]]
     ood_est = {m: {k: mean([axis_reps[a][m].get(k) for a in ood_axes], episodes(m, ood_settings))[1]
@@ -193,19 +184,13 @@ def _paired_differences(cells: Mapping, per_setting_reps: Mapping, methods: Sequ
                         baseline: str | None) -> dict:
     """s -> m -> metric -> (point, replicates) of method minus baseline, where both hold the same
     episode indices (same initial states and environment noise, resampled with the same draws)."""
-    out: dict = {}
-    for s, by_method in per_setting_reps.items():
-        out[s] = {}
-        if baseline not in by_method:
-            continue
-        for m in methods:
-            if m == baseline or m not in by_method:
-                continue
-            if not np.array_equal(np.sort(cells[(s, m)]["episode"]), np.sort(cells[(s, baseline)]["episode"])):
-                continue
-            out[s][m] = {k: (by_method[m][k][0] - by_method[baseline][k][0],
-                             by_method[m][k][1] - by_method[baseline][k][1]) for k in DIFFERENCE_METRICS}
-    return out
+    def paired(s, m):
+        return np.array_equal(np.sort(cells[(s, m)]["episode"]), np.sort(cells[(s, baseline)]["episode"]))
+
+    return {s: {m: {k: (by_method[m][k][0] - by_method[baseline][k][0],
+                        by_method[m][k][1] - by_method[baseline][k][1]) for k in DIFFERENCE_METRICS}
+                for m in methods if baseline in by_method and m != baseline and m in by_method and paired(s, m)}
+            for s, by_method in per_setting_reps.items()}
 
 
 def summarize(cells: Mapping, axes: Mapping[str, Sequence[str]], methods: Sequence[str],

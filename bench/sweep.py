@@ -80,17 +80,10 @@ def grid_methods(alphas: Sequence[float], particles: Sequence[int], horizons: Se
     """The grid's Power-SMC methods, ordered by (P, N, schedule, kappa, alpha): consecutive methods share
     a compiled program. alpha and kappa are stored as Python floats (traced leaves of one dtype: no
     retrace between them)."""
-    out = []
-    for p in horizons:
-        for n in particles:
-            for schedule in schedules:
-                extra = dict(ADAPTIVE) if schedule == "adaptive" else {}
-                for k in kappas:
-                    for a in alphas:
-                        out.append(MethodSpec.power_smc(grid_name(a, n, p, k, schedule), num_particles=int(n),
-                                                        horizon=int(p), alpha=float(a), ess_threshold=float(k),
-                                                        **FIXED, **extra))
-    return tuple(out)
+    return tuple(MethodSpec.power_smc(grid_name(a, n, p, k, schedule), num_particles=int(n), horizon=int(p),
+                                      alpha=float(a), ess_threshold=float(k), **FIXED,
+                                      **(ADAPTIVE if schedule == "adaptive" else {}))
+                 for p in horizons for n in particles for schedule in schedules for k in kappas for a in alphas)
 
 
 def sweep_profile(methods: Sequence[MethodSpec], episodes: int, replan_every: int) -> Profile:
@@ -108,8 +101,7 @@ def _float_list(option: str, low: float, high: float, low_open: bool):
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        ok = math.isfinite(value) and (value > low if low_open else value >= low) and value <= high
-        if not ok:
+        if not (math.isfinite(value) and (value > low if low_open else value >= low) and value <= high):
             lo = "(" if low_open else "["
             raise argparse.ArgumentTypeError(f"{option} must lie in {lo}{low:g}, {high:g}], got {text!r}")
         return value
@@ -183,19 +175,16 @@ def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
 def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) -> list[dict]:
     """One dict per method (baseline first): parameters, cost, absolute values and paired differences
     (method - baseline) per split ("training" or an axis, or "ood_average")."""
-    rows = []
-    for m in summary.methods:
-        spec = config["methods"][m]
-        row = {"method": m, "kind": spec["kind"], **{k: spec.get(k) for k in
-                                                    ("alpha", "num_particles", "horizon", "ess_threshold")},
-               "schedule": spec.get("schedule", "ramp") if spec["kind"] == "psmc" else None,
-               **costs[m], "values": {}, "differences": {}}
-        for split in splits:
-            vals, diffs = summary.values(split), summary.paired(split)
-            row["values"][split] = {k: estimate_json(vals.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
-            row["differences"][split] = {k: estimate_json(diffs.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
-        rows.append(row)
-    return rows
+    def estimates(block, m):
+        return {k: estimate_json(block.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
+
+    specs = config["methods"]
+    return [{"method": m, "kind": specs[m]["kind"],
+             **{k: specs[m].get(k) for k in ("alpha", "num_particles", "horizon", "ess_threshold")},
+             "schedule": specs[m].get("schedule", "ramp") if specs[m]["kind"] == "psmc" else None, **costs[m],
+             "values": {split: estimates(summary.values(split), m) for split in splits},
+             "differences": {split: estimates(summary.paired(split), m) for split in splits}}
+            for m in summary.methods]
 
 
 def _fmt_diff(d: Mapping | None, digits: int) -> str:
@@ -262,9 +251,8 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
     metrics = ("success_once", "success_at_end", "actions")
     costs = (("propagations", "chunk propagations / episode"), ("wall_s", "wall s / episode"))
     base = next((r for r in rows if r["kind"] == "decode"), None)
-    grid = [r for r in rows if r["kind"] == "psmc"]
     lines: dict = {}
-    for r in grid:
+    for r in [r for r in rows if r["kind"] == "psmc"]:
         lines.setdefault((r["alpha"], r["horizon"], r["ess_threshold"], r["schedule"]), []).append(r)
     styles = ["-", "--", ":", "-."]
     cmap = plt.get_cmap("viridis")
@@ -279,15 +267,13 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
                     ests = [p["values"][split][metric] for p in pts]
                     if not pts or any(e is None for e in ests):
                         continue
-                    x = [p[cost] for p in pts]
-                    y = [e["value"] for e in ests]
                     err = [[e["value"] - e["low"] for e in ests], [e["high"] - e["value"] for e in ests]]
-                    color = cmap(li / max(len(lines) - 1, 1))
                     lab = (f"a={key[0]:g}" + (f", P={key[1]}" if len({k[1] for k in lines}) > 1 else "")
                            + (f", k={key[2]:g}" if len({k[2] for k in lines}) > 1 else "")
                            + (f", {key[3]}" if len({k[3] for k in lines}) > 1 else "")
                            + f" ({SPLIT_LABELS.get(split, split)})")
-                    ax.errorbar(x, y, yerr=err, ls=ls, marker="o", ms=3, capsize=2, color=color, label=lab)
+                    ax.errorbar([p[cost] for p in pts], [e["value"] for e in ests], yerr=err, ls=ls, marker="o",
+                                ms=3, capsize=2, color=cmap(li / max(len(lines) - 1, 1)), label=lab)
                 if base is not None and base["values"][split][metric] is not None:
                     ax.axhline(base["values"][split][metric]["value"], color="red", ls=ls, lw=1,
                                label=f"baseline T=0.6 ({SPLIT_LABELS.get(split, split)})")

@@ -154,13 +154,8 @@ def counts_note(summary: Summary) -> str:
 def report_markdown(summary: Summary, header: str, intervals: bool = True, title: str | None = None) -> str:
     """All tables: A2 first, then one detail table per axis with more than one setting or any OOD axis."""
     full_header = header + ("\n\n" if header else "") + counts_note(summary)
-    parts = [f"## {title}\n" if title else ""]
-    parts.append(axis_summary_table(summary, full_header, intervals))
-    parts.append(differences_table(summary, full_header))
-    number = 3
-    for axis, settings in summary.axis_settings.items():
-        if axis == TRAINING_AXIS and len(settings) < 2:
-            continue
-        parts.append(axis_detail_table(summary, axis, f"A{number}", full_header, intervals))
-        number += 1
+    detailed = [a for a, settings in summary.axis_settings.items() if a != TRAINING_AXIS or len(settings) > 1]
+    parts = [f"## {title}\n" if title else "", axis_summary_table(summary, full_header, intervals),
+             differences_table(summary, full_header),
+             *(axis_detail_table(summary, a, f"A{i}", full_header, intervals) for i, a in enumerate(detailed, 3))]
     return "\n".join(p for p in parts if p)
