@@ -31,6 +31,7 @@ Executors:
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import socket
@@ -122,19 +123,17 @@ def make_units(exp: Any, pending: Mapping[tuple[str, str], Sequence[int]], execu
     """
     units: list[WorkUnit] = []
     batch = execution.batch_episodes
+    cut = execution.latency_episodes if batch is not None else exp.episodes
     for s in exp.settings:
         by_method = {m: sorted(pending.get((s, m), ())) for m in exp.methods}
-        cut = execution.latency_episodes if batch is not None else exp.episodes
         serial_eps = sorted({e for es in by_method.values() for e in es if e < cut})
         for shard in _chunks(serial_eps, execution.shard_episodes):
-            chosen = set(shard)
-            pairs = tuple((m, e) for e in shard for m in exp.methods if e in by_method[m] and e in chosen)
+            pairs = tuple((m, e) for e in shard for m in exp.methods if e in by_method[m])
             units.append(WorkUnit(s, "serial", pairs))
         if batch is None:
             continue
         for m in exp.methods:
-            rest = [e for e in by_method[m] if e >= cut]
-            chunks = _chunks(rest, batch)
+            chunks = _chunks([e for e in by_method[m] if e >= cut], batch)
             for i, chunk in enumerate(chunks):
                 room = i == len(chunks) - 1 and cut > 0 and len(chunk) < batch  # a padding slot is free
                 units.append(WorkUnit(s, "batch", tuple((m, e) for e in chunk), (0,) if room else ()))
@@ -151,9 +150,8 @@ def unit_records(exp: Any, unit: WorkUnit, warmup_s: dict, status: Callable[[str
     if unit.kind not in UNIT_KINDS:
         raise ValueError(f"unit kind must be one of {UNIT_KINDS}, got {unit.kind!r}")
     if unit.kind == "serial":
-        methods = {m for m, _ in unit.pairs}
-        planners = {m: make_planner(exp.profile.method(m)) for m in methods}
         todo = {m: [e for mm, e in unit.pairs if mm == m] for m in exp.methods}
+        planners = {m: make_planner(exp.profile.method(m)) for m in exp.methods if todo[m]}
         yield from run_setting(exp, unit.setting, todo, planners, warmup_s, status)
         return
 
@@ -181,15 +179,11 @@ def unit_records(exp: Any, unit: WorkUnit, warmup_s: dict, status: Callable[[str
         yield record
 
 
-def _worker_id() -> str:
-    return f"{socket.gethostname()}:{os.getpid()}"
-
-
 def run_unit_remote(exp: Any, unit: WorkUnit) -> tuple[list[dict], dict, str]:
     """A whole unit in a worker: (records, warm-up seconds, worker id). The records come back together."""
     warmup: dict = {}
     records = list(unit_records(exp, unit, warmup))
-    worker = _worker_id()
+    worker = f"{socket.gethostname()}:{os.getpid()}"
     for r in records:
         r["worker"] = worker
     return records, warmup, worker
@@ -243,11 +237,10 @@ class RayUnitExecutor:
     name = "ray"
 
     def __init__(self, address: str | None = None, num_cpus: int | None = None, max_retries: int = 3):
-        ray, self._started = ensure_ray(address, num_cpus)
-        self._ray = ray
+        self._ray, self._started = ensure_ray(address, num_cpus)
         self.max_retries = int(max_retries)
-        self._task = ray.remote(num_cpus=1, max_retries=self.max_retries)(run_unit_remote)
-        self._inflight: list = []
+        self._task = self._ray.remote(num_cpus=1, max_retries=self.max_retries)(run_unit_remote)
+        self._inflight: dict = {}  # the refs of the units not yet collected (run's ``refs``)
 
     def describe(self) -> dict:
         resources = self._ray.cluster_resources()
@@ -259,7 +252,7 @@ class RayUnitExecutor:
         ray = self._ray
         exp_ref = ray.put(exp)
         refs = {self._task.remote(exp_ref, unit): unit for unit in units}
-        self._inflight = list(refs)
+        self._inflight = refs
         status(None)
         while refs:
             done, _ = ray.wait(list(refs), num_returns=1)
@@ -275,7 +268,6 @@ class RayUnitExecutor:
                 warmup_s.update({f"{k} @{worker}": v for k, v in warmup.items()})
                 for record in records:
                     yield unit, record
-            self._inflight = list(refs)
 
     def close(self) -> None:
         """A stopped run (--stop-after, Ctrl-C, a failed unit) leaves nothing running: a cluster this
@@ -285,13 +277,11 @@ class RayUnitExecutor:
         cancellation and the task's reply in Ray's task manager, seen once in the suite), so finished
         units are left alone and a started cluster is not cancelled into at all."""
         if self._inflight and not self._started:
-            _, running = self._ray.wait(self._inflight, num_returns=len(self._inflight), timeout=0)
+            _, running = self._ray.wait(list(self._inflight), num_returns=len(self._inflight), timeout=0)
             for ref in running:
-                try:
+                with contextlib.suppress(Exception):  # finished or gone in the meantime
                     self._ray.cancel(ref, force=True)
-                except Exception:  # noqa: BLE001 - finished or gone in the meantime
-                    pass
-        self._inflight = []
+        self._inflight = {}
         if self._started:
             self._ray.shutdown()
             self._started = False
@@ -318,7 +308,7 @@ def run_units(exp: Any, store: Any, pending: Mapping, session: dict, *, already:
               on_episode: Callable[[dict], None] | None = None) -> dict:
     """``bench.experiment.run_experiment``'s driver: units -> executor -> the store, for every execution
     (``exp.execution``; None: the default ``Execution()``, serial units in this process)."""
-    execution: Execution = exp.execution or Execution()  # None: serial units, one per setting, in this process
+    execution: Execution = exp.execution or Execution()
     units = make_units(exp, pending, execution)
     total = sum(len(v) for v in pending.values())
     executor = make_executor(execution)
@@ -370,7 +360,7 @@ def run_units(exp: Any, store: Any, pending: Mapping, session: dict, *, already:
     finally:
         executor.close()
         bar.close()
-        for key, record in list(checks.items()):
+        for key, record in checks.items():
             settle(key, record)
         session["written"] = written
         session["run_s"] = round(time.perf_counter() - t0, 3)
