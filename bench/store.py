@@ -127,11 +127,7 @@ class RunStore:
                 raise RunFolderError(
                     f"--out {out_dir!r} already holds a run ({path}); pass --resume to continue it, "
                     "or choose another --out")
-            try:
-                with open(path) as f:
-                    stored = json.load(f)
-            except (OSError, json.JSONDecodeError) as err:
-                raise RunFolderError(f"cannot read {path}: {err}") from None
+            stored = cls.open_readonly(out_dir).config
             diffs = config_differences(_without_methods(stored), _without_methods(config))
             shared = set(stored.get("methods", {})) & set(config.get("methods", {}))
             diffs += config_differences({m: stored["methods"][m] for m in shared},
@@ -197,10 +193,8 @@ class RunStore:
 
     def close(self) -> None:
         if self._locked:
-            try:
+            with contextlib.suppress(FileNotFoundError):
                 os.remove(os.path.join(self.out_dir, LOCK_NAME))
-            except FileNotFoundError:
-                pass
             self._locked = False
 
     def __enter__(self):
@@ -228,11 +222,7 @@ class RunStore:
         folder = os.path.dirname(self.episode_path(setting, method, 0))
         if not os.path.isdir(folder):
             return set()
-        done = set()
-        for name in os.listdir(folder):
-            if re.fullmatch(r"\d+\.json", name):
-                done.add(int(name[:-5]))
-        return done
+        return {int(name[:-5]) for name in os.listdir(folder) if re.fullmatch(r"\d+\.json", name)}
 
     def load(self, setting: str, method: str, episodes: Iterable[int] | None = None) -> list[dict]:
         """The records of a cell (all on disk, or those of ``episodes``), ordered by episode."""
