@@ -108,13 +108,11 @@ def compiled_program(policy, env, model_world, keys: EpisodeKeys, params, *, fn,
     this call compiled it. ``alpha``, ``ess_threshold`` and temperatures are traced leaves of
     ``params``: a new value reuses the program."""
     args = (policy, env, model_world, keys.reset, keys.env, keys.plan, params)
-    static = (fn, block, num_chunks, mode)
-    key = static + _signature(args)
-    if key in _COMPILED:
-        return _COMPILED[key], False
-    compiled = _batch_jit.lower(*args, fn=fn, block=block, num_chunks=num_chunks, mode=mode).compile()
-    _COMPILED[key] = compiled
-    return compiled, True
+    key = (fn, block, num_chunks, mode) + _signature(args)
+    fresh = key not in _COMPILED
+    if fresh:
+        _COMPILED[key] = _batch_jit.lower(*args, fn=fn, block=block, num_chunks=num_chunks, mode=mode).compile()
+    return _COMPILED[key], fresh
 
 
 def stack_keys(keys: Sequence[EpisodeKeys], size: int | None = None) -> EpisodeKeys:

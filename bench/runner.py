@@ -127,7 +127,6 @@ def warm_up(planner: Planner, world: Any, policy: Any, *, model_world: Any = Non
     t0 = time.perf_counter()
     state = _reset(world, keys.reset)
     tokens, diag = planner(keys.plan[0], policy, model_world, state)
-    tokens = np.asarray(tokens)
-    out = _execute_chunk(policy, world, state, tokens[0], keys.env[0])
+    out = _execute_chunk(policy, world, state, np.asarray(tokens)[0], keys.env[0])
     jax.block_until_ready((out, diag))
     return time.perf_counter() - t0
