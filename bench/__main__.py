@@ -50,10 +50,6 @@ def _selected(argv: list[str]) -> str | None:
     return None
 
 
-def _load(name: str):
-    return importlib.import_module(RUNS[name][0])
-
-
 def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
     parser = argparse.ArgumentParser(
         prog="python -m bench",
@@ -62,9 +58,9 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
     sub = parser.add_subparsers(dest="run", metavar="RUN", title="runs")
     selected = _selected(argv)
     modules = {}
-    for name, (_, help_text) in RUNS.items():
+    for name, (module, help_text) in RUNS.items():
         if name == selected:
-            mod = _load(name)
+            mod = importlib.import_module(module)
             p = sub.add_parser(name, help=help_text, description=getattr(mod, "DESCRIPTION", help_text),
                                formatter_class=argparse.RawDescriptionHelpFormatter)
             mod.add_arguments(p)

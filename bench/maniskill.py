@@ -24,15 +24,14 @@ from worldmodels.maniskill import settings as ms
 from worldmodels.maniskill.settings import AXES, CHUNK_LEN, SettingWorld, make_base_world
 
 QUICK_EPISODES = 4  # sized to ~30 min on the shared 2-core machine (docs/maniskill.md: psmc N=64 ~1 min/episode)
-QUICK_PSMC = dict(PAPER_PSMC)  # Table A1: N=64, P=10
 
 
 QUICK = Profile(
     name="quick", episodes=QUICK_EPISODES,
-    methods=decoders() + (MethodSpec.power_smc("psmc", **QUICK_PSMC),),
+    methods=decoders() + (MethodSpec.power_smc("psmc", **PAPER_PSMC),),  # Table A1: N=64, P=10
     replan_every=10,
     note=(f"quick scale: {QUICK_EPISODES} episodes per setting and method (paper: 128), psmc at Table A1 "
-          f"(N={QUICK_PSMC['num_particles']}, P=10); no mh (serial, one simulator call per move)"),
+          f"(N={PAPER_PSMC['num_particles']}, P=10); no mh (serial, one simulator call per move)"),
 )
 FULL = table_a1("full", 128, "full scale: 128 episodes per setting and method, Table A1 settings (N=64; mh M=64): "
                 "hours on a CPU")
@@ -78,9 +77,8 @@ def main(args: argparse.Namespace) -> int:
     if prepared is None:
         return 0
     exp, out = prepared
-    profile, settings = exp.profile, exp.settings
 
-    print(f"bench maniskill: profile {profile.name}: {profile.note}", file=sys.stderr)
+    print(f"bench maniskill: profile {exp.profile.name}: {exp.profile.note}", file=sys.stderr)
     base = make_base_world(backend=args.backend, num_workers=args.workers, num_envs=args.num_envs,
                            chunk_len=CHUNK_LEN)
     try:
@@ -92,8 +90,7 @@ def main(args: argparse.Namespace) -> int:
         else:
             # trained in its own fixed-schedule pool (reproducible data; see load_or_train)
             policy, meta = load_or_train(args.policy_cache, ManiSkillTrainConfig(seed=args.policy_seed), verbose=True)
-        worlds = {s: SettingWorld(base, s) for s in settings}
-        exp.world_for_setting = worlds.__getitem__
+        exp.world_for_setting = {s: SettingWorld(base, s) for s in exp.settings}.__getitem__
         exp.policy = policy
         exp.world_info = world_info()
         exp.policy_info = {"name": f"maniskill_policy ({args.policy_init})", "seed": args.policy_seed,

@@ -22,7 +22,7 @@ import numpy as np
 
 from bench.experiment import pytree_fingerprint, run_and_report
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
-from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
+from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int, split_names
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 from bench.report import run_report, summary_to_json
 from bench.store import normalise, write_json_atomic, write_text_atomic
@@ -103,7 +103,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def _task_list(parser, given) -> tuple:
     if not given:
         return DEFAULT_TASKS
-    tasks = tuple(t for g in given for t in g.replace(",", " ").split())
+    tasks = split_names(given)
     known = task_names()
     for t in tasks:
         if t not in known:
@@ -111,18 +111,16 @@ def _task_list(parser, given) -> tuple:
     return tuple(dict.fromkeys(tasks))
 
 
-def _expand_settings(args, tasks) -> None:
+def _expand_settings(args, axes) -> None:
     """Plain setting names and axis names apply to every task: rewrite them into task/setting keys."""
     if not args.settings:
         return
     out = []
-    axes = axes_for(tasks)
-    for g in args.settings:
-        for item in g.replace(",", " ").split():
-            if item in SETTINGS:
-                out += [k for ss in axes.values() for k in ss if k.endswith(TASK_SEP + item)]
-            else:
-                out.append(folder_setting(item))
+    for item in split_names(args.settings):
+        if item in SETTINGS:
+            out += [k for ss in axes.values() for k in ss if k.endswith(TASK_SEP + item)]
+        else:
+            out.append(folder_setting(item))
     args.settings = out
 
 
@@ -154,12 +152,12 @@ def close_worlds() -> None:
         _BASES.popitem()[1].close()
 
 
-def world_info(tasks, layouts) -> dict:
+def world_info(tasks) -> dict:
     constants = {k: getattr(mw, k) for k in ("OOD_MARGIN", "ROBOT_INIT_XY", "ROBOT_INIT_Z", "REPOSITION_STEP",
                                              "REPOSITION_MIN_DIST", "HEAVY_FACTOR", "SLIPPERY_FRICTION")}
     return {"name": "metaworld", "tasks": list(tasks), "chunk_len": CHUNK_LEN,
             "episode_steps": {t: EPISODE_STEPS.get(t, DEFAULT_EPISODE_STEPS) for t in tasks},
-            "settings": constants, "state_sizes": {t: layouts[t] for t in layouts}, "version": "metaworld-settings-1"}
+            "settings": constants, "state_sizes": dict.fromkeys(tasks), "version": "metaworld-settings-1"}
 
 
 def per_task_reports(exp, report, world_model: str, tasks, num_resamples: int) -> tuple[str, dict]:
@@ -196,16 +194,15 @@ def pooled_and_per_task_report(exp, store, tasks, args) -> str:
 def main(args: argparse.Namespace) -> int:
     parser = args._parser
     tasks = _task_list(parser, args.tasks)
-    _expand_settings(args, tasks)
     axes = axes_for(tasks)
+    _expand_settings(args, axes)
     report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
     prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report)
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs
         return 0
     exp, out = prepared
-    profile = exp.profile
 
-    print(f"bench metaworld: profile {profile.name}: {profile.note}", file=sys.stderr)
+    print(f"bench metaworld: profile {exp.profile.name}: {exp.profile.note}", file=sys.stderr)
     if args.policy_init == "random":
         policy_tasks = tasks
         policy, meta = random_chunk_policy(len(tasks), args.policy_seed), {"train": {"data_hash": None}}
@@ -221,7 +218,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         exp.world_for_setting = WorldForSetting(policy_tasks, args.backend, args.workers)
         exp.policy = policy
-        exp.world_info = world_info(tasks, {t: None for t in tasks})
+        exp.world_info = world_info(tasks)
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),
                            "data_hash": meta["train"]["data_hash"]}

@@ -70,9 +70,8 @@ class MethodSpec:
         fields = {} if cfg is None else {f.name: getattr(cfg, f.name) for f in dataclasses.fields(cfg)}
         if fields.get("schedule") == "ramp":  # the default: run folders from before the field stay resumable
             del fields["schedule"], fields["adaptive_ess"]
-        out = {"kind": self.kind, **({"temperature": self.temperature} if self.kind == "decode" else {})}
-        out.update({k: (float(v) if isinstance(v, float) else v) for k, v in fields.items()})
-        return out
+        return {"kind": self.kind, **({"temperature": self.temperature} if self.kind == "decode" else {}),
+                **{k: (float(v) if isinstance(v, float) else v) for k, v in fields.items()}}
 
 
 @jax.jit

@@ -27,13 +27,6 @@ SETTING_LABELS = {
 # The in-distribution axis; every other axis is out-of-distribution (OOD).
 TRAINING_AXIS = "training"
 
-AXIS_LABELS = {
-    "training": "Training (IND)",
-    "vision": "Vision (OOD)",
-    "semantic": "Semantic (OOD)",
-    "execution": "Execution (OOD)",
-}
-
 METHOD_LABELS = {
     "baseline": "Baseline (0.6)",
     "lt0.4": "Low temp (0.4)",
@@ -65,10 +58,8 @@ def setting_label(name: str) -> str:
 
 
 def axis_label(name: str) -> str:
-    if name in AXIS_LABELS:
-        return AXIS_LABELS[name]
-    suffix = "IND" if name == TRAINING_AXIS else "OOD"
-    return f"{_readable(name)} ({suffix})"
+    """'Vision (OOD)', 'Training (IND)' as in Tables A2-A5."""
+    return f"{_readable(name)} ({'IND' if name == TRAINING_AXIS else 'OOD'})"
 
 
 def axis_short_label(name: str) -> str:

@@ -1,6 +1,6 @@
 """Command-line options shared by the closed-loop runs (toy, ManiSkill, Meta-World; the sweep takes the
 output, execution, settings and policy groups): ``add_run_options`` adds them to a subparser,
-``resolve_run_options`` validates them against the run's profiles, methods and settings and reports a
+``experiment_from_args`` validates them against the run's profiles, methods and settings and reports a
 bad value with ``parser.error`` (exit 2, naming the option) before any work starts."""
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ from bench.report import build_report
 from bench.store import RunStore
 
 
-def _names(text: str) -> list[str]:
-    return [t for t in text.replace(",", " ").split() if t]
+def split_names(given: Sequence[str]) -> list[str]:
+    """The names in an option's values, each space or comma separated: ["a,b", "c"] -> ["a", "b", "c"]."""
+    return [n for g in given for n in g.replace(",", " ").split()]
 
 
 def positive_int(option: str, minimum: int = 1):
@@ -137,47 +138,25 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
 
 
 def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequence[str],
-            groups: Mapping[str, Sequence[str]] | None = None) -> tuple[str, ...]:
+                 groups: Mapping[str, Sequence[str]] = {}) -> tuple[str, ...]:
+    """The names ``given`` to ``option`` (names of ``known``, of ``groups`` or 'all') in the order of ``known``,
+    without duplicates; all of ``known`` when none is given. A bad name or an empty selection is a parser error."""
     if not given:
         return tuple(known)
-    wanted: list[str] = []
-    for item in (n for g in given for n in _names(g)):
+    wanted = set()
+    for item in split_names(given):
         if item == "all":
-            wanted += list(known)
-        elif groups and item in groups:
-            wanted += list(groups[item])
+            wanted.update(known)
+        elif item in groups:
+            wanted.update(groups[item])
         elif item in known:
-            wanted.append(item)
+            wanted.add(item)
         else:
-            choices = list(known) + (list(groups) if groups else []) + ["all"]
-            parser.error(f"argument {option}: unknown name {item!r} (choose from {', '.join(choices)})")
-    # keep table order, drop duplicates
-    return tuple(n for n in known if n in set(wanted))
-
-
-def resolve_run_options(parser: argparse.ArgumentParser, args: argparse.Namespace, *, run: str,
-                        profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]]):
-    """Validates the options; returns (profile, methods, settings, episodes, replan_every, out)."""
-    profile = profiles[args.profile]
-    if args.horizon is not None:
-        profile = profile.with_horizon(args.horizon)
-    settings_all = [s for ss in axes.values() for s in ss]
-    methods = expand_names(parser, "--methods", args.methods, profile.all_method_names)
-    if not args.methods:
-        methods = tuple(profile.method_names)
-    settings = expand_names(parser, "--settings", args.settings, settings_all, axes)
-    if not methods:
-        parser.error("argument --methods: no method selected")
-    if not settings:
-        parser.error("argument --settings: no setting selected")
-    episodes = args.episodes if args.episodes is not None else profile.episodes
-    replan = args.replan_every if args.replan_every is not None else profile.replan_every
-    for m in methods:
-        chunks = profile.method(m).plan_chunks
-        if chunks > 1 and replan > chunks:
-            parser.error(f"argument --replan-every: {replan} exceeds the planning horizon of {m} ({chunks} chunks)")
-    out = args.out or f"results/{run}-{profile.name}"
-    return profile, methods, settings, episodes, replan, out
+            parser.error(f"argument {option}: unknown name {item!r} (choose from "
+                         f"{', '.join([*known, *groups, 'all'])})")
+    if not wanted:  # every name given was empty, e.g. "--methods ,"
+        parser.error(f"argument {option}: no {option[2:-1]} selected")
+    return tuple(n for n in known if n in wanted)
 
 
 def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace, *, run: str,
@@ -188,11 +167,21 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     profile recorded there: ``report(exp, store) -> markdown``, the run's own as in ``run_and_report``;
     default bench.report's ``build_report``) and nothing runs.
     """
-    profile, methods, settings, episodes, replan, out = resolve_run_options(
-        parser, args, run=run, profiles=profiles, axes=axes)
+    profile = profiles[args.profile]
+    if args.horizon is not None:
+        profile = profile.with_horizon(args.horizon)
+    methods = (expand_names(parser, "--methods", args.methods, profile.all_method_names) if args.methods
+               else profile.method_names)
+    settings = expand_names(parser, "--settings", args.settings, [s for ss in axes.values() for s in ss], axes)
+    replan = args.replan_every if args.replan_every is not None else profile.replan_every
+    for m in methods:
+        chunks = profile.method(m).plan_chunks
+        if chunks > 1 and replan > chunks:
+            parser.error(f"argument --replan-every: {replan} exceeds the planning horizon of {m} ({chunks} chunks)")
+    out = args.out or f"results/{run}-{profile.name}"
     exp = Experiment(run=run, profile=profile, methods=methods, settings=settings, axes=axes,
-                     episodes=episodes, seed=args.seed, replan_every=replan, world_model=args.world_model,
-                     execution=execution_from_args(parser, args))
+                     episodes=args.episodes if args.episodes is not None else profile.episodes, seed=args.seed,
+                     replan_every=replan, world_model=args.world_model, execution=execution_from_args(parser, args))
     if args.report_only:
         store = report_only_store(exp, out, profiles, args)
         print(report(exp, store) if report is not None else

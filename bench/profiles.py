@@ -130,8 +130,7 @@ PROFILES = {p.name: p for p in (QUICK, PAPER, SMOKE)}
 # The simulator benchmarks' (ManiSkill, Meta-World) plumbing check: the planners as small as they go.
 SIMULATOR_SMOKE = Profile(
     name="smoke", episodes=2,
-    methods=decoders() + (MethodSpec.mh("mh", **dict(PAPER_MH, num_steps=2)),
-                          MethodSpec.power_smc("psmc", **dict(PAPER_PSMC, num_particles=4))),
+    methods=_methods(dict(PAPER_PSMC, num_particles=4), dict(PAPER_MH, num_steps=2)),
     replan_every=10,
     note="smoke scale (a plumbing check, not a result): 2 episodes, psmc N=4, mh M=2",
 )

@@ -118,9 +118,8 @@ def attach_toy_world(exp, policy, args: argparse.Namespace):
 
 def main(args: argparse.Namespace) -> int:
     parser = args._parser
-    axes = toy_axes()
     apply_learned_defaults(parser, args)
-    prepared = experiment_from_args(parser, args, run="toy", profiles=PROFILES, axes=axes)
+    prepared = experiment_from_args(parser, args, run="toy", profiles=PROFILES, axes=toy_axes())
     if prepared is None:
         return 0
     exp, out = prepared
@@ -144,7 +143,8 @@ def main(args: argparse.Namespace) -> int:
             write_quality_report(out, lambda s: clonable(world_for_setting(s)),
                                  {"learned": exp.model_world_for_setting,
                                   "resampled": lambda s: ResampledWorld(world_for_setting(s))},
-                                 policy, exp.settings, exp.episodes, exp.seed, exp.world_info["learned_model"], axes)
+                                 policy, exp.settings, exp.episodes, exp.seed, exp.world_info["learned_model"],
+                                 exp.axes)
         return build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot)
 
     run_and_report(exp, out, args, report)
