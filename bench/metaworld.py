@@ -34,11 +34,10 @@ from worldmodels.metaworld.sim import task_names
 from worldmodels.metaworld.world import CHUNK_LEN, DEFAULT_EPISODE_STEPS, EPISODE_STEPS
 
 DEFAULT_TASKS = ("pick-place-v3", "push-v3", "drawer-open-v3")
-SETTINGS = ("training", "unseen_position", "unseen_robot_init", "mid_episode_reposition", "heavy_object",
-            "slippery_object")
 AXES_OF = {"training": ["training"],
            "execution": ["unseen_position", "unseen_robot_init", "mid_episode_reposition"],
            "dynamics": ["heavy_object", "slippery_object"]}
+SETTINGS = tuple(s for ss in AXES_OF.values() for s in ss)
 NO_FREE_OBJECT = ("drawer-open-v3", "button-press-topdown-v3")  # no mid-episode reposition (nothing to move)
 QUICK_EPISODES = 8
 

@@ -46,7 +46,7 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                     default_profile: str, axes: Mapping[str, Sequence[str]],
                     world_models: Sequence[str] = ("clone", "resampled")) -> None:
     methods = list(profiles[default_profile].method_names)
-    optional = [m for m in profiles[default_profile].all_method_names if m not in methods]
+    optional = [m.name for m in profiles[default_profile].optional]
     p_help = "; ".join(p.note for p in profiles.values())
     parser.add_argument("--profile", choices=list(profiles), default=default_profile,
                         help=f"scale of the run (default: {default_profile}). {p_help}.")
