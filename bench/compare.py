@@ -82,8 +82,11 @@ def values_table(runs: Sequence[Run], splits: Sequence[str] | None = None) -> st
             if splits and key not in splits:
                 continue
             block = s.values(key)
-            cells = [" / ".join([_value(e.get("success_once"), 3), _value(e.get("success_at_end"), 3),
-                                 _value(e.get("actions"), 1)]) for e in (block.get(m) or {} for m in methods)]
+            cells = []
+            for m in methods:
+                e = block.get(m) or {}
+                cells.append(" / ".join([_value(e.get("success_once"), 3), _value(e.get("success_at_end"), 3),
+                                         _value(e.get("actions"), 1)]))
             rows.append([r.label if j == 0 else "", label, *cells])
         cost = []
         for m in methods:
@@ -107,8 +110,8 @@ def differences_table(runs: Sequence[Run], splits: Sequence[str] | None = None) 
                 continue
             block = r.summary.paired(key)
             for j, metric in enumerate(SPLIT_METRICS):
-                rows.append([r.label if first else "", label if j == 0 else "", METRIC_LABELS[metric],
-                             *(format_difference(metric, (block.get(m) or {}).get(metric)) for m in methods)])
+                cells = [format_difference(metric, (block.get(m) or {}).get(metric)) for m in methods]
+                rows.append([r.label if first else "", label if j == 0 else "", METRIC_LABELS[metric], *cells])
                 first = False
     header = ["Run", "Split", "Metric", *(f"{method_label(m)} - {base}" for m in methods)]
     return "\n".join(markdown_table(header, rows)) + "\n"
@@ -153,10 +156,11 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     cells = {}
     for label, folder in zip(labels, folders):
         store = RunStore.open_readonly(folder)
-        for setting in (s for ss in axes.values() for s in ss):
-            records = store.load(folder_setting(setting), method)
-            if records:
-                cells[(setting, label)] = episode_arrays(records)
+        for ss in axes.values():
+            for setting in ss:
+                records = store.load(folder_setting(setting), method)
+                if records:
+                    cells[(setting, label)] = episode_arrays(records)
     if not any(k[1] == labels[0] for k in cells):
         raise SystemExit(f"bench compare --across: {folders[0]} has no episodes of method {method!r}")
     shared = {a: [s for s in ss if all((s, lab) in cells for lab in labels)] for a, ss in axes.items()}

@@ -65,7 +65,9 @@ class Experiment:
         chosen = set(self.settings)
         out = {a: tuple(s for s in ss if s in chosen) for a, ss in self.axes.items()}
         listed = {s for ss in out.values() for s in ss}
-        out["other"] = tuple(s for s in self.settings if s not in listed)
+        extra = tuple(s for s in self.settings if s not in listed)
+        if extra:
+            out["other"] = extra
         return {a: ss for a, ss in out.items() if ss}
 
 

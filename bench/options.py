@@ -138,11 +138,12 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
 
 
 def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequence[str],
-                 groups: Mapping[str, Sequence[str]] = {}) -> tuple[str, ...]:
+                 groups: Mapping[str, Sequence[str]] | None = None) -> tuple[str, ...]:
     """The names ``given`` to ``option`` (names of ``known``, of ``groups`` or 'all') in the order of ``known``,
     without duplicates; all of ``known`` when none is given. A bad name or an empty selection is a parser error."""
     if not given:
         return tuple(known)
+    groups = groups or {}
     wanted = set()
     for item in split_names(given):
         if item == "all":

@@ -155,8 +155,9 @@ DIAGNOSTIC_LABELS = {
 def diagnostics_markdown(diagnostics: Mapping[str, Mapping[str, list]]) -> str:
     """Planner diagnostics averaged over all episodes of the report, one line per method."""
     lines = ["### Planner diagnostics (means over the report's episodes)", ""]
-    lines += [f"- {m}: " + "; ".join(f"{DIAGNOSTIC_LABELS.get(k, k)} {sum(v) / len(v):.3g}" for k, v in by_key.items())
-              for m, by_key in diagnostics.items()]
+    for m, by_key in diagnostics.items():
+        parts = [f"{DIAGNOSTIC_LABELS.get(k, k)} {sum(v) / len(v):.3g}" for k, v in by_key.items()]
+        lines.append(f"- {m}: " + "; ".join(parts))
     return "\n".join(lines) + "\n"
 
 

@@ -184,13 +184,19 @@ def _paired_differences(cells: Mapping, per_setting_reps: Mapping, methods: Sequ
                         baseline: str | None) -> dict:
     """s -> m -> metric -> (point, replicates) of method minus baseline, where both hold the same
     episode indices (same initial states and environment noise, resampled with the same draws)."""
-    def paired(s, m):
-        return np.array_equal(np.sort(cells[(s, m)]["episode"]), np.sort(cells[(s, baseline)]["episode"]))
-
-    return {s: {m: {k: (by_method[m][k][0] - by_method[baseline][k][0],
-                        by_method[m][k][1] - by_method[baseline][k][1]) for k in DIFFERENCE_METRICS}
-                for m in methods if baseline in by_method and m != baseline and m in by_method and paired(s, m)}
-            for s, by_method in per_setting_reps.items()}
+    out: dict = {}
+    for s, by_method in per_setting_reps.items():
+        out[s] = {}
+        if baseline not in by_method:
+            continue
+        for m in methods:
+            if m == baseline or m not in by_method:
+                continue
+            if not np.array_equal(np.sort(cells[(s, m)]["episode"]), np.sort(cells[(s, baseline)]["episode"])):
+                continue
+            out[s][m] = {k: (by_method[m][k][0] - by_method[baseline][k][0],
+                             by_method[m][k][1] - by_method[baseline][k][1]) for k in DIFFERENCE_METRICS}
+    return out
 
 
 def summarize(cells: Mapping, axes: Mapping[str, Sequence[str]], methods: Sequence[str],

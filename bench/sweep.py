@@ -153,8 +153,6 @@ def resolve(parser: argparse.ArgumentParser, args: argparse.Namespace):
         parser.error(f"argument --replan-every: {replan} exceeds the smallest --horizon ({min(horizons)})")
     axes = toy_axes()
     settings = expand_names(parser, "--settings", args.settings, [s for ss in axes.values() for s in ss], axes)
-    if not settings:
-        parser.error("argument --settings: no setting selected")
     return grid_methods(alphas, particles, horizons, kappas, schedules), settings, replan
 
 
@@ -175,16 +173,19 @@ def planner_cost(spec: Mapping, records: Sequence[Mapping]) -> dict:
 def sweep_rows(summary, config: Mapping, costs: Mapping, splits: Sequence[str]) -> list[dict]:
     """One dict per method (baseline first): parameters, cost, absolute values and paired differences
     (method - baseline) per split ("training" or an axis, or "ood_average")."""
-    def estimates(block, m):
-        return {k: estimate_json(block.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
-
-    specs = config["methods"]
-    return [{"method": m, "kind": specs[m]["kind"],
-             **{k: specs[m].get(k) for k in ("alpha", "num_particles", "horizon", "ess_threshold")},
-             "schedule": specs[m].get("schedule", "ramp") if specs[m]["kind"] == "psmc" else None, **costs[m],
-             "values": {split: estimates(summary.values(split), m) for split in splits},
-             "differences": {split: estimates(summary.paired(split), m) for split in splits}}
-            for m in summary.methods]
+    rows = []
+    for m in summary.methods:
+        spec = config["methods"][m]
+        row = {"method": m, "kind": spec["kind"], **{k: spec.get(k) for k in
+                                                    ("alpha", "num_particles", "horizon", "ess_threshold")},
+               "schedule": spec.get("schedule", "ramp") if spec["kind"] == "psmc" else None,
+               **costs[m], "values": {}, "differences": {}}
+        for split in splits:
+            vals, diffs = summary.values(split), summary.paired(split)
+            row["values"][split] = {k: estimate_json(vals.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
+            row["differences"][split] = {k: estimate_json(diffs.get(m, {}).get(k)) for k in DIFFERENCE_METRICS}
+        rows.append(row)
+    return rows
 
 
 def _fmt_diff(d: Mapping | None, digits: int) -> str:
@@ -251,8 +252,9 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
     metrics = ("success_once", "success_at_end", "actions")
     costs = (("propagations", "chunk propagations / episode"), ("wall_s", "wall s / episode"))
     base = next((r for r in rows if r["kind"] == "decode"), None)
+    grid = [r for r in rows if r["kind"] == "psmc"]
     lines: dict = {}
-    for r in [r for r in rows if r["kind"] == "psmc"]:
+    for r in grid:
         lines.setdefault((r["alpha"], r["horizon"], r["ess_threshold"], r["schedule"]), []).append(r)
     styles = ["-", "--", ":", "-."]
     cmap = plt.get_cmap("viridis")
@@ -267,13 +269,15 @@ def plot_sweep(rows: Sequence[Mapping], splits: Sequence[str], path: str, title:
                     ests = [p["values"][split][metric] for p in pts]
                     if not pts or any(e is None for e in ests):
                         continue
+                    x = [p[cost] for p in pts]
+                    y = [e["value"] for e in ests]
                     err = [[e["value"] - e["low"] for e in ests], [e["high"] - e["value"] for e in ests]]
+                    color = cmap(li / max(len(lines) - 1, 1))
                     lab = (f"a={key[0]:g}" + (f", P={key[1]}" if len({k[1] for k in lines}) > 1 else "")
                            + (f", k={key[2]:g}" if len({k[2] for k in lines}) > 1 else "")
                            + (f", {key[3]}" if len({k[3] for k in lines}) > 1 else "")
                            + f" ({SPLIT_LABELS.get(split, split)})")
-                    ax.errorbar([p[cost] for p in pts], [e["value"] for e in ests], yerr=err, ls=ls, marker="o",
-                                ms=3, capsize=2, color=cmap(li / max(len(lines) - 1, 1)), label=lab)
+                    ax.errorbar(x, y, yerr=err, ls=ls, marker="o", ms=3, capsize=2, color=color, label=lab)
                 if base is not None and base["values"][split][metric] is not None:
                     ax.axhline(base["values"][split][metric]["value"], color="red", ls=ls, lw=1,
                                label=f"baseline T=0.6 ({SPLIT_LABELS.get(split, split)})")

@@ -343,7 +343,10 @@ def section_appendix_i(env: PerfEnv) -> dict:
         "limit_n1": (pl.jit_rung("limit"), (key, pol, world, s0, _psmc_config(prof, 1, p))),
         f"limit_n{n}": (pl.jit_rung("limit"), (key, pol, world, s0, cfg)),
     }
-    cands = {name: functools.partial(pt.compile_and_warm(fn, *args)[0], *args) for name, (fn, args) in progs.items()}
+    cands = {}
+    for name, (fn, args) in progs.items():
+        compiled, _ = pt.compile_and_warm(fn, *args)
+        cands[name] = functools.partial(compiled, *args)
     times = pt.interleaved(cands, prof.rounds, budget_s=2 * prof.section_budget_s)
     measured = {name: pt.median_ratio(ts, times["baseline"]) for name, ts in times.items()}
     s_eff = n * pt.median(times["limit_n1"]) / pt.median(times[f"limit_n{n}"])
