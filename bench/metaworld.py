@@ -103,6 +103,8 @@ def _task_list(parser, given) -> tuple:
     if not given:
         return DEFAULT_TASKS
     tasks = split_names(given)
+    if not tasks:  # e.g. "--tasks ,"
+        parser.error("argument --tasks: no task selected")
     known = task_names()
     for t in tasks:
         if t not in known:
@@ -110,7 +112,7 @@ def _task_list(parser, given) -> tuple:
     return tuple(dict.fromkeys(tasks))
 
 
-def _expand_settings(args, axes) -> None:
+def _expand_settings(parser, args, axes) -> None:
     """Plain setting names and axis names apply to every task: rewrite them into task/setting keys."""
     if not args.settings:
         return
@@ -120,6 +122,8 @@ def _expand_settings(args, axes) -> None:
             out += [k for ss in axes.values() for k in ss if k.endswith(TASK_SEP + item)]
         else:
             out.append(folder_setting(item))
+    if not out:  # e.g. "--settings ,": refused as by the other runs (an empty list would mean "all")
+        parser.error("argument --settings: no setting selected")
     args.settings = out
 
 
@@ -194,7 +198,7 @@ def main(args: argparse.Namespace) -> int:
     parser = args._parser
     tasks = _task_list(parser, args.tasks)
     axes = axes_for(tasks)
-    _expand_settings(args, axes)
+    _expand_settings(parser, args, axes)
     report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
     prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report)
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs
