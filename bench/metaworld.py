@@ -112,18 +112,19 @@ def _task_list(parser, given) -> tuple:
     return tuple(dict.fromkeys(tasks))
 
 
-def _expand_settings(parser, args, axes) -> None:
+def _expand_settings(parser, args, tasks) -> None:
     """Plain setting names and axis names apply to every task: rewrite them into task/setting keys."""
     if not args.settings:
         return
     out = []
+    axes = axes_for(tasks)
     for item in split_names(args.settings):
         if item in SETTINGS:
             out += [k for ss in axes.values() for k in ss if k.endswith(TASK_SEP + item)]
         else:
             out.append(folder_setting(item))
-    if not out:  # e.g. "--settings ,": refused as by the other runs (an empty list would mean "all")
-        parser.error("argument --settings: no setting selected")
+    if not out:  # "--settings ,", or a setting none of the tasks has: refused (an empty list would mean "all")
+        parser.error(f"argument --settings: no setting selected for the tasks {', '.join(tasks)}")
     args.settings = out
 
 
@@ -198,7 +199,7 @@ def main(args: argparse.Namespace) -> int:
     parser = args._parser
     tasks = _task_list(parser, args.tasks)
     axes = axes_for(tasks)
-    _expand_settings(parser, args, axes)
+    _expand_settings(parser, args, tasks)
     report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
     prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report)
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs

@@ -44,7 +44,8 @@ def test_bad_options_are_refused_by_name(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["metaworld", "--settings", "moon", "--out", str(tmp_path / "y")])
     assert "argument --settings: unknown name 'moon'" in capsys.readouterr().err
-    for option, what in (("--tasks", "task"), ("--settings", "setting")):  # an empty selection, not "all"
-        with pytest.raises(SystemExit):
-            main(["metaworld", option, ",", "--out", str(tmp_path / "z")])
-        assert f"argument {option}: no {what} selected" in capsys.readouterr().err
+    for argv, what in ((["--tasks", ","], "--tasks: no task"), (["--settings", ","], "--settings: no setting"),
+                       (["--tasks", "drawer-open-v3", "--settings", "mid_episode_reposition"], "--settings: no setting")):
+        with pytest.raises(SystemExit):  # an empty selection is refused, not read as "all"
+            main(["metaworld", *argv, "--out", str(tmp_path / "z")])
+        assert f"argument {what} selected" in capsys.readouterr().err
