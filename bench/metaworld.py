@@ -112,8 +112,9 @@ def _task_list(parser, given) -> tuple:
     return tuple(dict.fromkeys(tasks))
 
 
-def _expand_settings(parser, args, tasks) -> None:
-    """Plain setting names and axis names apply to every task: rewrite them into task/setting keys."""
+def _expand_settings(args, tasks) -> None:
+    """Plain setting names and axis names apply to every task: rewrite them into task/setting keys (an empty
+    list, e.g. a setting none of the tasks has, is refused by ``expand_names``)."""
     if not args.settings:
         return
     out = []
@@ -123,8 +124,6 @@ def _expand_settings(parser, args, tasks) -> None:
             out += [k for ss in axes.values() for k in ss if k.endswith(TASK_SEP + item)]
         else:
             out.append(folder_setting(item))
-    if not out:  # "--settings ,", or a setting none of the tasks has: refused (an empty list would mean "all")
-        parser.error(f"argument --settings: no setting selected for the tasks {', '.join(tasks)}")
     args.settings = out
 
 
@@ -199,7 +198,7 @@ def main(args: argparse.Namespace) -> int:
     parser = args._parser
     tasks = _task_list(parser, args.tasks)
     axes = axes_for(tasks)
-    _expand_settings(parser, args, tasks)
+    _expand_settings(args, tasks)
     report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
     prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report)
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs

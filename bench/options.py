@@ -140,8 +140,9 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
 def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequence[str],
                  groups: Mapping[str, Sequence[str]] | None = None) -> tuple[str, ...]:
     """The names ``given`` to ``option`` (names of ``known``, of ``groups`` or 'all') in the order of ``known``,
-    without duplicates; all of ``known`` when none is given. A bad name or an empty selection is a parser error."""
-    if not given:
+    without duplicates; all of ``known`` when the option is not given (None). A bad name or an empty selection (e.g.
+    "--settings ,", or a Meta-World setting none of the tasks has) is a parser error."""
+    if given is None:
         return tuple(known)
     groups = groups or {}
     wanted = set()
@@ -155,7 +156,7 @@ def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequen
         else:
             parser.error(f"argument {option}: unknown name {item!r} (choose from "
                          f"{', '.join([*known, *groups, 'all'])})")
-    if not wanted:  # every name given was empty, e.g. "--methods ,"
+    if not wanted:
         parser.error(f"argument {option}: no {option[2:-1]} selected")
     return tuple(n for n in known if n in wanted)
 
