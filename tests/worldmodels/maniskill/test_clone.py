@@ -87,6 +87,8 @@ def test_physical_parameters_follow_each_restored_particle(base):
     """The hook sets the cube's mass / friction per particle at every restore: a training particle
     stepped after a heavy or slippery one gives bit for bit what it gives on its own, and the heavy
     cube really is heavier in the live env."""
+    import sapien  # here, not at collection: only the simulator group's worker imports SAPIEN
+
     sim = base.executor.sim
     worlds = {s: ms.SettingWorld(base, s) for s in ("training", "heavy_cube", "slippery_cube")}
     starts = {s: w.reset(jax.random.key(9)) for s, w in worlds.items()}
@@ -96,7 +98,7 @@ def test_physical_parameters_follow_each_restored_particle(base):
         worlds[other].step(starts[other], actions, jax.random.key(0))
         if other == "heavy_cube":
             assert abs(sim.env.cube._objs[0].find_component_by_type(
-                __import__("sapien").physx.PhysxRigidDynamicComponent).mass - ms.HEAVY_CUBE_MASS) < 1e-6
+                sapien.physx.PhysxRigidDynamicComponent).mass - ms.HEAVY_CUBE_MASS) < 1e-6
         again, _ = worlds["training"].step(starts["training"], actions, jax.random.key(0))
         for got, want in zip(jax.tree.leaves(again), jax.tree.leaves(ref)):
             np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
