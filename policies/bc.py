@@ -24,6 +24,7 @@ from policies.binned import actions_to_tokens, make_policy
 from policies.cache import bytes_digest, json_digest
 from policies.validate import check_fields
 from policies.toy_expert import ToyExpertConfig, chunk_dataset, generate_demonstrations
+from worldmodels.toy import OBS_LAYOUT, make_world
 
 # Bump when the world, the expert or the training code changes behaviour: it is part of the cache key.
 TRAINING_VERSION = "toy-bc-4"
@@ -85,8 +86,6 @@ class TrainConfig(HeadFitConfig):
 def make_dataset(config: TrainConfig):
     """(obs float[S, D], tokens int32[S, J], action_low float[3], action_high float[3]) from the expert;
     the bounds are the per-dimension min/max of the demonstrated actions."""
-    from worldmodels.toy import make_world
-
     world = make_world(config.setting)
     key = jax.random.fold_in(jax.random.PRNGKey(config.seed), 1)
     demos = generate_demonstrations(world, key, config.num_episodes, ToyExpertConfig(noise=config.expert_noise, disturbance=config.expert_disturbance, grip_flip=config.grip_flip))
@@ -137,8 +136,6 @@ def train(config: TrainConfig = TrainConfig()):
     """Train the toy chunk policy. Returns (BinnedChunkPolicy, info dict: data hash, number of
     examples, initial and final loss)."""
     config.validate()
-    from worldmodels.toy import OBS_LAYOUT
-
     obs, tokens, low, high = make_dataset(config)
     num = obs.shape[0]
     # fine-scale copies of the relative-position features (gripper -> objects / receptacles)

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from psmc.decoding import sample_chunk
 from policies import mlp
 from policies.bc import HeadFitConfig, action_bounds, fit_standardised_head
 from policies.binned import BinnedChunkPolicy, make_policy
@@ -146,8 +147,6 @@ def demonstrations(executor, task_index: int, num_tasks: int, setting_seeds, ste
 def learner_rollouts(executor, policy, task_index: int, num_tasks: int, seeds, steps: int, chunk_len: int,
                      temperature: float, key):
     """DAgger data of one task: the learner drives; (x, expert plan labels, success_once) per chunk boundary."""
-    from psmc.decoding import sample_chunk
-
     rec = executor.reset_many(np.asarray(seeds), "training")
     n = len(seeds)
     onehot = np.tile(np.eye(num_tasks, dtype=np.float32)[task_index], (n, 1))

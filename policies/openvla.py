@@ -53,13 +53,18 @@ RLinf/RLinf at a3816b5); the code below is written from them, not copied:
 """
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import functools
+import os
+import time
 from typing import Any, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+import psmc
 
 ACTION_DIM = 7          # openvla-oft constants.py (LIBERO, bridge); RLinf model/openvla_oft.yaml action_dim
 CHUNK_LEN = 8           # NUM_ACTIONS_CHUNK (LIBERO); RLinf num_action_chunks; paper.md Table A1 K
@@ -375,10 +380,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     """``python -m policies.openvla --policy tiny|openvla-oft [--checkpoint PATH]``: build the policy behind
     the torch bridge, run ONE forward for --particles copies of an observation (as one Power-SMC chunk
     does), sample a chunk at temperature 0.6 and print the decoded actions[8, 7] and the forward's time."""
-    import argparse
-    import os
-    import time
-
     parser = argparse.ArgumentParser(prog="python -m policies.openvla", description=main.__doc__)
     parser.add_argument("--policy", choices=("tiny", "openvla-oft"), default="tiny",
                         help="tiny: the local random stand-in (runs anywhere); openvla-oft: a checkpoint folder "
@@ -392,8 +393,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.particles < 1:
         parser.error(f"--particles must be >= 1, got {args.particles}")
-    import psmc
-
     if args.policy == "openvla-oft":
         if not args.checkpoint or not os.path.isdir(args.checkpoint):
             parser.error(f"--checkpoint: --policy openvla-oft needs a local checkpoint folder, got {args.checkpoint!r}")

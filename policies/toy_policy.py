@@ -25,6 +25,7 @@ from policies.bc import TrainConfig, train
 from policies.binned import BinnedChunkPolicy
 from policies.cache import cached, ensure_cache_dir, load_policy, save_policy
 from worldmodels.rollout import unroll
+from worldmodels.toy import SETTINGS, make_world
 
 DEFAULT_CACHE_DIR = ".cache/policies"
 
@@ -88,8 +89,6 @@ def summarise(success: np.ndarray) -> dict:
 
 def evaluate(policy, settings=None, episodes=128, temperature=0.6, seed=1234) -> dict:
     """Closed-loop baseline decoding per setting: {setting: summarise(...)}."""
-    from worldmodels.toy import SETTINGS, make_world
-
     out = {}
     for i, name in enumerate(settings or list(SETTINGS)):
         ok = closed_loop_success(jax.random.fold_in(jax.random.PRNGKey(seed), i), policy, make_world(name),

@@ -21,6 +21,7 @@ from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import psmc
 from worldmodels.rollout import Unrolled, unroll
@@ -158,7 +159,5 @@ def collect_transitions(world, policy, key: jax.Array, num_episodes: int,
 
 def subset(transitions: Transitions, mask: jax.Array) -> Transitions:
     """The transitions where ``mask`` bool[S] holds (host-side selection)."""
-    import numpy as np
-
     idx = np.flatnonzero(np.asarray(mask))
     return jax.tree_util.tree_map(lambda x: jnp.asarray(np.asarray(x)[idx]), transitions)

@@ -22,6 +22,8 @@ initial states of the setting and deterministic for ``seed``:
 """
 from __future__ import annotations
 
+import json
+import os
 import zlib
 from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
@@ -216,9 +218,6 @@ def write_quality_report(out_dir, env_for_setting, models_for_setting, policy, s
                          episodes: int, seed: int, model_info: Mapping, axes: Mapping | None = None) -> dict:
     """``quality_report`` written to ``out_dir/model_quality.json`` (+ ``.md``), or read back when
     that file already holds the same model, seed, episodes and settings (a resumed run)."""
-    import json
-    import os
-
     path = os.path.join(out_dir, "model_quality.json")
     wanted = {"model": dict(model_info), "seed": seed, "episodes": episodes, "models": list(models_for_setting)}
     if os.path.exists(path):

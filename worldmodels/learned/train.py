@@ -40,6 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+import psmc
 from worldmodels.learned.model import (STILL, LearnedParams, LearnedWorld, gaussian_log_density, init_params, object_base, predict,
                                  stage_one, stage_two, success_logits)
 from policies.cache import (bytes_digest, cached, ensure_cache_dir, json_digest, load_checkpoint, prefixed,
@@ -48,6 +49,7 @@ from policies.validate import check_fields
 from worldmodels.learned.ensemble import EnsembleWorld, member
 from worldmodels.learned.data import (Exploration, Transitions, collect_planned_transitions, collect_transitions,
                                       concatenate, subset)
+from worldmodels.toy import make_world
 
 TRAINING_VERSION = "toy-learned-2"  # bump when the model, the data or the training change behaviour
 DEFAULT_CACHE_DIR = ".cache/worldmodels"
@@ -96,8 +98,6 @@ class LearnedTrainConfig:
         """The psmc.PowerSMCConfig of the aggregation rounds: Table A1's (the config's defaults) with
         N = aggregation_particles, over P = aggregation_horizon chunks (``with_horizon``: the ramp's 7 of
         10 chunks scaled to ceil(0.7 P))."""
-        import psmc
-
         return psmc.PowerSMCConfig(num_particles=self.aggregation_particles).with_horizon(self.aggregation_horizon)
 
     def exploration(self) -> Exploration:
@@ -305,8 +305,6 @@ def train(policy, config: LearnedTrainConfig = LearnedTrainConfig(), verbose: bo
     training data, and the model is refitted from scratch (same initial weights and displacement
     scales). Returns (LearnedParams, info: data hash, sizes, losses, held-out metrics (on the
     exploration data's held-out episodes), per-round planner success and data, seconds)."""
-    from worldmodels.toy import make_world
-
     config.validate()
     world = make_world(config.setting)
     key = jax.random.PRNGKey(config.seed)

@@ -15,6 +15,9 @@ whether restores are bit-exact there) is therefore unverified.
 """
 from __future__ import annotations
 
+import dataclasses
+from pathlib import Path
+
 import numpy as np
 
 from worldmodels.maniskill.env import EnvSpec, SimEnv
@@ -22,8 +25,6 @@ from worldmodels.maniskill.env import EnvSpec, SimEnv
 
 def physx_gpu_library_path():
     """Where SAPIEN keeps its PhysX GPU library (``sapien.physx.enable_gpu`` downloads it there)."""
-    from pathlib import Path
-
     import sapien.physx
 
     return Path.home() / ".sapien" / "physx" / sapien.physx.version() / "libPhysXGpu_64.so"
@@ -46,8 +47,6 @@ class GpuExecutor:
     """N particles as the N rows of one physx_cuda env (the interface of ``worldmodels.executors.LocalExecutor``)."""
 
     def __init__(self, spec: EnvSpec, num_envs: int, seed: int = 0):
-        import dataclasses
-
         if int(num_envs) < 1:
             raise ValueError(f"num_envs must be >= 1, got {num_envs}")
         if spec.sim_backend != "physx_cuda":

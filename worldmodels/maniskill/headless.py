@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib
 from typing import Iterator
 
 STATE_OBS_MODES = ("state", "state_dict", "none")
@@ -78,8 +79,6 @@ def physics_only_render_stub(obs_mode: str, render_backend: str | None,
     if not stub_applies(obs_mode, render_backend, render_mode):
         yield False
         return
-    import importlib
-
     modules = [importlib.import_module(name) for name in PATCHED_MODULES]
     saved = [(m, m.RenderMaterial) for m in modules]
     for m in modules:

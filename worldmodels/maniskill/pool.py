@@ -18,6 +18,7 @@ Fault handling (crash / hang / exception inside a worker) is the shared pool's:
 from __future__ import annotations
 
 import dataclasses
+import importlib
 
 from worldmodels import executors
 from worldmodels.executors import WorkerPoolError  # noqa: F401  (re-exported: the pool's error)
@@ -58,8 +59,6 @@ class ManiSkillSims:
     name: str = "ManiSkill"
 
     def setup_worker(self) -> None:
-        import importlib
-
         import torch
 
         torch.set_num_threads(1)  # one core per worker; the pool is the parallelism

@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import os
+import warnings
 from typing import NamedTuple
 
 import numpy as np
@@ -493,8 +495,6 @@ class MetaWorldSims:
     name: str = "Meta-World"
 
     def setup_worker(self) -> None:
-        import os
-
         os.environ.setdefault("OMP_NUM_THREADS", "1")
 
     def build(self, seed: int) -> MetaWorldSim:
@@ -522,8 +522,6 @@ def expert_for(task: str):
 
 def expert_action(policy, obs) -> np.ndarray:
     """float32[4]: the expert's action for obs (clipped to the action space, as the env clips)."""
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "Constant(s) may be too high": the env clips
         return np.clip(policy.get_action(np.asarray(obs, np.float64)), -1.0, 1.0).astype(np.float32)
