@@ -5,6 +5,7 @@ bad value with ``parser.error`` (exit 2, naming the option) before any work star
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Mapping, Sequence
 
 from bench.executors import Execution
@@ -30,6 +31,44 @@ def positive_int(option: str, minimum: int = 1):
             raise argparse.ArgumentTypeError(f"{option} must be >= {minimum}, got {value}")
         return value
     return parse
+
+
+def writable_folder(text: str) -> str:
+    """An argparse type: a folder the run can write (it exists and is writable, or it can be made), else an
+    error naming the option at parsing, before a policy is trained or an episode runs. Nothing is left
+    behind: folders made to find out are removed again."""
+    if os.path.exists(text):
+        if not os.path.isdir(text):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a folder")
+        if not os.access(text, os.W_OK | os.X_OK):
+            raise argparse.ArgumentTypeError(f"cannot write into the folder {text!r}")
+        return text
+    made = []
+    try:
+        for folder in reversed([text, *_missing_parents(text)]):
+            try:
+                os.mkdir(folder)
+            except FileExistsError:  # made by another process meanwhile
+                continue
+            made.append(folder)
+    except OSError as err:
+        raise argparse.ArgumentTypeError(f"cannot create the folder {text!r} ({err.strerror})") from None
+    finally:
+        for folder in reversed(made):
+            try:
+                os.rmdir(folder)
+            except OSError:  # another process has written into it meanwhile: it stays
+                break
+    return text
+
+
+def _missing_parents(path: str) -> list[str]:
+    """The parents of ``path`` that do not exist, nearest first."""
+    out, parent = [], os.path.dirname(os.path.abspath(path))
+    while not os.path.exists(parent):
+        out.append(parent)
+        parent = os.path.dirname(parent)
+    return out
 
 
 WORLD_MODEL_HELP = {
@@ -96,7 +135,7 @@ def add_output_options(parser: argparse.ArgumentParser, *, default_out: str | No
                        resume_help: str) -> None:
     """Where a run writes and how it reports (every closed-loop run and the sweep): --out, --resume,
     --seed, --bootstrap, --stop-after, --report-only, --no-plot, --no-progress."""
-    parser.add_argument("--out", default=default_out, metavar="DIR", help=out_help)
+    parser.add_argument("--out", type=writable_folder, default=default_out, metavar="DIR", help=out_help)
     parser.add_argument("--resume", action="store_true", help=resume_help)
     parser.add_argument("--seed", type=int, default=0,
                         help="seed of the episode keys (initial states, environment and planner noise; default 0).")
@@ -238,7 +277,7 @@ def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_wh
                             help=f"who computes the {what}'s logits (default: {backends[0]}): "
                                  + "; ".join(f"{b} = {POLICY_BACKEND_HELP[b]}" for b in backends)
                                  + ". Recorded in config.json (the weights' fingerprint differs too).")
-    parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
+    parser.add_argument("--policy-cache", type=writable_folder, default=".cache/policies", metavar="DIR",
                         help=f"where the BC-trained {what} is cached (.npz + JSON); {trained_where} if absent "
                              "(default: .cache/policies).")
     parser.add_argument("--policy-seed", type=int, default=0, help=f"training seed of the {what} (default 0).")

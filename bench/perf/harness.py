@@ -43,6 +43,7 @@ import psmc
 from bench.perf import limit as pl
 from bench.perf import report as perf_report
 from bench.perf import timing as pt
+from bench.options import writable_folder
 from bench.perf import torch_bridge
 from bench.profiles import decoders
 from bench.store import write_text_atomic
@@ -88,7 +89,8 @@ SECTIONS = ("limit", "compile", "others", "resampling", "scaling", "appendix_i",
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--out", default="results/perf", help="output folder (report.md, perf.json, *.png)")
+    parser.add_argument("--out", type=writable_folder, default="results/perf",
+                        help="output folder (report.md, perf.json, *.png)")
     parser.add_argument("--quick", action="store_true", help="the ~2-minute profile (fewer sizes and repetitions)")
     parser.add_argument("--profile", choices=sorted(PROFILES), default=None,
                         help="explicit profile (full is the default, --quick means quick; tiny is for tests)")

@@ -1,11 +1,13 @@
 """The command line: `python -m bench --help` lists the runs without importing them, `bench toy
 --help` explains every option, bad arguments exit with status 2 and a message naming the option."""
+import os
 import subprocess
 import sys
 
 import pytest
 
 import bench.__main__ as cli
+from bench.options import writable_folder
 
 TOY_OPTIONS = ["--profile", "--methods", "--settings", "--episodes", "--out", "--resume", "--seed",
                "--replan-every", "--horizon", "--bootstrap", "--stop-after", "--report-only", "--policy-cache"]
@@ -56,6 +58,25 @@ def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path)
 def test_unusable_out_folder_is_a_clear_error(capsys, tmp_path):
     assert cli.main(["toy", "--report-only", "--out", str(tmp_path / "empty")]) == 2
     assert "holds no run" in capsys.readouterr().err
+
+
+def test_a_folder_the_run_cannot_write_is_refused_at_parsing_naming_the_option(capsys, tmp_path):
+    """--out, --policy-cache and --learned-cache are checked when the options are parsed (exit 2), not when
+    the run first writes there (a traceback after the policy's training). A folder that can be made passes
+    and is not made by the check."""
+    a_file = tmp_path / "a_file"
+    a_file.write_text("")
+    safe = ["--policy-init", "random", "--policy-cache", str(tmp_path / "policies"), "--out", str(tmp_path / "run"),
+            "--profile", "smoke", "--settings", "training", "--episodes", "1", "--no-progress", "--no-plot"]
+    for option, path, message in (("--out", a_file, "is not a folder"), ("--out", a_file / "x" / "y", "cannot create"),
+                                  ("--policy-cache", a_file / "p", "cannot create"),
+                                  ("--learned-cache", a_file, "is not a folder")):
+        with pytest.raises(SystemExit) as exc:
+            cli.main(["toy", *safe, option, str(path)])
+        assert exc.value.code == 2
+        assert f"argument {option}: " in (err := capsys.readouterr().err) and message in err, err
+    assert writable_folder(str(tmp_path / "new" / "deeper")) == str(tmp_path / "new" / "deeper")
+    assert os.listdir(tmp_path) == ["a_file"]  # nothing made, nothing run
 
 
 def test_no_run_prints_help(capsys):
