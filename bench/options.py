@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import tempfile
 from typing import Mapping, Sequence
 
 from bench.executors import Execution
@@ -34,41 +35,20 @@ def positive_int(option: str, minimum: int = 1):
 
 
 def writable_folder(text: str) -> str:
-    """An argparse type: a folder the run can write (it exists and is writable, or it can be made), else an
-    error naming the option at parsing, before a policy is trained or an episode runs. Nothing is left
-    behind: folders made to find out are removed again."""
-    if os.path.exists(text):
-        if not os.path.isdir(text):
-            raise argparse.ArgumentTypeError(f"{text!r} is not a folder")
-        if not os.access(text, os.W_OK | os.X_OK):
-            raise argparse.ArgumentTypeError(f"cannot write into the folder {text!r}")
-        return text
-    made = []
+    """An argparse type: a folder the run can write (it exists, or its nearest existing parent is a folder
+    where one can be made), else an error naming the option at parsing, before a policy is trained or an
+    episode runs. Found out with a probe folder made there and removed at once; nothing else is made."""
+    existing = os.path.abspath(text)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a folder" if existing == os.path.abspath(text)
+                                         else f"cannot create the folder {text!r}: {existing!r} is a file")
     try:
-        for folder in reversed([text, *_missing_parents(text)]):
-            try:
-                os.mkdir(folder)
-            except FileExistsError:  # made by another process meanwhile
-                continue
-            made.append(folder)
+        os.rmdir(tempfile.mkdtemp(prefix=".writable-", dir=existing))
     except OSError as err:
         raise argparse.ArgumentTypeError(f"cannot create the folder {text!r} ({err.strerror})") from None
-    finally:
-        for folder in reversed(made):
-            try:
-                os.rmdir(folder)
-            except OSError:  # another process has written into it meanwhile: it stays
-                break
     return text
-
-
-def _missing_parents(path: str) -> list[str]:
-    """The parents of ``path`` that do not exist, nearest first."""
-    out, parent = [], os.path.dirname(os.path.abspath(path))
-    while not os.path.exists(parent):
-        out.append(parent)
-        parent = os.path.dirname(parent)
-    return out
 
 
 WORLD_MODEL_HELP = {

@@ -63,7 +63,7 @@ def test_unusable_out_folder_is_a_clear_error(capsys, tmp_path):
 def test_a_folder_the_run_cannot_write_is_refused_at_parsing_naming_the_option(capsys, tmp_path):
     """--out, --policy-cache and --learned-cache are checked when the options are parsed (exit 2), not when
     the run first writes there (a traceback after the policy's training). A folder that can be made passes
-    and is not made by the check."""
+    and is not made by the check (its probe folder is removed)."""
     a_file = tmp_path / "a_file"
     a_file.write_text("")
     safe = ["--policy-init", "random", "--policy-cache", str(tmp_path / "policies"), "--out", str(tmp_path / "run"),
