@@ -14,6 +14,7 @@ from bench.experiment import Experiment
 from bench.profiles import Profile
 from bench.report import build_report
 from bench.store import RunStore
+from worldmodels.ray_cluster import host_port
 
 
 def split_names(given: Sequence[str]) -> list[str]:
@@ -234,8 +235,13 @@ RAY_SHARD_EPISODES = 8  # serial episodes per Ray task: what a dying worker can 
 
 def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace):
     """The ``bench.executors.Execution`` of the options, or None for the default (serial, here)."""
-    if args.ray_address is not None and args.executor != "ray":
-        parser.error("argument --ray-address: needs --executor ray")
+    if args.ray_address is not None:
+        if args.executor != "ray":
+            parser.error("argument --ray-address: needs --executor ray")
+        try:
+            host_port(args.ray_address)
+        except ValueError as err:
+            parser.error(f"argument --ray-address: {err}")
     if args.executor == "local" and args.batch_episodes is None:
         return None
     return Execution(executor=args.executor, ray_address=args.ray_address, batch_episodes=args.batch_episodes,

@@ -12,18 +12,25 @@ import socket
 PROBE_TIMEOUT_S = 10.0
 
 
-def _host_port(address: str) -> tuple[str, int] | None:
-    """(host, port) of "host:port" or "ray://host:port"; None for the addresses Ray resolves itself ("auto")."""
-    rest = address.split("://", 1)[1] if "://" in address else address
+RESOLVED_BY_RAY = ("auto", "local")  # the cluster ray.init finds from the environment; a new local one
+
+
+def host_port(address: str) -> tuple[str, int] | None:
+    """(host, port) of "host:port" or "ray://host:port"; None for the addresses Ray resolves itself
+    (``RESOLVED_BY_RAY``); ValueError naming ``address`` for anything else (Ray would refuse it too)."""
+    if address in RESOLVED_BY_RAY:
+        return None
+    rest = address.split("://", 1)[1] if address.startswith("ray://") else address
     host, sep, port = rest.rpartition(":")
     if not sep or not port.isdigit():
-        return None
+        raise ValueError(f"a Ray address is HOST:PORT, ray://HOST:PORT, auto or local, got {address!r}")
     return host.strip("[]") or "127.0.0.1", int(port)
 
 
 def probe(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
-    """Raise ConnectionError naming ``address`` unless a TCP connection to it opens within ``timeout_s``."""
-    target = _host_port(address)
+    """Raise ConnectionError naming ``address`` unless a TCP connection to it opens within ``timeout_s``
+    (ValueError for an address that is none of ``host_port``'s forms)."""
+    target = host_port(address)
     if target is None:
         return
     try:

@@ -46,6 +46,7 @@ def test_toy_help_explains_each_option(capsys):
     (["--horizon", "0"], "--horizon must be >= 1"),
     (["--learned-members", "3"], "--learned-members: needs --world-model learned"),
     (["--world-model", "learned", "--learned-rounds", "-1"], "--learned-rounds must be >= 0"),
+    (["--executor", "ray", "--ray-address", "nohost"], "--ray-address: a Ray address is HOST:PORT"),
 ])
 def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:

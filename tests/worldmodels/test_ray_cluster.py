@@ -4,14 +4,17 @@ import socket
 
 import pytest
 
-from worldmodels.ray_cluster import _host_port, probe
+from worldmodels.ray_cluster import host_port, probe
 
 
 def test_addresses_are_split_into_host_and_port():
-    assert _host_port("127.0.0.1:6379") == ("127.0.0.1", 6379)
-    assert _host_port("ray://head.local:10001") == ("head.local", 10001)
-    assert _host_port("[::1]:6379") == ("::1", 6379)
-    assert _host_port("auto") is None  # resolved by Ray itself
+    assert host_port("127.0.0.1:6379") == ("127.0.0.1", 6379)
+    assert host_port("ray://head.local:10001") == ("head.local", 10001)
+    assert host_port("[::1]:6379") == ("::1", 6379)
+    assert host_port("auto") is None and host_port("local") is None  # resolved by Ray itself
+    for bad in ("nohost", "head:port", "ray://head"):  # Ray fails on each, later and less clearly
+        with pytest.raises(ValueError, match=f"got '{bad}'"):
+            host_port(bad)
 
 
 def test_a_closed_port_is_refused_naming_the_address_and_an_open_one_passes():
