@@ -43,7 +43,7 @@ import psmc
 from bench.perf import limit as pl
 from bench.perf import report as perf_report
 from bench.perf import timing as pt
-from bench.options import writable_folder
+from bench.options import split_names, writable_folder
 from bench.perf import torch_bridge
 from bench.profiles import decoders
 from bench.store import write_text_atomic
@@ -94,19 +94,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quick", action="store_true", help="the ~2-minute profile (fewer sizes and repetitions)")
     parser.add_argument("--profile", choices=sorted(PROFILES), default=None,
                         help="explicit profile (full is the default, --quick means quick; tiny is for tests)")
-    parser.add_argument("--sections", default=",".join(SECTIONS),
+    parser.add_argument("--sections", type=_sections, default=",".join(SECTIONS),
                         help=f"comma-separated subset of {','.join(SECTIONS)}")
     parser.add_argument("--resume", action="store_true",
                         help="keep the sections already in DIR/perf.json (finished without error) and run the rest")
     parser.add_argument("--random-policy-only", action="store_true",
                         help="skip loading/training the BC policy; use a random-weight MLP of the same size")
+    parser.set_defaults(_parser=parser)
 
 
-def _parse_sections(text: str) -> tuple[str, ...]:
-    chosen = tuple(s.strip() for s in text.split(",") if s.strip())
+def _sections(text: str) -> tuple[str, ...]:
+    """An argparse type: the sections named in ``text`` (comma or space separated), in the order given."""
+    chosen = tuple(split_names([text]))
     bad = [s for s in chosen if s not in SECTIONS]
-    if bad or not chosen:
-        raise SystemExit(f"error: --sections: unknown {bad or text!r}; choose from {','.join(SECTIONS)}")
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown section {bad[0]!r} (choose from {','.join(SECTIONS)})")
+    if not chosen:
+        raise argparse.ArgumentTypeError("no section selected")
     return chosen
 
 
@@ -445,8 +449,7 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
 def main(args: argparse.Namespace) -> int:
     name = args.profile or ("quick" if args.quick else "full")
     if args.profile and args.quick and args.profile != "quick":
-        raise SystemExit("python -m bench perf: error: --quick and --profile disagree")
-    sections = _parse_sections(args.sections)
+        args._parser.error(f"argument --profile: {args.profile!r} disagrees with --quick")
     command = " ".join(["python -m bench perf", *sys.argv[2:]])
-    run(Path(args.out), PROFILES[name], sections, args.random_policy_only, command, args.resume)
+    run(Path(args.out), PROFILES[name], args.sections, args.random_policy_only, command, args.resume)
     return 0

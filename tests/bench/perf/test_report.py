@@ -38,7 +38,11 @@ def test_tiny_run_writes_report_json_and_plots(tmp_path):
     assert again["meta"]["resumed_sections"] == ["resampling"]
 
 
-def test_unknown_section_is_refused_before_any_work(tmp_path):
-    with pytest.raises(SystemExit, match="--sections"):
-        main(["perf", "--sections", "limit,nonsense", "--out", str(tmp_path / "x")])
+def test_bad_options_are_refused_by_name_before_any_work(tmp_path, capsys):
+    for argv, message in ((["--sections", "limit,nonsense"], "argument --sections: unknown section 'nonsense'"),
+                          (["--sections", ","], "argument --sections: no section selected"),
+                          (["--quick", "--profile", "tiny"], "argument --profile: 'tiny' disagrees with --quick")):
+        with pytest.raises(SystemExit) as exc:
+            main(["perf", *argv, "--out", str(tmp_path / "x")])
+        assert exc.value.code == 2 and message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
