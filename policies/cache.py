@@ -5,6 +5,7 @@ the one format of every cache (trained chunk policies here, learned world models
 """
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import os
@@ -101,3 +102,20 @@ def load_policy(stem: str | os.PathLike) -> tuple[BinnedChunkPolicy, dict]:
     arrays, meta = load_checkpoint(stem, "policy")
     policy = make_policy(prefixed(arrays, "params"), arrays["action_low"], arrays["action_high"], arrays["fine_index"])
     return policy, meta
+
+
+def load_or_train_command(prog: str, what: str, load_or_train, config_type, default_cache_dir: str,
+                          argv=None) -> int:
+    """The command line of a simulator policy module (``python -m policies.maniskill_policy``, ...): the
+    policy of ``config_type(seed=--seed)`` from ``--cache-dir``, trained and cached there when absent
+    (``load_or_train(cache_dir, config, verbose=True)``); prints its training record (JSON)."""
+    parser = argparse.ArgumentParser(prog=prog, description=f"Load the {what} from --cache-dir, or train it "
+                                     "(minutes: demonstrations, BC, DAgger) and cache it there; print its "
+                                     "training record (JSON).")
+    parser.add_argument("--cache-dir", default=default_cache_dir, metavar="DIR",
+                        help=f"the policy cache (.npz + JSON; default {default_cache_dir})")
+    parser.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    args = parser.parse_args(argv)
+    _, meta = load_or_train(args.cache_dir, config_type(seed=args.seed), verbose=True)
+    print(json.dumps(meta, indent=1))
+    return 0

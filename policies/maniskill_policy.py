@@ -19,8 +19,6 @@ on the first D rows). Strength and cost: docs/maniskill.md.
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -32,7 +30,7 @@ import numpy as np
 from policies import mlp
 from policies.binned import BinnedChunkPolicy, make_policy
 from policies.bc import HeadFitConfig, action_bounds, fit_standardised_head
-from policies.cache import cached, ensure_cache_dir, json_digest, load_policy, save_policy
+from policies.cache import cached, ensure_cache_dir, json_digest, load_or_train_command, load_policy, save_policy
 from policies.maniskill_dagger import dagger_examples
 from policies.maniskill_expert import PickCubeExpertConfig, chunk_examples, collect_demonstrations
 from policies.validate import check_fields
@@ -185,5 +183,4 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
 
 
 if __name__ == "__main__":
-    _, meta = load_or_train(os.environ.get("PSMC_POLICY_CACHE", DEFAULT_CACHE_DIR), verbose=True)
-    print(json.dumps(meta, indent=1))
+    sys.exit(load_or_train_command("python -m policies.maniskill_policy", "ManiSkill PickCube policy", load_or_train, ManiSkillTrainConfig, DEFAULT_CACHE_DIR))

@@ -20,8 +20,6 @@ Data (training setting only, each task's MT1 training distribution):
 from __future__ import annotations
 
 import dataclasses
-import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -35,7 +33,7 @@ from psmc.decoding import sample_chunk
 from policies import mlp
 from policies.bc import HeadFitConfig, action_bounds, fit_standardised_head
 from policies.binned import BinnedChunkPolicy, make_policy
-from policies.cache import cached, ensure_cache_dir, json_digest, load_policy, save_policy
+from policies.cache import cached, ensure_cache_dir, json_digest, load_or_train_command, load_policy, save_policy
 from policies.validate import check_fields
 
 TRAINING_VERSION = "metaworld-mt-bc-dagger-1"
@@ -253,5 +251,4 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: MetaWorldTrainConfig = Me
 
 
 if __name__ == "__main__":
-    _, meta = load_or_train(os.environ.get("PSMC_POLICY_CACHE", DEFAULT_CACHE_DIR), verbose=True)
-    print(json.dumps(meta, indent=1))
+    sys.exit(load_or_train_command("python -m policies.metaworld_policy", "Meta-World multi-task policy", load_or_train, MetaWorldTrainConfig, DEFAULT_CACHE_DIR))

@@ -1,0 +1,38 @@
+"""The simulator policies' command lines (``python -m policies.maniskill_policy``, ``... metaworld_policy``;
+policies.cache.load_or_train_command): options are parsed before anything is loaded or trained, so
+``--help`` and a bad option cost nothing (``--help`` started a minutes-long training before), and the
+command loads or trains the config of ``--seed`` in ``--cache-dir``."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from policies.cache import load_or_train_command
+from policies.metaworld_policy import MetaWorldTrainConfig
+from tests.helpers.paths import ROOT
+
+
+def test_help_trains_nothing_and_names_the_options(tmp_path):
+    res = subprocess.run([sys.executable, "-m", "policies.metaworld_policy", "--help"], cwd=tmp_path,
+                         env={"PYTHONPATH": str(ROOT), "PATH": "/usr/bin:/bin"}, capture_output=True, text=True,
+                         timeout=120)
+    assert res.returncode == 0, res.stderr
+    assert "--cache-dir" in res.stdout and "--seed" in res.stdout
+    assert list(tmp_path.iterdir()) == []  # no .cache/ made, nothing collected
+
+
+def test_the_command_loads_its_seeds_config_from_its_cache_dir(tmp_path, capsys):
+    calls = []
+
+    def load_or_train(cache_dir, config, verbose):
+        calls.append((cache_dir, config, verbose))
+        return None, {"config": config.to_json()}
+
+    argv = ["--cache-dir", str(tmp_path), "--seed", "3"]
+    assert load_or_train_command("prog", "policy", load_or_train, MetaWorldTrainConfig, ".cache/policies", argv) == 0
+    assert calls == [(str(tmp_path), MetaWorldTrainConfig(seed=3), True)]
+    assert json.loads(capsys.readouterr().out)["config"]["seed"] == 3
+    with pytest.raises(SystemExit) as exc:
+        load_or_train_command("prog", "policy", load_or_train, MetaWorldTrainConfig, ".cache/policies", ["--seeds", "3"])
+    assert exc.value.code == 2 and len(calls) == 1  # refused before the call
