@@ -39,3 +39,19 @@ class WorldModel(Protocol):
         ``info`` is a dict pytree; reserved keys: ``"log_prob"`` float[] = log T(xi | s, A) of the
         realised segment (needed only for ``target="full"``), ``"success"`` bool[K].
         """
+
+
+def check_protocols(policy: Any, world: Any) -> None:
+    """ValueError naming ``policy`` or ``world`` when it lacks a method of its protocol (``ChunkPolicy``:
+    logits, decode; ``WorldModel``: observe, step), raised before any tracing."""
+    for name, obj, methods in (("policy", policy, ("logits", "decode")), ("world", world, ("observe", "step"))):
+        missing = [m for m in methods if not callable(getattr(obj, m, None))]
+        if missing:
+            raise ValueError(f"{name} must implement {methods}; {type(obj).__name__} lacks {missing}")
+
+
+def check_state(state0: Any) -> None:
+    """ValueError unless ``state0`` (one boundary state of the world) has an array leaf: the planners
+    batch particles along the leaves' leading axis."""
+    if not jax.tree_util.tree_leaves(state0):
+        raise ValueError(f"state0 must be a pytree with at least one array leaf (the world's state), got {state0!r}")

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import psmc.chunk_distribution as cd
 from psmc._tree import broadcast_state, take_particles
 from psmc.config import PowerSMCConfig
+from psmc.protocols import check_protocols, check_state
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
 from psmc.weights import all_invalid, ess, logsumexp, normalize
@@ -74,10 +75,7 @@ class SMCOutput(NamedTuple):
 def _check_inputs(policy: Any, world: Any, config: Any) -> None:
     if not isinstance(config, PowerSMCConfig):
         raise ValueError(f"config must be a psmc.PowerSMCConfig, got {type(config).__name__}")
-    for name, obj, methods in (("policy", policy, ("logits", "decode")), ("world", world, ("observe", "step"))):
-        missing = [m for m in methods if not callable(getattr(obj, m, None))]
-        if missing:
-            raise ValueError(f"{name} must implement {methods}; {type(obj).__name__} lacks {missing}")
+    check_protocols(policy, world)
 
 
 def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Array, top_k: int | None):
@@ -153,6 +151,7 @@ def init(state0: Any, config: PowerSMCConfig) -> SMCState:
 
     a_0 = 1 + (alpha - 1) / R for the fixed ramp (alpha when R = 0), 1 for the adaptive schedule.
     """
+    check_state(state0)
     num = config.num_particles
     exponents = chunk_exponents(config.alpha, config.horizon, config.ramp_chunks)
     return SMCState(

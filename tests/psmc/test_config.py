@@ -79,7 +79,7 @@ def test_config_from_python_numbers_is_hashable():
     assert hash(psmc.MHConfig()) == hash(psmc.MHConfig())
 
 
-def test_power_smc_rejects_wrong_config_type_and_bad_protocol_objects():
+def test_power_smc_and_mh_reject_wrong_config_type_bad_protocol_objects_and_a_leafless_state():
     from policies.tabular import TabularPolicy
     from worldmodels.discrete import TabularWorld
     import numpy as np
@@ -95,3 +95,15 @@ def test_power_smc_rejects_wrong_config_type_and_bad_protocol_objects():
         psmc.power_smc(key, policy, object(), jnp.int32(0), psmc.PowerSMCConfig(num_particles=4, horizon=2))
     with pytest.raises(ValueError, match="config"):
         psmc.mh_plan(key, policy, world, jnp.int32(0), psmc.PowerSMCConfig())
+    mh = psmc.MHConfig(horizon=2, num_steps=1)
+    with pytest.raises(ValueError, match="policy must implement"):
+        psmc.mh_plan(key, object(), world, jnp.int32(0), mh)
+    with pytest.raises(ValueError, match="world must implement"):
+        psmc.mh_plan(key, policy, object(), jnp.int32(0), mh)
+    for state0 in (None, ()):  # no leaf to batch particles along (was an IndexError deep in the first chunk)
+        with pytest.raises(ValueError, match="state0 must be a pytree with at least one array leaf"):
+            psmc.power_smc(key, policy, world, state0, psmc.PowerSMCConfig(num_particles=4, horizon=2))
+        with pytest.raises(ValueError, match="state0"):
+            psmc.mh_plan(key, policy, world, state0, mh)
+        with pytest.raises(ValueError, match="state0"):
+            psmc.smc.init(state0, psmc.PowerSMCConfig(num_particles=4, horizon=2))
