@@ -17,7 +17,8 @@ RESOLVED_BY_RAY = ("auto", "local")  # the cluster ray.init finds from the envir
 
 def host_port(address: str) -> tuple[str, int] | None:
     """(host, port) of "host:port" or "ray://host:port"; None for the addresses Ray resolves itself
-    (``RESOLVED_BY_RAY``); ValueError naming ``address`` for anything else (Ray would refuse it too)."""
+    (``RESOLVED_BY_RAY``); ValueError naming ``address`` for anything else (ray.init fails on it later,
+    less clearly)."""
     if address in RESOLVED_BY_RAY:
         return None
     rest = address.split("://", 1)[1] if address.startswith("ray://") else address

@@ -40,10 +40,10 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc
+from bench.options import split_names, writable_folder
 from bench.perf import limit as pl
 from bench.perf import report as perf_report
 from bench.perf import timing as pt
-from bench.options import split_names, writable_folder
 from bench.perf import torch_bridge
 from bench.profiles import decoders
 from bench.store import write_text_atomic
