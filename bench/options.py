@@ -175,7 +175,7 @@ def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequen
             wanted.add(item)
         else:
             parser.error(f"argument {option}: unknown name {item!r} (choose from "
-                         f"{', '.join([*known, *groups, 'all'])})")
+                         f"{', '.join(dict.fromkeys([*known, *groups, 'all']))})")  # 'training': a setting and an axis
     if not wanted:
         parser.error(f"argument {option}: no {option[2:-1]} selected")
     return tuple(n for n in known if n in wanted)
