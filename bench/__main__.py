@@ -14,7 +14,8 @@ Plug-in convention for a run NAME (e.g. ``toy``, ``maniskill``, ``perf``):
   --profile/--methods/--settings/--episodes/--out/--resume/... as ``toy``), ``bench.experiment.run_and_report``
   (the resumable run folder, the episodes, the report) and ``bench.profiles.Profile``;
 - bad input: call ``parser.error`` (exit 2) for a bad option; raise ``bench.store.RunFolderError``
-  for an unusable --out folder (printed as ``error: ...`` with exit 2, no traceback).
+  for an unusable --out folder (printed as ``error: ...`` with exit 2, no traceback; so is
+  ``policies.validate.CacheFolderError``, a cache folder that cannot be made).
 """
 from __future__ import annotations
 
@@ -23,6 +24,7 @@ import importlib
 import sys
 
 from bench.store import RunFolderError
+from policies.validate import CacheFolderError
 
 # name -> (module, one-line help)
 RUNS = {
@@ -80,7 +82,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         status = modules[args.run].main(args)
-    except (RunFolderError, ConnectionError) as err:  # a run folder it must not touch, a cluster that is not there
+    # a run folder it must not touch, a cache folder it cannot make (before any training), a cluster that is not there
+    except (RunFolderError, CacheFolderError, ConnectionError) as err:
         print(f"python -m bench {args.run}: error: {err}", file=sys.stderr)
         return 2
     return int(status or 0)

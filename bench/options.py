@@ -263,7 +263,7 @@ def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_wh
                             help=f"who computes the {what}'s logits (default: {backends[0]}): "
                                  + "; ".join(f"{b} = {POLICY_BACKEND_HELP[b]}" for b in backends)
                                  + ". Recorded in config.json (the weights' fingerprint differs too).")
-    parser.add_argument("--policy-cache", type=writable_folder, default=".cache/policies", metavar="DIR",
+    parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
                         help=f"where the BC-trained {what} is cached (.npz + JSON); {trained_where} if absent "
                              "(default: .cache/policies).")
     parser.add_argument("--policy-seed", type=int, default=0, help=f"training seed of the {what} (default 0).")

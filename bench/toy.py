@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from bench.experiment import pytree_fingerprint, run_and_report
-from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int, writable_folder
+from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
 from bench.profiles import PROFILES
 from bench.report import build_report
 from policies import mlp
@@ -79,7 +79,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "in the model and acts in the real training setting for 256 episodes, their transitions "
                              f"join the data, the model is refitted (default {LEARNED_DEFAULTS['learned_rounds']}; 0: "
                              "exploration data only).")
-    parser.add_argument("--learned-cache", type=writable_folder, default=".cache/worldmodels", metavar="DIR",
+    parser.add_argument("--learned-cache", default=".cache/worldmodels", metavar="DIR",
                         help="where the learned world model is cached (.npz + JSON; default .cache/worldmodels).")
     parser.set_defaults(_parser=parser)
 

@@ -15,6 +15,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from policies.binned import BinnedChunkPolicy, make_policy
+from policies.validate import CacheFolderError
 
 
 def json_digest(obj) -> str:
@@ -49,7 +50,7 @@ def ensure_cache_dir(cache_dir: str | os.PathLike) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
     except OSError as err:
-        raise OSError(f"cache_dir: cannot create the cache folder {str(path)!r} ({err})") from err
+        raise CacheFolderError(f"cache_dir: cannot create the cache folder {str(path)!r} ({err})") from err
     return path
 
 

@@ -1,10 +1,15 @@
 """One validator for the training configurations (toy / ManiSkill / Meta-World policies, the learned
 world model): each field is checked by kind, and the first offending field is named in the
-``ValueError`` before any work starts."""
+``ValueError`` before any work starts. ``CacheFolderError``: their cache folder cannot be made
+(``policies.cache.ensure_cache_dir``, also before any work). No JAX here: the command line imports it."""
 from __future__ import annotations
 
 import math
 from typing import Any, Iterable
+
+
+class CacheFolderError(OSError):
+    """A cache folder that cannot be made (a file in the way, no permission); raised before any training."""
 
 
 def _is_int(v: Any) -> bool:

@@ -61,23 +61,27 @@ def test_unusable_out_folder_is_a_clear_error(capsys, tmp_path):
     assert "holds no run" in capsys.readouterr().err
 
 
-def test_a_folder_the_run_cannot_write_is_refused_at_parsing_naming_the_option(capsys, tmp_path):
-    """--out, --policy-cache and --learned-cache are checked when the options are parsed (exit 2), not when
-    the run first writes there (a traceback after the policy's training). A folder that can be made passes
-    and is not made by the check (its probe folder is removed)."""
+def test_a_folder_the_run_cannot_write_is_refused_before_any_work(capsys, tmp_path):
+    """--out is checked when the options are parsed (exit 2 naming it), not when the run first writes there
+    (a traceback after the policy's training); a folder that can be made passes and is not made by the
+    check (its probe folder is removed). A cache folder that cannot be made (--policy-cache, --learned-cache)
+    is an error line with exit 2 before anything trains (not probed at parsing: a cache that holds its entry
+    is read, never written)."""
     a_file = tmp_path / "a_file"
     a_file.write_text("")
     safe = ["--policy-init", "random", "--policy-cache", str(tmp_path / "policies"), "--out", str(tmp_path / "run"),
             "--profile", "smoke", "--settings", "training", "--episodes", "1", "--no-progress", "--no-plot"]
-    for option, path, message in (("--out", a_file, "is not a folder"), ("--out", a_file / "x" / "y", "cannot create"),
-                                  ("--policy-cache", a_file / "p", "cannot create"),
-                                  ("--learned-cache", a_file, "is not a folder")):
+    for path, message in ((a_file, "is not a folder"), (a_file / "x" / "y", "cannot create")):
         with pytest.raises(SystemExit) as exc:
-            cli.main(["toy", *safe, option, str(path)])
+            cli.main(["toy", *safe, "--out", str(path)])
         assert exc.value.code == 2
-        assert f"argument {option}: " in (err := capsys.readouterr().err) and message in err, err
+        assert "argument --out: " in (err := capsys.readouterr().err) and message in err, err
     assert writable_folder(str(tmp_path / "new" / "deeper")) == str(tmp_path / "new" / "deeper")
     assert os.listdir(tmp_path) == ["a_file"]  # nothing made, nothing run
+    assert cli.main(["toy", *safe, "--world-model", "learned", "--learned-cache", str(a_file / "m")]) == 2
+    err = capsys.readouterr().err
+    assert f"error: cache_dir: cannot create the cache folder '{a_file / 'm'}'" in err and "Traceback" not in err
+    assert not (tmp_path / "run" / "episodes").exists()  # no episode ran
 
 
 def test_no_run_prints_help(capsys):
