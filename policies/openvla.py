@@ -393,6 +393,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.particles < 1:
         parser.error(f"--particles must be >= 1, got {args.particles}")
+    if args.policy == "tiny":  # the stand-in reads neither: say so rather than ignore them
+        for option, value in (("--checkpoint", args.checkpoint), ("--image", args.image)):
+            if value is not None:
+                parser.error(f"{option}: only with --policy openvla-oft")
+    if args.image is not None and not os.path.isfile(args.image):  # before a checkpoint of gigabytes is loaded
+        parser.error(f"--image: no such file {args.image!r}")
     if args.policy == "openvla-oft":
         if not args.checkpoint or not os.path.isdir(args.checkpoint):
             parser.error(f"--checkpoint: --policy openvla-oft needs a local checkpoint folder, got {args.checkpoint!r}")

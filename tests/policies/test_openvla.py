@@ -196,9 +196,14 @@ def test_command_line_plugs_the_tiny_policy_in_and_refuses_a_missing_checkpoint(
     assert ov.main(["--policy", "tiny", "--particles", "4"]) == 0
     out = capsys.readouterr().out
     assert "logits (4, 56, 256)" in out and "one forward of batch 4" in out and "actions (8, 7)" in out
-    with pytest.raises(SystemExit) as err:
-        ov.main(["--policy", "openvla-oft", "--checkpoint", str(tmp_path / "missing")])
-    assert err.value.code == 2 and "--checkpoint" in capsys.readouterr().err
+    oft, png = ["--policy", "openvla-oft", "--checkpoint"], str(tmp_path / "x.png")
+    for argv, message in (([*oft, str(tmp_path / "missing")], "--checkpoint"),
+                          ([*oft, str(tmp_path), "--image", png], "--image: no such file"),  # before the checkpoint loads
+                          (["--policy", "tiny", "--image", png], "--image: only with --policy openvla-oft"),
+                          (["--policy", "tiny", "--checkpoint", str(tmp_path)], "--checkpoint: only with")):
+        with pytest.raises(SystemExit) as err:
+            ov.main(argv)
+        assert err.value.code == 2 and message in capsys.readouterr().err
 
 
 def test_tiny_policy_survives_pickling_for_remote_workers():
