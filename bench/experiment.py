@@ -142,6 +142,8 @@ def run_and_report(exp: Experiment, out: str, args: Any, report: Callable[[Exper
         stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
         markdown = report(exp, store)
     print(markdown)
+    if args.no_plot:  # name only what was written
+        files = ", ".join(f for f in files.split(", ") if not f.endswith(".png"))
     print(f"bench {exp.run}: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
           f"{stats['pending']} still missing; results in {out}/{files}", file=sys.stderr)
     return stats

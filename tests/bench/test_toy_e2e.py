@@ -24,10 +24,12 @@ def test_toy_end_to_end_and_resume(tmp_path, capsys):
     assert json.load(open(os.path.join(out, "config.json")))["methods"]["psmc"]["num_particles"] == 8
     assert "Table A2" in md and "Training (IND)" in md and "Execution (OOD)" in md
     assert "Mid-episode object reposition" in md and "smoke scale" in md
-    # resume: nothing is rerun, the tables are rebuilt from disk
+    # resume: nothing is rerun, the tables are rebuilt from disk (the last line names the files written)
     assert cli.main([*argv, "--resume"]) == 0
     err = capsys.readouterr().err
-    assert "0 episodes run, 8 kept from disk" in err
+    assert "0 episodes run, 8 kept from disk" in err and err.rstrip().endswith("summary.json, summary.png")
+    assert cli.main([*argv, "--resume", "--no-plot"]) == 0
+    assert capsys.readouterr().err.rstrip().endswith(f"results in {out}/results.md, summary.json")
     # without --resume the folder is refused, nothing overwritten
     assert cli.main(argv) == 2
     assert "pass --resume" in capsys.readouterr().err
