@@ -183,5 +183,5 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: ManiSkillTrainConfig = Ma
 
 
 if __name__ == "__main__":
-    sys.exit(load_or_train_command("python -m policies.maniskill_policy", "ManiSkill PickCube policy", load_or_train, ManiSkillTrainConfig,
-                                   DEFAULT_CACHE_DIR))
+    sys.exit(load_or_train_command("python -m policies.maniskill_policy", "ManiSkill PickCube policy", load_or_train,
+                                   ManiSkillTrainConfig, DEFAULT_CACHE_DIR))

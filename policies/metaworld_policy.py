@@ -251,5 +251,5 @@ def load_or_train(cache_dir=DEFAULT_CACHE_DIR, config: MetaWorldTrainConfig = Me
 
 
 if __name__ == "__main__":
-    sys.exit(load_or_train_command("python -m policies.metaworld_policy", "Meta-World multi-task policy", load_or_train, MetaWorldTrainConfig,
-                                   DEFAULT_CACHE_DIR))
+    sys.exit(load_or_train_command("python -m policies.metaworld_policy", "Meta-World multi-task policy", load_or_train,
+                                   MetaWorldTrainConfig, DEFAULT_CACHE_DIR))

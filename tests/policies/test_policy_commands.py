@@ -34,5 +34,6 @@ def test_the_command_loads_its_seeds_config_from_its_cache_dir(tmp_path, capsys)
     assert calls == [(str(tmp_path), MetaWorldTrainConfig(seed=3), True)]
     assert json.loads(capsys.readouterr().out)["config"]["seed"] == 3
     with pytest.raises(SystemExit) as exc:
-        load_or_train_command("prog", "policy", load_or_train, MetaWorldTrainConfig, ".cache/policies", ["--seeds", "3"])
+        load_or_train_command("prog", "policy", load_or_train, MetaWorldTrainConfig, ".cache/policies",
+                              ["--seeds", "3"])
     assert exc.value.code == 2 and len(calls) == 1  # refused before the call
