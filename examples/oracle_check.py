@@ -1,11 +1,12 @@
 """Power-SMC against exact enumeration on random tabular worlds: measured TV and evidence error.
 
-    .venv/bin/python examples/oracle_check.py [--runs 128] [--particles 512]
+    .venv/bin/python examples/oracle_check.py [--runs 128] [--particles 512] [--limit K]
 
 For each problem and configuration it prints the total-variation distance between the selected-plan
 law of Power-SMC (Rao-Blackwellised over the terminal weights of ``runs`` independent runs) and the
 exact target of ``psmc.exact``, the TV of low-temperature decoding at T = 1/alpha for contrast, and
-the relative error of the mean of exp(log_evidence) against the exact Z in standard errors.
+the relative error of the mean of exp(log_evidence) against the exact Z in standard errors. The problems
+are the oracle tests' (tests/helpers/tabular_problems.py), so it runs from a clone of the repository.
 """
 import argparse
 import itertools
@@ -15,22 +16,23 @@ import sys
 import jax
 import numpy as np
 
-sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1]))  # the repository root: tests.helpers
 import psmc  # noqa: E402
 from psmc import exact  # noqa: E402
-from tabular_problems import random_problem  # noqa: E402
+from tests.helpers.tabular_problems import random_problem  # noqa: E402
 
 
-def main():
+def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--runs", type=int, default=128)
     parser.add_argument("--particles", type=int, default=512)
-    args = parser.parse_args()
+    parser.add_argument("--limit", type=int, default=None, help="only the first K of the 24 configurations")
+    args = parser.parse_args(argv)
     print("| problem (S,J,B,P) | target | alpha | ramp | kappa | D | TV(SMC, exact) | TV(LT 1/alpha, exact) | Z error (SE) |")
     print("|---|---|---|---|---|---|---|---|---|")
     shapes = [(3, 1, 2, 3), (2, 2, 2, 3), (3, 1, 3, 2)]
     grid = itertools.product(shapes, ["policy", "full"], [2.5, 4.0], [0, 2])
-    for seed, (shape, target, alpha, ramp) in enumerate(grid):
+    for seed, (shape, target, alpha, ramp) in enumerate(itertools.islice(grid, args.limit)):
         s, j, b, horizon = shape
         problem = random_problem(seed, s, j, b)
         config = psmc.PowerSMCConfig(num_particles=args.particles, horizon=horizon, alpha=alpha, ess_threshold=0.5,
