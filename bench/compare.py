@@ -25,7 +25,7 @@ from typing import NamedTuple, Sequence
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS, episode_arrays
 from bench.names import folder_setting, method_label, setting_label
-from bench.store import RunStore, write_text_atomic
+from bench.store import RunStore, writable_file, write_text_atomic
 from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import MISSING, format_difference, markdown_table, split_label
 
@@ -196,7 +196,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--across", default=None, metavar="METHOD",
                         help="instead: METHOD of each later run minus the first run's, paired by episode (the runs "
                              "must share seed and episodes)")
-    parser.add_argument("--out", default=None, metavar="FILE", help="also write the markdown to FILE")
+    parser.add_argument("--out", type=writable_file, default=None, metavar="FILE",
+                        help="also write the markdown to FILE")
 
 
 def main(args: argparse.Namespace) -> int:

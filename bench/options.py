@@ -5,15 +5,13 @@ bad value with ``parser.error`` (exit 2, naming the option) before any work star
 from __future__ import annotations
 
 import argparse
-import os
-import tempfile
 from typing import Mapping, Sequence
 
 from bench.executors import Execution
 from bench.experiment import Experiment
 from bench.profiles import Profile
 from bench.report import build_report
-from bench.store import RunStore
+from bench.store import RunStore, writable_folder
 from worldmodels.ray_cluster import host_port
 
 
@@ -33,23 +31,6 @@ def positive_int(option: str, minimum: int = 1):
             raise argparse.ArgumentTypeError(f"{option} must be >= {minimum}, got {value}")
         return value
     return parse
-
-
-def writable_folder(text: str) -> str:
-    """An argparse type: a folder the run can write (it exists, or its nearest existing parent is a folder
-    where one can be made), else an error naming the option at parsing, before a policy is trained or an
-    episode runs. Found out with a probe folder made there and removed at once; nothing else is made."""
-    existing = os.path.abspath(text)
-    while not os.path.exists(existing):
-        existing = os.path.dirname(existing)
-    if not os.path.isdir(existing):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a folder" if existing == os.path.abspath(text)
-                                         else f"cannot create the folder {text!r}: {existing!r} is a file")
-    try:
-        os.rmdir(tempfile.mkdtemp(prefix=".writable-", dir=existing))
-    except OSError as err:
-        raise argparse.ArgumentTypeError(f"cannot create the folder {text!r} ({err.strerror})") from None
-    return text
 
 
 WORLD_MODEL_HELP = {

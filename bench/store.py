@@ -10,15 +10,18 @@ Layout of a run folder::
 An episode file is written to a temporary name in the same folder, flushed to disk, then renamed
 (``os.replace`` is atomic on POSIX), so a kill at any moment leaves either the whole episode or
 nothing; temporary leftovers are ignored and removed. On resume, the episodes on disk are skipped
-(never repeated) and only the missing ones run.
+(never repeated) and only the missing ones run. ``writable_folder`` / ``writable_file``: the argparse types
+that refuse an output a run could not write, when its options are parsed.
 """
 from __future__ import annotations
 
+import argparse
 import contextlib
 import json
 import os
 import re
 import socket
+import tempfile
 from typing import Any, Iterable
 
 CONFIG_NAME = "config.json"
@@ -32,6 +35,34 @@ class RunFolderError(ValueError):
 
 class ConfigMismatchError(RunFolderError):
     """--resume into a folder whose config.json differs from this run's config."""
+
+
+def writable_folder(text: str) -> str:
+    """An argparse type: a folder the run can write (it exists, or its nearest existing parent is a folder
+    where one can be made), else an error naming the option at parsing, before a policy is trained or an
+    episode runs. Found out with a probe folder made there and removed at once; nothing else is made."""
+    existing = os.path.abspath(text)
+    while not os.path.exists(existing):
+        existing = os.path.dirname(existing)
+    if not os.path.isdir(existing):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a folder" if existing == os.path.abspath(text)
+                                         else f"cannot create the folder {text!r}: {existing!r} is a file")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".writable-", dir=existing))
+    except OSError as err:
+        raise argparse.ArgumentTypeError(f"cannot create the folder {text!r} ({err.strerror})") from None
+    return text
+
+
+def writable_file(text: str) -> str:
+    """An argparse type: a file path (not a folder) in a folder the run can write (``writable_folder``)."""
+    if os.path.isdir(text):
+        raise argparse.ArgumentTypeError(f"{text!r} is a folder, not a file")
+    try:
+        writable_folder(os.path.dirname(os.path.abspath(text)))
+    except argparse.ArgumentTypeError as err:
+        raise argparse.ArgumentTypeError(f"cannot write {text!r}: {err}") from None
+    return text
 
 
 @contextlib.contextmanager

@@ -40,13 +40,13 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc
-from bench.options import split_names, writable_folder
+from bench.options import split_names
 from bench.perf import limit as pl
 from bench.perf import report as perf_report
 from bench.perf import timing as pt
 from bench.perf import torch_bridge
 from bench.profiles import decoders
-from bench.store import write_text_atomic
+from bench.store import writable_folder, write_text_atomic
 from policies import mlp
 from policies.binned import make_policy
 from policies.toy_policy import load_or_train_toy_policy

@@ -7,7 +7,7 @@ import sys
 import pytest
 
 import bench.__main__ as cli
-from bench.options import writable_folder
+from bench.store import writable_folder
 
 TOY_OPTIONS = ["--profile", "--methods", "--settings", "--episodes", "--out", "--resume", "--seed",
                "--replan-every", "--horizon", "--bootstrap", "--stop-after", "--report-only", "--policy-cache"]

@@ -65,11 +65,16 @@ def test_compare_names_each_setting_and_reads_the_paired_differences(tmp_path, c
     assert len(rows) == 1 and f"{d['value']:+.2f} [{d['low']:+.2f}, {d['high']:+.2f}]" in rows[0].replace("**", "")
 
 
-def test_compare_refuses_a_folder_without_summary(tmp_path):
+def test_compare_refuses_a_folder_without_summary_and_an_out_it_cannot_write(tmp_path, capsys):
     import pytest
 
     with pytest.raises(SystemExit, match="summary.json not found"):
         cli.main(["compare", str(tmp_path)])
+    (tmp_path / "a_file").write_text("")
+    for out, message in ((tmp_path, "is a folder, not a file"), (tmp_path / "a_file" / "x.md", "is not a folder")):
+        with pytest.raises(SystemExit) as exc:  # at parsing: before any run folder is read
+            cli.main(["compare", str(tmp_path), "--out", str(out)])
+        assert exc.value.code == 2 and "argument --out: " in (err := capsys.readouterr().err) and message in err
 
 
 # -- the tables on a hand-built summary.json (every number distinct, so a wrong field shows) -----
