@@ -25,7 +25,7 @@ from typing import NamedTuple, Sequence
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS, episode_arrays
 from bench.names import folder_setting, method_label, setting_label
-from bench.store import RunStore, writable_file, write_text_atomic
+from bench.store import RunFolderError, RunStore, writable_file, write_text_atomic
 from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import MISSING, format_difference, markdown_table, split_label
 
@@ -50,13 +50,13 @@ def load_run(folder: str) -> Run:
     """The summary.json of a run folder, with a readable label; a clear error if it is missing."""
     path = os.path.join(folder, "summary.json")
     if not os.path.isfile(path):
-        raise SystemExit(f"bench compare: {path} not found: run the benchmark (or --report-only) there first")
+        raise RunFolderError(f"{path} not found: run the benchmark (or --report-only) there first")
     with open(path) as f:
         meta = json.load(f)
     try:
         summary = Summary.from_json(meta)
     except ValueError as err:
-        raise SystemExit(f"bench compare: {path}: {err} (`python -m bench RUN --out {folder} --report-only`)") from None
+        raise RunFolderError(f"{path}: {err} (`python -m bench RUN --out {folder} --report-only`)") from None
     cells = [n for by_m in summary.counts.values() for n in by_m.values()]
     episodes = f"{min(cells)}-{max(cells)}" if cells and min(cells) != max(cells) else (str(cells[0]) if cells else "0")
     label = (f"`{meta['world_model']}`, replan every {meta.get('replan_every', '?')}"
@@ -149,8 +149,8 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     runs = [load_run(f) for f in folders]
     seeds = {r.meta.get("seed") for r in runs}
     if len(seeds) > 1:
-        raise SystemExit(f"bench compare --across: the runs' seeds differ ({sorted(map(str, seeds))}): their episodes "
-                         "are not the same ones")
+        raise RunFolderError(f"--across: the runs' seeds differ ({sorted(map(str, seeds))}): their episodes are not "
+                             "the same ones")
     labels = [f"run {i}" for i in range(len(runs))]
     axes = {a: list(ss) for a, ss in runs[0].summary.axis_settings.items()}
     cells = {}
@@ -162,12 +162,12 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
                 if records:
                     cells[(setting, label)] = episode_arrays(records)
     if not any(k[1] == labels[0] for k in cells):
-        raise SystemExit(f"bench compare --across: {folders[0]} has no episodes of method {method!r}")
+        raise RunFolderError(f"--across: {folders[0]} has no episodes of method {method!r}")
     shared = {a: [s for s in ss if all((s, lab) in cells for lab in labels)] for a, ss in axes.items()}
     restricted = shared != axes  # pairs exist only where every run holds the setting
     axes = {a: ss for a, ss in shared.items() if ss}
     if not axes:
-        raise SystemExit(f"bench compare --across: no setting has episodes of {method!r} in every run")
+        raise RunFolderError(f"--across: no setting has episodes of {method!r} in every run")
     seed = runs[0].meta.get("seed") or 0
     summary = summarize(cells, axes, labels, baseline=labels[0], num_resamples=num_resamples, seed=seed)
     lines = [f"{method_label(method)} across runs, paired by episode (run i - run 0; **bold**: excludes 0):", ""]
@@ -198,12 +198,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "must share seed and episodes)")
     parser.add_argument("--out", type=writable_file, default=None, metavar="FILE",
                         help="also write the markdown to FILE")
+    parser.set_defaults(_parser=parser)
 
 
 def main(args: argparse.Namespace) -> int:
     if args.across:
         if len(args.folders) < 2:
-            raise SystemExit("bench compare --across: give at least two run folders")
+            args._parser.error("argument --across: give at least two run folders")
         markdown = across_markdown(args.folders, args.across, args.splits)
     else:
         markdown = compare_markdown([load_run(f) for f in args.folders], args.splits, args.per_setting)

@@ -46,7 +46,7 @@ from bench.perf import report as perf_report
 from bench.perf import timing as pt
 from bench.perf import torch_bridge
 from bench.profiles import decoders
-from bench.store import writable_folder, write_text_atomic
+from bench.store import RunFolderError, writable_folder, write_text_atomic
 from policies import mlp
 from policies.binned import make_policy
 from policies.toy_policy import load_or_train_toy_policy
@@ -411,8 +411,8 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
     if resume and json_path.exists():
         old = json.loads(json_path.read_text())
         if old.get("meta", {}).get("profile", {}).get("name") != profile.name:
-            raise SystemExit(f"python -m bench perf: error: --resume: {json_path} holds profile "
-                             f"{old.get('meta', {}).get('profile', {}).get('name')!r}, not {profile.name!r}")
+            raise RunFolderError(f"--resume: {json_path} holds profile "
+                                 f"{old.get('meta', {}).get('profile', {}).get('name')!r}, not {profile.name!r}")
         kept = [k for k in SECTIONS if k in old and "error" not in old[k]]
         results.update({k: old[k] for k in kept})
         results["meta"]["resumed_sections"] = kept

@@ -68,8 +68,8 @@ def test_compare_names_each_setting_and_reads_the_paired_differences(tmp_path, c
 def test_compare_refuses_a_folder_without_summary_and_an_out_it_cannot_write(tmp_path, capsys):
     import pytest
 
-    with pytest.raises(SystemExit, match="summary.json not found"):
-        cli.main(["compare", str(tmp_path)])
+    assert cli.main(["compare", str(tmp_path)]) == 2  # an error line, no traceback
+    assert "error: " in (err := capsys.readouterr().err) and "summary.json not found" in err
     (tmp_path / "a_file").write_text("")
     for out, message in ((tmp_path, "is a folder, not a file"), (tmp_path / "a_file" / "x.md", "is not a folder")):
         with pytest.raises(SystemExit) as exc:  # at parsing: before any run folder is read
@@ -189,3 +189,23 @@ def test_across_pairs_only_the_settings_every_run_holds(tmp_path, capsys):
     row = lines[next(i for i, line in enumerate(lines) if line.startswith("| OOD average | Success@once")) + 2]
     expected = b["settings"]["shifted"]["psmc"]["actions"]["value"] - a["settings"]["shifted"]["psmc"]["actions"]["value"]
     assert f"{expected:+.2f}" in row.replace("**", ""), (row, expected)
+
+
+def test_across_refuses_runs_it_cannot_pair_naming_why(tmp_path, capsys):
+    """--across needs two folders (a parser error), the same seed (else the episodes differ) and the method in
+    the first run: each refusal is an error line with exit 2 (RunFolderError for load_run's callers)."""
+    import pytest
+
+    run(tmp_path / "a", "clone")
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["compare", str(tmp_path / "a"), "--across", "psmc"])
+    assert exc.value.code == 2 and "argument --across: give at least two run folders" in capsys.readouterr().err
+    summary = json.load(open(tmp_path / "a" / "summary.json"))
+    (tmp_path / "b").mkdir()
+    json.dump({**summary, "seed": 1}, open(tmp_path / "b" / "summary.json", "w"))
+    folders = [str(tmp_path / "a"), str(tmp_path / "b")]
+    assert cli.main(["compare", *folders, "--across", "psmc"]) == 2
+    assert "--across: the runs' seeds differ" in capsys.readouterr().err
+    assert cli.main(["compare", *folders[:1], *folders[:1], "--across", "mh"]) == 2
+    assert f"--across: {folders[0]} has no episodes of method 'mh'" in capsys.readouterr().err
+
