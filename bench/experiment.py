@@ -131,7 +131,7 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
 
 
 def run_and_report(exp: Experiment, out: str, args: Any, report: Callable[[Experiment, RunStore], str] | None = None,
-                   files: str = "results.md, summary.json, summary.png") -> dict:
+                   files: Sequence[str] = ("results.md", "summary.json", "summary.png")) -> dict:
     """A run's command: opens ``out`` (``--resume``), runs the missing episodes (``--stop-after``,
     ``--no-progress``), builds the report (``report(exp, store) -> markdown``; default bench.report's
     ``build_report`` with ``--bootstrap`` / ``--no-plot``), prints it and a line of counts. Returns the counts."""
@@ -142,8 +142,7 @@ def run_and_report(exp: Experiment, out: str, args: Any, report: Callable[[Exper
         stats = run_experiment(exp, store, progress=not args.no_progress, stop_after=args.stop_after)
         markdown = report(exp, store)
     print(markdown)
-    if args.no_plot:  # name only what was written
-        files = ", ".join(f for f in files.split(", ") if not f.endswith(".png"))
+    written = [f for f in files if not (args.no_plot and f.endswith(".png"))]  # name only what was written
     print(f"bench {exp.run}: {stats['written']} episodes run, {stats['skipped']} kept from disk, "
-          f"{stats['pending']} still missing; results in {out}/{files}", file=sys.stderr)
+          f"{stats['pending']} still missing; results in {out}/{', '.join(written)}", file=sys.stderr)
     return stats

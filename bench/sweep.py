@@ -351,5 +351,5 @@ def main(args: argparse.Namespace) -> int:
     attach_toy_world(exp, load_policy(args), args)
     print(f"bench sweep: {len(exp.methods) - 1} grid points + baseline x {len(exp.settings)} settings x "
           f"{exp.episodes} episodes -> {args.out}", file=sys.stderr)
-    run_and_report(exp, args.out, args, report, files="sweep.md, sweep.png, results.md")
+    run_and_report(exp, args.out, args, report, files=("sweep.md", "sweep.png", "results.md"))
     return 0

@@ -2,6 +2,7 @@
 the one format of every cache (trained chunk policies here, learned world models in
 ``worldmodels.learned.train``). No pickle: ``np.load(..., allow_pickle=False)``; writes are atomic
 (temporary file + ``os.replace``, the JSON last) so a killed run never leaves a half-written entry.
+``load_or_train_command``: the command line of a policy module that loads its entry or trains it.
 """
 from __future__ import annotations
 
