@@ -113,7 +113,11 @@ class ResampledWorld(NamedTuple):
 
 
 def clonable(world: Any) -> ClonableWorld:
-    """``world`` as a clonable simulator (unchanged if it already is one)."""
+    """``world`` as a clonable simulator (unchanged if it already is one); ``world`` must have
+    ``reset``, ``observe`` and ``step`` (a ValueError naming it otherwise)."""
+    missing = [m for m in ("reset", "observe", "step") if not callable(getattr(world, m, None))]
+    if missing:
+        raise ValueError(f"world must implement reset, observe and step; {type(world).__name__} lacks {missing}")
     return world if isinstance(world, ClonableWorld) else ClonableWorld(world)
 
 

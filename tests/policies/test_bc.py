@@ -37,6 +37,11 @@ def test_tokens_actions_round_trip():
     assert np.all(np.abs(back - a) <= half_bin + 1e-6)
     # out-of-range actions clip to the end bins
     np.testing.assert_array_equal(binned.actions_to_tokens(jnp.full((1, 8, 3), 9.0), low, high, 256), 255)
+    for bad in (0, -3):  # no bins: a ValueError naming the argument, not a ZeroDivisionError
+        with pytest.raises(ValueError, match="num_bins"):
+            binned.tokens_to_actions(tokens, low, high, bad)
+        with pytest.raises(ValueError, match="num_bins"):
+            binned.actions_to_tokens(actions, low, high, bad)
 
 
 def test_tokens_and_actions_of_any_leading_rank_follow_the_slot_order_by_hand():

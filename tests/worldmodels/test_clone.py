@@ -119,6 +119,9 @@ def test_environment_noise_is_common_to_every_action_sequence():
 def test_wrappers_forward_sizes_and_refuse_unknown_models():
     env = clonable(toy.make_world("training"))
     assert clonable(env) is env
+    for not_a_world in (None, toy.make_world):  # refused by name, not an AttributeError at the first reset
+        with pytest.raises(ValueError, match="world must implement reset, observe and step"):
+            clonable(not_a_world)
     assert (env.chunk_len, env.episode_steps, env.num_chunks) == (8, 80, 10)
     assert isinstance(planner_world(env, "resampled"), ResampledWorld)
     assert planner_world(env, "resampled").episode_steps == 80
