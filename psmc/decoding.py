@@ -9,8 +9,10 @@ from typing import Any
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 import psmc.chunk_distribution as cd
+from psmc.config import _check_real
 
 Array = jax.Array
 
@@ -18,11 +20,13 @@ Array = jax.Array
 def sample_chunk(key: Array, policy: Any, obs: Any, temperature: Array, top_k: int | None = None) -> Array:
     """int32[J]: one chunk sampled from the policy at ``temperature`` (>= 0; 0 is greedy).
 
-    Invalid logits (NaN / +inf / an all -inf slot) fall back to uniform sampling so the tokens are
-    always valid bins.
+    A concrete negative or non-finite ``temperature`` is a ValueError naming it (a traced one is
+    not checked: it may vary without recompiling). Invalid logits (NaN / +inf / an all -inf slot)
+    fall back to uniform sampling so the tokens are always valid bins.
     """
     if not callable(getattr(policy, "logits", None)):
         raise ValueError(f"policy must implement logits(obs); {type(policy).__name__} does not")
+    _check_real("temperature", temperature, 0.0, np.inf, low_open=False)
     logits = policy.logits(obs)
     cd.check_logits_shape(logits)
     clean, _ = cd.sanitize_logits(logits)

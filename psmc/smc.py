@@ -259,9 +259,12 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
 
 def select_index(key: Array, out: SMCOutput) -> Array:
     """int32[]: index of one terminal particle drawn from the normalised terminal weights."""
+    if not (hasattr(out, "tokens") and hasattr(out, "log_weights")):
+        raise ValueError(f"out must be a psmc.SMCOutput (tokens, log_weights), got {type(out).__name__}")
     return jax.random.categorical(key, out.log_weights).astype(jnp.int32)
 
 
 def select_plan(key: Array, out: SMCOutput) -> Array:
     """int32[P, J]: one plan drawn from the terminal weighted particles (Algorithm A1, line 18)."""
-    return out.tokens[select_index(key, out)]
+    index = select_index(key, out)  # checks ``out`` first
+    return out.tokens[index]

@@ -11,6 +11,14 @@ import jax.numpy as jnp
 Array = jax.Array
 
 
+def check_log_weights(log_weights: Array) -> None:
+    """Refuses (ValueError naming ``log_weights``) anything but a non-empty float[N]; shapes are static,
+    so this runs at trace time and costs nothing in the compiled program."""
+    shape = jnp.shape(log_weights)
+    if len(shape) != 1 or shape[0] == 0:
+        raise ValueError(f"log_weights must be float[N] with N >= 1, got shape {shape}")
+
+
 def sanitize_log_weights(log_weights: Array) -> Array:
     """float[N] -> float[N] with NaN replaced by -inf (and +inf kept: it dominates, as it should)."""
     log_weights = jnp.asarray(log_weights)
@@ -49,6 +57,7 @@ def ess(log_weights: Array, log_sum: Array | None = None) -> Array:
     Computed as exp(2 lse(w) - lse(2w)); 0 when every weight is -inf/NaN. ``log_sum`` may pass
     lse(w) when the caller already has it (saves one reduction).
     """
+    check_log_weights(log_weights)
     lw = sanitize_log_weights(log_weights)
     lse1 = logsumexp(lw) if log_sum is None else log_sum
     lse2 = logsumexp(2.0 * lw)

@@ -43,3 +43,14 @@ def test_greedy_is_the_argmax_with_ties_to_the_lower_bin():
     policy = TabularPolicy(jnp.asarray(table))
     greedy = jax.jit(jax.vmap(lambda s: psmc.sample_chunk(jax.random.PRNGKey(0), policy, s, 0.0)))(jnp.arange(16))
     np.testing.assert_array_equal(np.asarray(greedy), np.argmax(table, axis=-1))
+
+
+def test_a_concrete_negative_or_infinite_temperature_is_refused_by_name():
+    """T < 0 used to decode greedily without a word (T <= 0 takes the argmax branch); a traced T is
+    not checked (it varies without recompiling), so the jitted call still runs."""
+    key = jax.random.PRNGKey(0)
+    for bad in (-1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="temperature"):
+            psmc.sample_chunk(key, POLICY, jnp.int32(0), bad)
+    traced = jax.jit(lambda t: psmc.sample_chunk(key, POLICY, jnp.int32(0), t))(jnp.float32(0.5))
+    assert traced.shape == (1,)

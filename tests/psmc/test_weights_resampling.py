@@ -93,3 +93,22 @@ def test_systematic_has_lower_variance_than_multinomial():
     var_mult = offspring_counts("multinomial", lw, 10).var(0).sum()
     # Multinomial variance is sum_i n W_i (1 - W_i) = 7.3; systematic's is below 1 here.
     assert var_sys < 0.5 * var_mult
+
+
+@pytest.mark.parametrize("scheme", sorted(RESAMPLERS))
+def test_bad_arguments_are_refused_by_name_before_tracing(scheme):
+    """num fixes the output's shape (an int >= 1) and the weights are float[N], N >= 1: anything else
+    is a ValueError naming the argument (num = 0 used to return an empty array, a [2, 4] array was
+    resampled as if flat, an empty one failed inside a reduction); select_plan names ``out``."""
+    key = jax.random.PRNGKey(0)
+    for num in (0, -2, 2.5, True):
+        with pytest.raises(ValueError, match="num must be"):
+            RESAMPLERS[scheme](key, jnp.zeros(4), num)
+    for shape in ((2, 4), (0,), ()):
+        with pytest.raises(ValueError, match="log_weights must be float"):
+            RESAMPLERS[scheme](key, jnp.zeros(shape), 4)
+        with pytest.raises(ValueError, match="log_weights must be float"):
+            psmc.ess(jnp.zeros(shape))
+    assert RESAMPLERS[scheme](key, jnp.zeros(4), np.int64(3)).shape == (3,)  # a NumPy int is an int
+    with pytest.raises(ValueError, match="out must be a psmc.SMCOutput"):
+        psmc.select_plan(key, None)
