@@ -13,6 +13,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from policies import mlp
 
@@ -107,7 +108,18 @@ def uniform_policy(like: BinnedChunkPolicy) -> BinnedChunkPolicy:
 
 
 def make_policy(params: dict, action_low, action_high, fine_index=()) -> BinnedChunkPolicy:
-    """A BinnedChunkPolicy from its parts (arrays or lists)."""
-    return BinnedChunkPolicy(params=params, action_low=jnp.asarray(action_low, jnp.float32),
-                             action_high=jnp.asarray(action_high, jnp.float32),
-                             fine_index=jnp.asarray(fine_index, jnp.int32).reshape(-1))
+    """A BinnedChunkPolicy from its parts (arrays or lists). The bounds must be float[d_act] with
+    low <= high, and the fine indices name entries of the observation (a ValueError naming the
+    argument otherwise: JAX would clamp an index past the observation without a word)."""
+    low, high = np.asarray(action_low, np.float32), np.asarray(action_high, np.float32)
+    index = np.asarray(fine_index, np.int64).reshape(-1)
+    d_act, obs_dim = params["w_bin"].shape[0], params["w1"].shape[0] - index.size
+    for name, bound in (("action_low", low), ("action_high", high)):
+        if bound.shape != (d_act,):
+            raise ValueError(f"{name} must have shape ({d_act},) (the action dimension), got {bound.shape}")
+    if np.any(low > high):
+        raise ValueError(f"action_low must be <= action_high in every dimension, got {low} and {high}")
+    if np.any((index < 0) | (index >= obs_dim)):
+        raise ValueError(f"fine_index: entries must lie in [0, {obs_dim}) (the observation), got {index.tolist()}")
+    return BinnedChunkPolicy(params=params, action_low=jnp.asarray(low), action_high=jnp.asarray(high),
+                             fine_index=jnp.asarray(index, jnp.int32))

@@ -47,6 +47,9 @@ def init(key: jax.Array, config: MLPConfig) -> dict[str, jax.Array]:
         v = getattr(config, field)
         if not isinstance(v, int) or v < 1:
             raise ValueError(f"config.{field}: expected a positive int, got {v!r}")
+    bad = [i for i in config.fine_index if not hasattr(i, "__index__") or not 0 <= i < config.obs_dim]
+    if bad:  # an index past obs_dim would be clamped by JAX's gather, silently reading another entry
+        raise ValueError(f"config.fine_index: entries must be ints in [0, obs_dim={config.obs_dim}), got {bad}")
     k = jax.random.split(key, 4)
     J, E, H = config.num_slots, config.slot_embed, config.hidden
     F = len(config.fine_index)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import psmc
-from policies import bc, binned, cache
+from policies import bc, binned, cache, mlp
 from policies import toy_policy as toy_bc
 from policies.bc import TrainConfig
 from worldmodels.toy import OBS_DIM, make_world
@@ -84,6 +84,24 @@ def test_bad_config_errors_name_the_field():
         TrainConfig(setting="unseen_table").validate()
     with pytest.raises(ValueError, match="seed"):
         toy_bc.load_or_train_toy_policy(seed="zero")
+
+
+def test_head_parts_that_jax_would_clamp_or_misread_are_refused_by_name():
+    """A fine index past the observation is clamped by JAX's gather (it would read another entry);
+    bounds of the wrong size broadcast or fail deep in decode; low > high flips the action axis."""
+    cfg = mlp.MLPConfig(obs_dim=4, chunk_len=2, action_dim=2, hidden=8, slot_embed=4, num_bins=5)
+    with pytest.raises(ValueError, match="config.fine_index"):
+        mlp.init(jax.random.PRNGKey(0), cfg._replace(fine_index=(1, 4)))
+    params = mlp.init(jax.random.PRNGKey(0), cfg)
+    for low, high, match in (([-1.0] * 3, [1.0] * 3, "action_low must have shape"),
+                             ([-1.0] * 2, [1.0], "action_high must have shape"),
+                             ([-1.0, 2.0], [1.0, 1.0], "action_low must be <= action_high")):
+        with pytest.raises(ValueError, match=match):
+            binned.make_policy(params, low, high)
+    with pytest.raises(ValueError, match="fine_index"):
+        binned.make_policy(params, [-1.0] * 2, [1.0] * 2, fine_index=(4,))
+    fine = mlp.init(jax.random.PRNGKey(0), cfg._replace(fine_index=(0, 3)))
+    assert binned.make_policy(fine, [-1.0] * 2, [1.0] * 2, fine_index=(0, 3)).logits(jnp.zeros(4)).shape == (4, 5)
 
 
 def test_policy_shapes_protocol_and_bad_inputs(toy_policy):
