@@ -48,6 +48,12 @@ class TabularWorld:
         return jnp.sum(tokens.astype(jnp.int32) * weights).astype(jnp.int32)
 
     def step(self, state: Array, actions: Array, key: Array) -> tuple[Array, dict]:
+        """One chunk from ``state`` under tokens ``actions`` int32[J]; B ** J must be the table's C
+        (checked at trace time: a wrong J would index another chunk's row, clamped by JAX)."""
+        num_chunks = self.log_transition.shape[1]
+        if jnp.ndim(actions) != 1 or self.num_bins ** jnp.shape(actions)[0] != num_chunks:
+            raise ValueError(f"actions must be int32[J] tokens with num_bins ** J = {num_chunks} (the table's C), "
+                             f"got shape {jnp.shape(actions)} with num_bins = {self.num_bins}")
         row = self.log_transition[state, self.chunk_index(actions)]
         nxt = jax.random.categorical(key, row).astype(jnp.int32)
         info = {"log_prob": row[nxt], "success": self.success_states[nxt][None]}
