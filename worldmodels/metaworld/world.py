@@ -183,6 +183,9 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
         raise ValueError(f"setting: unknown setting {setting!r}; known: {SETTINGS}")
     if not isinstance(chunk_len, int) or isinstance(chunk_len, bool) or chunk_len < 1:
         raise ValueError(f"chunk_len: expected an int >= 1, got {chunk_len!r}")
+    if episode_steps is not None and (not isinstance(episode_steps, int) or isinstance(episode_steps, bool)
+                                      or episode_steps < 1):
+        raise ValueError(f"episode_steps: expected an int >= 1 or None, got {episode_steps!r}")
     factory = MetaWorldSims(task, warm_start=executor_kwargs.pop("warm_start", True),
                             restore_py=executor_kwargs.pop("restore_py", True), rewards=bool(rewards))
     if backend == "local":
