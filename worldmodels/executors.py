@@ -444,6 +444,18 @@ class SimActor(_OnOneSimulator):
 
 
 
+def _check_cluster_holds(ray, options: dict, num_actors: int) -> None:
+    """WorkerPoolError naming the resource when ``num_actors`` actors with these ``ray.remote`` options
+    need more of it than the cluster has in all (they would stay pending for ever)."""
+    need = {"CPU": options.get("num_cpus", 1), "GPU": options.get("num_gpus", 0), **(options.get("resources") or {})}
+    have = ray.cluster_resources()
+    short = [f"{num_actors} x {amount:g} {name} > the cluster's {have.get(name, 0):g}"
+             for name, amount in need.items() if amount and num_actors * amount > have.get(name, 0)]
+    if short:
+        raise WorkerPoolError(f"the Ray cluster cannot hold {num_actors} actors: {'; '.join(short)} (lower "
+                              "num_workers, ask for less per actor with actor_options, or join a larger cluster)")
+
+
 class RayActorExecutor(_Sharded):
     """Simulators as Ray actors (see the module doc).
 
@@ -456,10 +468,17 @@ class RayActorExecutor(_Sharded):
       actor_options: extra ``ray.remote`` options for the actors (e.g. ``{"resources": {...}}`` to
         place them on simulator machines).
       actor_class: the actor body (default :class:`SimActor`).
+      start_timeout: seconds the actors may take to start and build their simulators.
+
+    Actors the cluster cannot place would wait for resources without end (``ray.get`` never returns):
+    when ``num_actors`` actors need more CPUs, GPUs or custom resources than the cluster has, this
+    raises :class:`WorkerPoolError` at once, naming what is short; actors that do not start within
+    ``start_timeout`` (a cluster busy with other work) raise it too. Both release what was started.
     """
 
     def __init__(self, factory, num_actors: int = 1, *, address: str | None = None, max_retries: int = 2,
-                 slices_per_actor: int = 1, actor_options: dict | None = None, actor_class=SimActor):
+                 slices_per_actor: int = 1, actor_options: dict | None = None, actor_class=SimActor,
+                 start_timeout: float = 300.0):
         for name, value, low in (("num_actors", num_actors, 1), ("max_retries", max_retries, 0),
                                  ("slices_per_actor", slices_per_actor, 1)):
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
@@ -473,8 +492,19 @@ class RayActorExecutor(_Sharded):
         options = {"num_cpus": 1, "max_restarts": self.max_retries, "max_task_retries": self.max_retries,
                    **(actor_options or {})}
         cls = ray.remote(**options)(actor_class)
-        self._actors = [self._new_actor(cls, i) for i in range(self.num_workers)]
-        infos = self._get([a.info.remote() for a in self._actors], "start")
+        self._actors = []
+        try:
+            _check_cluster_holds(ray, options, self.num_workers)
+            self._actors = [self._new_actor(cls, i) for i in range(self.num_workers)]
+            refs = [a.info.remote() for a in self._actors]
+            _, pending = ray.wait(refs, num_returns=len(refs), timeout=float(start_timeout))
+            if pending:
+                raise WorkerPoolError(f"{len(pending)} of {self.num_workers} {factory.name} Ray actors did not "
+                                      f"start within start_timeout={float(start_timeout)}s")
+            infos = self._get(refs, "start")
+        except BaseException:
+            self.close()  # the actors started so far, and the cluster if this call started it
+            raise
         self.layout = infos[0][2]
         self.hosts = [f"{h}:{p}" for h, p, _ in infos]
 

@@ -8,13 +8,15 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 
 import jax
 import numpy as np
 import pytest
 
-from worldmodels.executors import WorkerPoolError
+from worldmodels.executors import RayActorExecutor, WorkerPoolError
 from worldmodels.metaworld import make_world
+from worldmodels.metaworld.sim import MetaWorldSims
 from worldmodels.metaworld.world import bits_to_sim
 from tests.helpers.executor_batches import assert_remote_steps_equal_local, leaves_equal
 
@@ -47,3 +49,34 @@ def test_exception_inside_the_actor_is_reraised(actor_worlds, actor_batch):
     bad = np.zeros((N, remote.chunk_len, 3), np.float32)  # wrong action dimension, past the JAX-side check
     with pytest.raises(WorkerPoolError, match="raised during 'step'"):
         remote.executor.step(rec, bad)
+
+
+def _cpus_free_again(ray, before: float, timeout_s=20.0):
+    """True once the cluster has ``before`` CPUs available again (killed actors release theirs
+    asynchronously; the module's own actor, if any, holds one throughout)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if ray.available_resources().get("CPU", 0) == before:
+            return True
+        time.sleep(0.2)
+    return False
+
+
+def test_actors_the_cluster_cannot_hold_or_that_do_not_start_in_time_fail_at_once_naming_why(ray_cluster):
+    """More actors than the cluster's CPUs (or a resource it lacks) used to wait for ever in ray.get; an
+    actor slower than start_timeout too. Both raise WorkerPoolError naming what is short, within seconds,
+    and leave nothing holding the cluster's CPUs (the CPUs free before are free again; the run's cluster,
+    which these calls did not start, stays up)."""
+    ray = ray_cluster
+    free = ray.available_resources().get("CPU", 0)
+    cpus = int(ray.cluster_resources()["CPU"])
+    factory = MetaWorldSims("pick-place-v3")
+    t0 = time.monotonic()
+    with pytest.raises(WorkerPoolError, match=f"cannot hold {cpus + 1} actors: {cpus + 1} x 1 CPU > the cluster's {cpus}"):
+        RayActorExecutor(factory, cpus + 1)
+    with pytest.raises(WorkerPoolError, match="1 x 1 simulator_host > the cluster's 0"):
+        RayActorExecutor(factory, 1, actor_options={"resources": {"simulator_host": 1}})
+    assert time.monotonic() - t0 < 30  # no actor was even created
+    with pytest.raises(WorkerPoolError, match="did not start within start_timeout=0.05s"):
+        RayActorExecutor(factory, 1, start_timeout=0.05)  # a Ray actor's process alone takes longer
+    assert ray.is_initialized() and _cpus_free_again(ray, free)
