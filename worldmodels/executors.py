@@ -24,7 +24,9 @@ A bridge's JAX world reaches its executor from host callbacks through an integer
 (``register_executor`` / ``registered`` / ``release_executor``; the world class mixes in
 :class:`OnRegisteredExecutor`), and a callback flattens its vmapped inputs with ``flatten_batch``.
 
-Fault handling in the pool: a worker that dies (EOF on its pipe, process gone) or does not answer
+Start-up of the pool: a worker must come up within ``alive_timeout`` and build its simulator within
+``start_timeout``; past either, or when one dies while starting, every worker is stopped and
+:class:`WorkerPoolError` names the worker and the phase. Fault handling in the pool: a worker that dies (EOF on its pipe, process gone) or does not answer
 within ``step_timeout`` seconds (hung) is killed, restarted with a fresh simulator, and its slice is
 sent again; every restart is logged with ``warnings.warn``. A slice that fails ``max_retries + 1``
 times raises :class:`WorkerPoolError` naming the worker, the slice and the last failure. A Python
@@ -229,7 +231,8 @@ class LocalExecutor(_OnOneSimulator, _Sharded):
 # ---- worker processes ------------------------------------------------------------------------------
 
 def _worker_main(conn, factory, seed: int) -> None:
-    """Worker process: build one simulator, then serve (op, seq, payload) requests until 'close'."""
+    """Worker process: say it is up, build one simulator, then serve (op, seq, payload) requests until 'close'."""
+    conn.send(("alive", os.getpid(), None))  # the interpreter runs: from here on, start_timeout
     try:
         factory.setup_worker()
         ops = factory.build(seed)
@@ -264,20 +267,25 @@ class WorkerPool(_Sharded):
       factory: what every worker builds (module doc).
       num_workers: W >= 1 (default: the number of CPU cores this process may use).
       step_timeout: seconds a worker may take for one slice before it counts as hung.
-      start_timeout: seconds a worker may take to import its simulator and build it.
+      alive_timeout: seconds a spawned worker may take to run at all (its interpreter, the main
+        module's import, unpickling the factory); a worker that never comes up fails after these.
+      start_timeout: seconds a worker may take, once up, to import its simulator and build it.
       max_retries: restarts per slice before :class:`WorkerPoolError`.
       slices_per_worker: a batch is cut into up to W * slices_per_worker contiguous slices that idle
         workers take in turn (dynamic load balancing on shared cores); 1 = one static slice each.
     """
 
     def __init__(self, factory, num_workers: int | None = None, step_timeout: float = 120.0,
-                 start_timeout: float = 300.0, max_retries: int = 2, slices_per_worker: int = 4):
+                 start_timeout: float = 300.0, max_retries: int = 2, slices_per_worker: int = 4,
+                 alive_timeout: float = 30.0):
         if num_workers is None:
             num_workers = max(1, len(os.sched_getaffinity(0)))
         if int(num_workers) < 1:
             raise ValueError(f"num_workers must be >= 1, got {num_workers}")
-        if not step_timeout > 0:
-            raise ValueError(f"step_timeout must be > 0, got {step_timeout}")
+        for name, value in (("step_timeout", step_timeout), ("start_timeout", start_timeout),
+                            ("alive_timeout", alive_timeout)):
+            if not value > 0:
+                raise ValueError(f"{name} must be > 0, got {value}")
         if int(max_retries) < 0:
             raise ValueError(f"max_retries must be >= 0, got {max_retries}")
         if int(slices_per_worker) < 1:
@@ -286,6 +294,7 @@ class WorkerPool(_Sharded):
         self.num_workers = int(num_workers)
         self.step_timeout = float(step_timeout)
         self.start_timeout = float(start_timeout)
+        self.alive_timeout = float(alive_timeout)
         self.max_retries = int(max_retries)
         self.slices_per_worker = int(slices_per_worker)
         self.restarts = 0
@@ -294,8 +303,14 @@ class WorkerPool(_Sharded):
         self.layout = None
         self._workers: list[_Worker | None] = [None] * self.num_workers
         procs = [self._launch(i) for i in range(self.num_workers)]  # start all, then wait for all
-        for i, (proc, conn) in enumerate(procs):
-            self._workers[i] = self._await_ready(i, proc, conn)
+        try:
+            for i, (proc, conn) in enumerate(procs):
+                self._workers[i] = self._await_ready(i, proc, conn)
+        except BaseException:  # one worker failed to start: stop the others too
+            for proc, conn in procs:
+                proc.kill()
+                conn.close()
+            raise
 
     # ---- process management ----------------------------------------------------------------
     def _launch(self, i: int):
@@ -308,16 +323,25 @@ class WorkerPool(_Sharded):
         return proc, parent
 
     def _await_ready(self, i: int, proc, conn) -> _Worker:
-        if not conn.poll(self.start_timeout):
-            proc.kill()
-            raise WorkerPoolError(f"worker {i} did not start within start_timeout={self.start_timeout}s")
-        try:
-            msg = conn.recv()
-        except EOFError:
-            raise WorkerPoolError(f"worker {i} died while starting (exit code {proc.exitcode})") from None
-        if msg[0] != "ready":
-            proc.kill()
-            raise WorkerPoolError(f"worker {i} failed to build its env:\n{msg[2]}")
+        """The started worker ``i``: it must come up within alive_timeout, then build its simulator
+        within start_timeout; else it is killed and a WorkerPoolError names the phase."""
+        phases = (("alive_timeout", self.alive_timeout, "come up (its interpreter, the main module's import, "
+                   "unpickling the factory)", "a script that starts a pool must do so under "
+                   "`if __name__ == '__main__':`"),
+                  ("start_timeout", self.start_timeout, "build its simulator", "it crashed while building it"))
+        for option, timeout, what, hint in phases:
+            if not conn.poll(timeout):
+                proc.kill()
+                raise WorkerPoolError(f"worker {i} did not {what} within {option}={timeout}s")
+            try:
+                msg = conn.recv()
+            except EOFError:
+                proc.join(timeout=5)
+                raise WorkerPoolError(f"worker {i} died while starting (exit code {proc.exitcode}; its traceback, "
+                                      f"if any, is on stderr; {hint})") from None
+            if msg[0] == "error":
+                proc.kill()
+                raise WorkerPoolError(f"worker {i} failed to build its env:\n{msg[2]}")
         if self.layout is None:
             self.layout = msg[2]
         return _Worker(proc, conn, msg[1])

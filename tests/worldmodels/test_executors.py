@@ -7,15 +7,18 @@ same executor class (its own equality check: tests/worldmodels/maniskill/test_po
 worker starts in ~3 s, a ManiSkill one in ~10 s, so the faults are planted here."""
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import signal
+import time
 
 import jax
 import numpy as np
 import pytest
 
+from tests.helpers import start_faults
 from tests.helpers.metaworld_sims import shared_world
-from worldmodels.executors import WorkerPoolError
+from worldmodels.executors import WorkerPool, WorkerPoolError
 from worldmodels.metaworld.world import bits_to_sim
 from tests.helpers.executor_batches import leaves_equal
 
@@ -107,3 +110,23 @@ def test_exception_inside_a_worker_is_reraised_with_its_traceback(worlds, batch)
     bad = np.zeros((N, 8, 3), np.float32)  # wrong action dimension, past the JAX-side check
     with pytest.raises(WorkerPoolError, match=r"raised during 'step'(.|\n)*actions: expected shape"):
         pool.executor.step(_host(batch[0]), bad)
+
+
+@pytest.mark.parametrize("factory,match", [
+    (start_faults.SlowToComeUp("pick-place-v3"), r"did not come up .* within alive_timeout=2.0s"),
+    (start_faults.SlowToBuild("pick-place-v3"), r"did not build its simulator within start_timeout=4.0s"),
+    (start_faults.DiesWhileBuilding("pick-place-v3"), r"died while starting \(exit code 3; .*crashed while building"),
+], ids=["never-comes-up", "slow-build", "dies-building"])
+def test_a_worker_that_does_not_start_fails_within_its_timeout_naming_the_phase(factory, match):
+    """A worker that never came up waited the whole start_timeout (300 s by default) with no word of the
+    phase; now the interpreter has alive_timeout (30 s by default) to run, and the build start_timeout.
+    Every worker of the failed pool is stopped (none is left running)."""
+    before = set(mp.active_children())  # the run's shared pool may be among them
+    t0 = time.monotonic()
+    with pytest.raises(WorkerPoolError, match=match):
+        WorkerPool(factory, num_workers=2, alive_timeout=2.0, start_timeout=4.0)
+    assert time.monotonic() - t0 < 30
+    deadline = time.monotonic() + 10  # killed processes are reaped asynchronously
+    while time.monotonic() < deadline and set(mp.active_children()) - before:
+        time.sleep(0.1)
+    assert not set(mp.active_children()) - before

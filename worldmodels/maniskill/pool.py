@@ -82,15 +82,15 @@ class ManiSkillWorkerPool(executors.WorkerPool):
     """W spawned worker processes, one physx_cpu env each (:class:`worldmodels.executors.WorkerPool`).
 
     Args: spec (the env every worker builds), num_workers, step_timeout, start_timeout, max_retries,
-    slices_per_worker as there; hook_modules: modules each worker imports first (e.g. ones that
+    slices_per_worker, alive_timeout as there; hook_modules: modules each worker imports first (e.g. ones that
     register TaskHooks).
     """
 
     def __init__(self, spec: EnvSpec, num_workers: int | None = None, step_timeout: float = 120.0,
                  start_timeout: float = 300.0, max_retries: int = 2, hook_modules: tuple = (),
-                 slices_per_worker: int = 4):
+                 slices_per_worker: int = 4, alive_timeout: float = 30.0):
         self.spec = spec
         self.hook_modules = tuple(hook_modules)
         super().__init__(ManiSkillSims(spec, self.hook_modules), num_workers=num_workers,
                          step_timeout=step_timeout, start_timeout=start_timeout, max_retries=max_retries,
-                         slices_per_worker=slices_per_worker)
+                         slices_per_worker=slices_per_worker, alive_timeout=alive_timeout)
