@@ -15,7 +15,8 @@ Plug-in convention for a run NAME (e.g. ``toy``, ``maniskill``, ``perf``):
   (the resumable run folder, the episodes, the report) and ``bench.profiles.Profile``;
 - bad input: call ``parser.error`` (exit 2) for a bad option; raise ``bench.store.RunFolderError``
   for an unusable --out folder (printed as ``error: ...`` with exit 2, no traceback; so is
-  ``policies.validate.CacheFolderError``, a cache folder that cannot be made).
+  ``policies.validate.CacheFolderError``, a cache folder that cannot be made, a Ray address where no
+  cluster answers, and ``worldmodels.ray_cluster.ClusterTooSmallError``, a cluster too small for the run).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ import sys
 
 from bench.store import RunFolderError
 from policies.validate import CacheFolderError
+from worldmodels.ray_cluster import ClusterTooSmallError
 
 # name -> (module, one-line help)
 RUNS = {
@@ -82,8 +84,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         status = modules[args.run].main(args)
-    # a run folder it must not touch, a cache folder it cannot make (before any training), a cluster that is not there
-    except (RunFolderError, CacheFolderError, ConnectionError) as err:
+    # a run folder it must not touch, a cache folder it cannot make (before any training), a cluster that is not
+    # there or too small for what was asked
+    except (RunFolderError, CacheFolderError, ConnectionError, ClusterTooSmallError) as err:
         print(f"python -m bench {args.run}: error: {err}", file=sys.stderr)
         return 2
     return int(status or 0)

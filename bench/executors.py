@@ -44,7 +44,7 @@ from bench.batched import BATCH_MODES, run_batch
 from bench.episodes import StopRun, environment_and_model, progress_bar, run_setting
 from bench.methods import make_planner
 from bench.runner import episode_keys, episode_shape
-from worldmodels.ray_cluster import ensure_ray
+from worldmodels.ray_cluster import ClusterTooSmallError, check_cluster_holds, ensure_ray
 
 EXECUTORS = ("local", "ray")
 UNIT_KINDS = ("serial", "batch")
@@ -241,6 +241,11 @@ class RayUnitExecutor:
         self.max_retries = int(max_retries)
         self._task = self._ray.remote(num_cpus=1, max_retries=self.max_retries)(run_unit_remote)
         self._inflight: dict = {}  # the refs of the units not yet collected (run's ``refs``)
+        try:  # a cluster without a CPU (a head started with --num-cpus=0, no node joined yet) would never run a unit
+            check_cluster_holds(self._ray, {"num_cpus": 1}, 1, "unit tasks")
+        except ClusterTooSmallError:
+            self.close()
+            raise
 
     def describe(self) -> dict:
         resources = self._ray.cluster_resources()

@@ -51,7 +51,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from worldmodels.ray_cluster import ensure_ray
+from worldmodels.ray_cluster import check_cluster_holds, ensure_ray
 
 
 class SimulatorExecutor(Protocol):
@@ -468,18 +468,6 @@ class SimActor(_OnOneSimulator):
 
 
 
-def _check_cluster_holds(ray, options: dict, num_actors: int) -> None:
-    """WorkerPoolError naming the resource when ``num_actors`` actors with these ``ray.remote`` options
-    need more of it than the cluster has in all (they would stay pending for ever)."""
-    need = {"CPU": options.get("num_cpus", 1), "GPU": options.get("num_gpus", 0), **(options.get("resources") or {})}
-    have = ray.cluster_resources()
-    short = [f"{num_actors} x {amount:g} {name} > the cluster's {have.get(name, 0):g}"
-             for name, amount in need.items() if amount and num_actors * amount > have.get(name, 0)]
-    if short:
-        raise WorkerPoolError(f"the Ray cluster cannot hold {num_actors} actors: {'; '.join(short)} (lower "
-                              "num_workers, ask for less per actor with actor_options, or join a larger cluster)")
-
-
 class RayActorExecutor(_Sharded):
     """Simulators as Ray actors (see the module doc).
 
@@ -496,8 +484,9 @@ class RayActorExecutor(_Sharded):
 
     Actors the cluster cannot place would wait for resources without end (``ray.get`` never returns):
     when ``num_actors`` actors need more CPUs, GPUs or custom resources than the cluster has, this
-    raises :class:`WorkerPoolError` at once, naming what is short; actors that do not start within
-    ``start_timeout`` (a cluster busy with other work) raise it too. Both release what was started.
+    raises ``worldmodels.ray_cluster.ClusterTooSmallError`` at once, naming what is short; actors that
+    do not start within ``start_timeout`` (a cluster busy with other work) raise :class:`WorkerPoolError`.
+    Both release what was started.
     """
 
     def __init__(self, factory, num_actors: int = 1, *, address: str | None = None, max_retries: int = 2,
@@ -518,7 +507,7 @@ class RayActorExecutor(_Sharded):
         cls = ray.remote(**options)(actor_class)
         self._actors = []
         try:
-            _check_cluster_holds(ray, options, self.num_workers)
+            check_cluster_holds(ray, options, self.num_workers, f"{factory.name} actors")
             self._actors = [self._new_actor(cls, i) for i in range(self.num_workers)]
             refs = [a.info.remote() for a in self._actors]
             _, pending = ray.wait(refs, num_returns=len(refs), timeout=float(start_timeout))

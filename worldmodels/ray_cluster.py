@@ -3,7 +3,8 @@
 
 ``ray.init(address="host:port")`` keeps retrying an address where nothing listens (more than three
 minutes with ray 2.x); :func:`ensure_ray` first opens a TCP connection to the address and fails within
-``probe_timeout_s`` with an error that names it.
+``probe_timeout_s`` with an error that names it. Workers (tasks, actors) that ask for more than the
+cluster has wait for ever too: :func:`check_cluster_holds` refuses them first.
 """
 from __future__ import annotations
 
@@ -39,6 +40,24 @@ def probe(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
     except OSError as err:
         raise ConnectionError(f"ray_address: no Ray cluster answers at {address!r} ({err}); start one with "
                               "`ray start --head` or leave the address out to start a local cluster") from err
+
+
+class ClusterTooSmallError(RuntimeError):
+    """The Ray cluster has less of a resource than the workers asked for need in all (they would stay
+    pending for ever)."""
+
+
+def check_cluster_holds(ray, options: dict, count: int, what: str) -> None:
+    """ClusterTooSmallError naming each short resource when ``count`` ``what`` (e.g. "Meta-World actors")
+    with these ``ray.remote`` options (num_cpus, default 1; num_gpus; resources) need more of it than
+    the cluster has. A cluster that grows later (an autoscaler, nodes still joining) is judged as it is now."""
+    need = {"CPU": options.get("num_cpus", 1), "GPU": options.get("num_gpus", 0), **(options.get("resources") or {})}
+    have = ray.cluster_resources()
+    short = [f"{count} x {amount:g} {name} > the cluster's {have.get(name, 0):g}"
+             for name, amount in need.items() if amount and count * amount > have.get(name, 0)]
+    if short:
+        raise ClusterTooSmallError(f"the Ray cluster cannot hold {count} {what}: {'; '.join(short)} (ask for fewer "
+                                   "or for less each, or join a larger cluster)")
 
 
 def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_timeout_s: float = PROBE_TIMEOUT_S):

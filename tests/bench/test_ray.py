@@ -144,3 +144,17 @@ def test_an_address_where_no_cluster_listens_fails_fast_and_names_it(tmp_path):
     res = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert res.returncode == 2 and "no Ray cluster answers at '127.0.0.1:1'" in res.stderr, res.stderr[-2000:]
     assert not (tmp_path / "run" / "episodes").exists() or not any((tmp_path / "run" / "episodes").iterdir())
+
+
+def test_a_cluster_without_a_cpu_is_refused_at_once_naming_it():
+    """Units are tasks of 1 CPU: on a cluster with none (a head started with --num-cpus=0, no node joined)
+    they waited for ever; the executor refuses it when it starts, naming the shortfall, and shuts down the
+    cluster it started (a subprocess: its own local cluster of 0 CPUs beside the run's)."""
+    import subprocess
+
+    from tests.helpers.paths import ROOT
+
+    code = "from bench.executors import RayUnitExecutor\nRayUnitExecutor(num_cpus=0)"
+    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert res.returncode == 1, res.stderr[-2000:]
+    assert "ClusterTooSmallError: the Ray cluster cannot hold 1 unit tasks: 1 x 1 CPU > the cluster's 0" in res.stderr

@@ -18,6 +18,7 @@ from worldmodels.executors import RayActorExecutor, WorkerPoolError
 from worldmodels.metaworld import make_world
 from worldmodels.metaworld.sim import MetaWorldSims
 from worldmodels.metaworld.world import bits_to_sim
+from worldmodels.ray_cluster import ClusterTooSmallError
 from tests.helpers.executor_batches import assert_remote_steps_equal_local, leaves_equal
 
 pytestmark = pytest.mark.metaworld
@@ -64,7 +65,8 @@ def _cpus_free_again(ray, before: float, timeout_s=20.0):
 
 def test_actors_the_cluster_cannot_hold_or_that_do_not_start_in_time_fail_at_once_naming_why(ray_cluster):
     """More actors than the cluster's CPUs (or a resource it lacks) used to wait for ever in ray.get; an
-    actor slower than start_timeout too. Both raise WorkerPoolError naming what is short, within seconds,
+    actor slower than start_timeout too. They raise ClusterTooSmallError naming what is short and
+    WorkerPoolError naming start_timeout, within seconds,
     and leave nothing holding the cluster's CPUs (the CPUs free before are free again; the run's cluster,
     which these calls did not start, stays up)."""
     ray = ray_cluster
@@ -72,9 +74,10 @@ def test_actors_the_cluster_cannot_hold_or_that_do_not_start_in_time_fail_at_onc
     cpus = int(ray.cluster_resources()["CPU"])
     factory = MetaWorldSims("pick-place-v3")
     t0 = time.monotonic()
-    with pytest.raises(WorkerPoolError, match=f"cannot hold {cpus + 1} actors: {cpus + 1} x 1 CPU > the cluster's {cpus}"):
+    with pytest.raises(ClusterTooSmallError,
+                       match=f"cannot hold {cpus + 1} Meta-World actors: {cpus + 1} x 1 CPU > the cluster's {cpus}"):
         RayActorExecutor(factory, cpus + 1)
-    with pytest.raises(WorkerPoolError, match="1 x 1 simulator_host > the cluster's 0"):
+    with pytest.raises(ClusterTooSmallError, match="1 x 1 simulator_host > the cluster's 0"):
         RayActorExecutor(factory, 1, actor_options={"resources": {"simulator_host": 1}})
     assert time.monotonic() - t0 < 30  # no actor was even created
     with pytest.raises(WorkerPoolError, match="did not start within start_timeout=0.05s"):
