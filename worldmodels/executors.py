@@ -35,10 +35,12 @@ re-raised at once as :class:`WorkerPoolError` with the worker's traceback. No pa
 silently dropped: a call either returns all N results or raises. Ray actors: an actor whose process
 dies is restarted by Ray (``max_restarts``) and its slice re-sent (``max_task_retries``); every call
 is a pure function of its inputs (the state is restored from the batch), so a retried slice gives the
-same answer.
+same answer; an actor that does not answer within ``step_timeout`` (hung) fails the call with
+:class:`WorkerPoolError`, and every actor is replaced by a new one.
 """
 from __future__ import annotations
 
+import contextlib
 import itertools
 import multiprocessing as mp
 import multiprocessing.connection as mp_connection
@@ -481,6 +483,9 @@ class RayActorExecutor(_Sharded):
         place them on simulator machines).
       actor_class: the actor body (default :class:`SimActor`).
       start_timeout: seconds the actors may take to start and build their simulators.
+      step_timeout: seconds an actor may take for one slice before it counts as hung: every actor is
+        then killed and replaced by a new one (a fresh simulator) and the call raises
+        :class:`WorkerPoolError` (``ray.get`` would wait for ever).
 
     Actors the cluster cannot place would wait for resources without end (``ray.get`` never returns):
     when ``num_actors`` actors need more CPUs, GPUs or custom resources than the cluster has, this
@@ -491,7 +496,9 @@ class RayActorExecutor(_Sharded):
 
     def __init__(self, factory, num_actors: int = 1, *, address: str | None = None, max_retries: int = 2,
                  slices_per_actor: int = 1, actor_options: dict | None = None, actor_class=SimActor,
-                 start_timeout: float = 300.0):
+                 start_timeout: float = 300.0, step_timeout: float = 120.0):
+        if not step_timeout > 0:
+            raise ValueError(f"step_timeout must be > 0, got {step_timeout}")
         for name, value, low in (("num_actors", num_actors, 1), ("max_retries", max_retries, 0),
                                  ("slices_per_actor", slices_per_actor, 1)):
             if not isinstance(value, int) or isinstance(value, bool) or value < low:
@@ -502,9 +509,10 @@ class RayActorExecutor(_Sharded):
         self.num_workers = int(num_actors)
         self.max_retries = int(max_retries)
         self.slices_per_actor = int(slices_per_actor)
+        self.step_timeout = float(step_timeout)
         options = {"num_cpus": 1, "max_restarts": self.max_retries, "max_task_retries": self.max_retries,
                    **(actor_options or {})}
-        cls = ray.remote(**options)(actor_class)
+        self._actor_class = cls = ray.remote(**options)(actor_class)
         self._actors = []
         try:
             check_cluster_holds(ray, options, self.num_workers, f"{factory.name} actors")
@@ -530,7 +538,7 @@ class RayActorExecutor(_Sharded):
         return [p for _, p, _ in self._get([a.info.remote() for a in self._actors], "info")]
 
     def _get(self, refs, op: str):
-        return self._guarded(op, lambda: self._ray.get(refs))
+        return self._guarded(op, lambda: self._ray.get(refs, timeout=self.step_timeout))
 
     def _guarded(self, op: str, fn):
         ray = self._ray
@@ -542,6 +550,14 @@ class RayActorExecutor(_Sharded):
             raise WorkerPoolError(f"a {self.factory.name} Ray actor died during {op!r} more than max_retries="
                                   f"{self.max_retries} times: {err}. No result was dropped: the whole call "
                                   "failed.") from None
+        except TimeoutError:  # ray.get's GetTimeoutError, ActorPool.get_next's TimeoutError: an actor hung
+            for i, actor in enumerate(self._actors):  # replaced, whatever their restart budget has left
+                with contextlib.suppress(Exception):  # already gone
+                    ray.kill(actor, no_restart=True)
+                self._actors[i] = self._new_actor(self._actor_class, i)
+            raise WorkerPoolError(f"no answer from the {self.factory.name} Ray actors to {op!r} within "
+                                  f"step_timeout={self.step_timeout}s (hung); every actor was replaced by a new one. "
+                                  "No result was dropped: the whole call failed.") from None
 
     def _run(self, op: str, payloads: list) -> list:
         """Every payload (a slice) on some actor; answers in payload order (dynamic: idle actors take
@@ -551,7 +567,9 @@ class RayActorExecutor(_Sharded):
         if len(payloads) <= len(self._actors):  # one slice each
             return self._get([getattr(a, op).remote(*p) for a, p in zip(self._actors, payloads)], op)
         pool = ActorPool(self._actors)
-        return self._guarded(op, lambda: list(pool.map(lambda a, p: getattr(a, op).remote(*p), payloads)))
+        for p in payloads:
+            pool.submit(lambda a, p: getattr(a, op).remote(*p), p)
+        return self._guarded(op, lambda: [pool.get_next(timeout=self.step_timeout) for _ in payloads])
 
     def _split(self, n: int) -> list[slice]:
         return row_slices(n, self.num_workers * self.slices_per_actor)

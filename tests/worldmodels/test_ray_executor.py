@@ -6,6 +6,7 @@ inside the actor is a WorkerPoolError with its traceback. (The ManiSkill bridge 
 tests/worldmodels/maniskill/test_ray.py.)"""
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import time
@@ -44,9 +45,36 @@ def test_killed_actor_is_restarted_and_the_call_gives_the_same_answer(actor_worl
     assert remote.executor.pids != [victim]
 
 
+def _host_record(states):
+    """The executor's own record of a batch of states (what the bridge's host callback sends)."""
+    return {"sim": bits_to_sim(np.asarray(states.sim)), "script": np.asarray(states.script)}
+
+
+def test_hung_actor_fails_the_call_within_step_timeout_and_is_replaced(actor_worlds, actor_batch):
+    """A SIGSTOPped actor never answers: ray.get waited for ever. Past step_timeout the call raises
+    WorkerPoolError naming it, the actor is replaced by a new one (a new process; Ray's restart budget,
+    max_retries = 1 here, is spent by the kill test) and the next call answers as before."""
+    local, remote = actor_worlds
+    executor = remote.executor
+    (victim,) = executor.pids
+    saved, executor.step_timeout = executor.step_timeout, 3.0
+    try:
+        os.kill(victim, signal.SIGSTOP)
+        t0 = time.monotonic()
+        with pytest.raises(WorkerPoolError, match=r"to 'step' within step_timeout=3.0s \(hung\); every actor was replaced by a new one"):
+            executor.step(_host_record(actor_batch[0]), np.asarray(actor_batch[1]))
+        assert time.monotonic() - t0 < 30
+    finally:
+        executor.step_timeout = saved
+        with contextlib.suppress(ProcessLookupError):  # killed by Ray: gone already
+            os.kill(victim, signal.SIGCONT)
+    assert leaves_equal(jax.vmap(remote.step)(*actor_batch), jax.vmap(local.step)(*actor_batch))
+    assert executor.pids != [victim]
+
+
 def test_exception_inside_the_actor_is_reraised(actor_worlds, actor_batch):
     _, remote = actor_worlds
-    rec = {"sim": bits_to_sim(np.asarray(actor_batch[0].sim)), "script": np.asarray(actor_batch[0].script)}
+    rec = _host_record(actor_batch[0])
     bad = np.zeros((N, remote.chunk_len, 3), np.float32)  # wrong action dimension, past the JAX-side check
     with pytest.raises(WorkerPoolError, match="raised during 'step'"):
         remote.executor.step(rec, bad)

@@ -31,14 +31,15 @@ class ManiSkillRayExecutor(executors.RayActorExecutor):
     """physx_cpu simulators as Ray actors (see the module doc and :class:`worldmodels.executors.RayActorExecutor`).
 
     Args: spec (the env every actor builds), num_actors, address, max_retries, slices_per_actor,
-    actor_options, start_timeout as there; hook_modules: modules each actor imports first.
+    actor_options, start_timeout, step_timeout as there; hook_modules: modules each actor imports first.
     """
 
     def __init__(self, spec: EnvSpec, num_actors: int = 1, *, address: str | None = None, max_retries: int = 2,
                  hook_modules: tuple = (), slices_per_actor: int = 1, actor_options: dict | None = None,
-                 start_timeout: float = 300.0):
+                 start_timeout: float = 300.0, step_timeout: float = 120.0):
         self.spec = spec
         self.hook_modules = tuple(hook_modules)
         super().__init__(ManiSkillSims(spec, self.hook_modules), num_actors, address=address,
                          max_retries=max_retries, slices_per_actor=slices_per_actor,
-                         actor_options=actor_options, start_timeout=start_timeout)
+                         actor_options=actor_options, start_timeout=start_timeout,
+                         step_timeout=step_timeout)
