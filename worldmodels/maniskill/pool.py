@@ -82,8 +82,8 @@ class ManiSkillWorkerPool(executors.WorkerPool):
     """W spawned worker processes, one physx_cpu env each (:class:`worldmodels.executors.WorkerPool`).
 
     Args: spec (the env every worker builds), num_workers, step_timeout, start_timeout, max_retries,
-    slices_per_worker, alive_timeout as there; hook_modules: modules each worker imports first (e.g. ones that
-    register TaskHooks).
+    slices_per_worker, alive_timeout as there; hook_modules: modules each worker imports first (e.g.
+    ones that register TaskHooks).
     """
 
     def __init__(self, spec: EnvSpec, num_workers: int | None = None, step_timeout: float = 120.0,
