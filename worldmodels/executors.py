@@ -26,17 +26,17 @@ A bridge's JAX world reaches its executor from host callbacks through an integer
 
 Start-up of the pool: a worker must come up within ``alive_timeout`` and build its simulator within
 ``start_timeout``; past either, or when one dies while starting, every worker is stopped and
-:class:`WorkerPoolError` names the worker and the phase. Fault handling in the pool: a worker that
-dies (EOF on its pipe, process gone) or does not answer within ``step_timeout`` seconds (hung) is
-killed, restarted with a fresh simulator, and its slice is sent again; every restart is logged with ``warnings.warn``. A slice that fails ``max_retries + 1``
-times raises :class:`WorkerPoolError` naming the worker, the slice and the last failure. A Python
-exception raised inside a worker (a deterministic error, e.g. bad input) is not retried: it is
-re-raised at once as :class:`WorkerPoolError` with the worker's traceback. No particle is ever
-silently dropped: a call either returns all N results or raises. Ray actors: an actor whose process
-dies is restarted by Ray (``max_restarts``) and its slice re-sent (``max_task_retries``); every call
-is a pure function of its inputs (the state is restored from the batch), so a retried slice gives the
-same answer; an actor that does not answer within ``step_timeout`` (hung) fails the call with
-:class:`WorkerPoolError`, and every actor is replaced by a new one.
+:class:`WorkerPoolError` names the worker and the phase. Fault handling in the pool: a worker that dies
+(EOF on its pipe, process gone) or does not answer within ``step_timeout`` seconds (hung) is killed,
+restarted with a fresh simulator, and its slice is sent again; every restart is logged with
+``warnings.warn``. A slice that fails ``max_retries + 1`` times raises :class:`WorkerPoolError` naming
+the worker, the slice and the last failure. A Python exception raised inside a worker (a deterministic
+error, e.g. bad input) is not retried: it is re-raised at once as :class:`WorkerPoolError` with the
+worker's traceback. No particle is ever silently dropped: a call either returns all N results or raises.
+Ray actors: an actor whose process dies is restarted by Ray (``max_restarts``) and its slice re-sent
+(``max_task_retries``); every call is a pure function of its inputs (the state is restored from the
+batch), so a retried slice gives the same answer; an actor that does not answer within ``step_timeout``
+(hung) fails the call with :class:`WorkerPoolError`, and every actor is replaced by a new one.
 """
 from __future__ import annotations
 
