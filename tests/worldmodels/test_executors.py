@@ -112,19 +112,21 @@ def test_exception_inside_a_worker_is_reraised_with_its_traceback(worlds, batch)
         pool.executor.step(_host(batch[0]), bad)
 
 
-@pytest.mark.parametrize("factory,match", [
-    (start_faults.SlowToComeUp("pick-place-v3"), r"did not come up .* within alive_timeout=2.0s"),
-    (start_faults.SlowToBuild("pick-place-v3"), r"did not build its simulator within start_timeout=4.0s"),
-    (start_faults.DiesWhileBuilding("pick-place-v3"), r"died while starting \(exit code 3; .*crashed while building"),
+@pytest.mark.parametrize("factory,timeouts,match", [
+    (start_faults.SlowToComeUp("pick-place-v3"), (1.0, 60.0), r"did not come up .* within alive_timeout=1.0s"),
+    (start_faults.SlowToBuild("pick-place-v3"), (20.0, 1.0), r"did not build its simulator within start_timeout=1.0s"),
+    (start_faults.DiesWhileBuilding("pick-place-v3"), (20.0, 20.0), r"died while starting \(exit code 3; .*crashed while building"),
 ], ids=["never-comes-up", "slow-build", "dies-building"])
-def test_a_worker_that_does_not_start_fails_within_its_timeout_naming_the_phase(factory, match):
+def test_a_worker_that_does_not_start_fails_within_its_timeout_naming_the_phase(factory, timeouts, match):
     """A worker that never came up waited the whole start_timeout (300 s by default) with no word of the
-    phase; now the interpreter has alive_timeout (30 s by default) to run, and the build start_timeout.
-    Every worker of the failed pool is stopped (none is left running)."""
+    phase; now the interpreter has alive_timeout (30 s by default) to run, and the build start_timeout
+    (the phase not under test gets a limit no healthy start reaches). Every worker of the failed pool is
+    stopped (none is left running)."""
+    alive_timeout, start_timeout = timeouts
     before = set(mp.active_children())  # the run's shared pool may be among them
     t0 = time.monotonic()
     with pytest.raises(WorkerPoolError, match=match):
-        WorkerPool(factory, num_workers=2, alive_timeout=2.0, start_timeout=4.0)
+        WorkerPool(factory, num_workers=2, alive_timeout=alive_timeout, start_timeout=start_timeout)
     assert time.monotonic() - t0 < 30
     deadline = time.monotonic() + 10  # killed processes are reaped asynchronously
     while time.monotonic() < deadline and set(mp.active_children()) - before:

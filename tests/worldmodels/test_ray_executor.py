@@ -57,11 +57,11 @@ def test_hung_actor_fails_the_call_within_step_timeout_and_is_replaced(actor_wor
     local, remote = actor_worlds
     executor = remote.executor
     (victim,) = executor.pids
-    saved, executor.step_timeout = executor.step_timeout, 3.0
+    saved, executor.step_timeout = executor.step_timeout, 2.0
     try:
         os.kill(victim, signal.SIGSTOP)
         t0 = time.monotonic()
-        with pytest.raises(WorkerPoolError, match=r"to 'step' within step_timeout=3.0s \(hung\); every actor was replaced by a new one"):
+        with pytest.raises(WorkerPoolError, match=r"to 'step' within step_timeout=2.0s \(hung\); every actor was replaced by a new one"):
             executor.step(_host_record(actor_batch[0]), np.asarray(actor_batch[1]))
         assert time.monotonic() - t0 < 30
     finally:
