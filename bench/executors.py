@@ -239,10 +239,11 @@ class RayUnitExecutor:
     def __init__(self, address: str | None = None, num_cpus: int | None = None, max_retries: int = 3):
         self._ray, self._started = ensure_ray(address, num_cpus)
         self.max_retries = int(max_retries)
-        self._task = self._ray.remote(num_cpus=1, max_retries=self.max_retries)(run_unit_remote)
+        options = {"num_cpus": 1, "max_retries": self.max_retries}
+        self._task = self._ray.remote(**options)(run_unit_remote)
         self._inflight: dict = {}  # the refs of the units not yet collected (run's ``refs``)
         try:  # a cluster without a CPU (a head started with --num-cpus=0, no node joined yet) would never run a unit
-            check_cluster_holds(self._ray, {"num_cpus": 1}, 1, "unit tasks")
+            check_cluster_holds(self._ray, options, 1, "unit tasks")
         except ClusterTooSmallError:
             self.close()
             raise

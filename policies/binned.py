@@ -18,10 +18,14 @@ import numpy as np
 from policies import mlp
 
 
-def bin_centres(num_bins: int) -> jax.Array:
-    """float[num_bins] centres of the uniform bins on [-1, 1] (``num_bins`` >= 1, a Python int)."""
+def _check_num_bins(num_bins: int) -> None:
     if int(num_bins) < 1:
         raise ValueError(f"num_bins must be >= 1, got {num_bins}")
+
+
+def bin_centres(num_bins: int) -> jax.Array:
+    """float[num_bins] centres of the uniform bins on [-1, 1] (``num_bins`` >= 1, a Python int)."""
+    _check_num_bins(num_bins)
     return -1.0 + (jnp.arange(num_bins, dtype=jnp.float32) + 0.5) * (2.0 / num_bins)
 
 
@@ -38,7 +42,7 @@ def unnormalise(values: jax.Array, low: jax.Array, high: jax.Array) -> jax.Array
 
 def actions_to_tokens(actions: jax.Array, low: jax.Array, high: jax.Array, num_bins: int) -> jax.Array:
     """int32[..., K * d] tokens of action chunks float[..., K, d] (slot j = k * d + i)."""
-    bin_centres(num_bins)  # refuses num_bins < 1 by name
+    _check_num_bins(num_bins)
     v = normalise(actions, low, high)
     tok = jnp.floor((v + 1.0) / 2.0 * num_bins).astype(jnp.int32)
     tok = jnp.clip(tok, 0, num_bins - 1)

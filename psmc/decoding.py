@@ -13,6 +13,7 @@ import numpy as np
 
 import psmc.chunk_distribution as cd
 from psmc.config import _check_real
+from psmc.protocols import check_methods
 
 Array = jax.Array
 
@@ -24,8 +25,7 @@ def sample_chunk(key: Array, policy: Any, obs: Any, temperature: Array, top_k: i
     not checked: it may vary without recompiling). Invalid logits (NaN / +inf / an all -inf slot)
     fall back to uniform sampling so the tokens are always valid bins.
     """
-    if not callable(getattr(policy, "logits", None)):
-        raise ValueError(f"policy must implement logits(obs); {type(policy).__name__} does not")
+    check_methods("policy", policy, ("logits",))
     _check_real("temperature", temperature, 0.0, np.inf, low_open=False)
     logits = policy.logits(obs)
     cd.check_logits_shape(logits)

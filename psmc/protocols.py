@@ -41,13 +41,19 @@ class WorldModel(Protocol):
         """
 
 
+def check_methods(name: str, obj: Any, methods: tuple[str, ...]) -> None:
+    """ValueError naming the argument ``name`` when ``obj`` lacks one of ``methods`` (callables)."""
+    missing = [m for m in methods if not callable(getattr(obj, m, None))]
+    if missing:
+        wanted = " and ".join([", ".join(methods[:-1]), methods[-1]] if len(methods) > 1 else methods)
+        raise ValueError(f"{name} must implement {wanted}; {type(obj).__name__} lacks {missing}")
+
+
 def check_protocols(policy: Any, world: Any) -> None:
     """ValueError naming ``policy`` or ``world`` when it lacks a method of its protocol (``ChunkPolicy``:
     logits, decode; ``WorldModel``: observe, step), raised before any tracing."""
-    for name, obj, methods in (("policy", policy, ("logits", "decode")), ("world", world, ("observe", "step"))):
-        missing = [m for m in methods if not callable(getattr(obj, m, None))]
-        if missing:
-            raise ValueError(f"{name} must implement {methods}; {type(obj).__name__} lacks {missing}")
+    check_methods("policy", policy, ("logits", "decode"))
+    check_methods("world", world, ("observe", "step"))
 
 
 def check_state(state0: Any) -> None:

@@ -35,6 +35,8 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from psmc.protocols import check_methods
+
 Array = jax.Array
 
 WORLD_MODELS = ("clone", "resampled", "learned")  # names of the planner world models (API.md)
@@ -115,9 +117,7 @@ class ResampledWorld(NamedTuple):
 def clonable(world: Any) -> ClonableWorld:
     """``world`` as a clonable simulator (unchanged if it already is one); ``world`` must have
     ``reset``, ``observe`` and ``step`` (a ValueError naming it otherwise)."""
-    missing = [m for m in ("reset", "observe", "step") if not callable(getattr(world, m, None))]
-    if missing:
-        raise ValueError(f"world must implement reset, observe and step; {type(world).__name__} lacks {missing}")
+    check_methods("world", world, ("reset", "observe", "step"))
     return world if isinstance(world, ClonableWorld) else ClonableWorld(world)
 
 

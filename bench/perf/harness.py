@@ -410,9 +410,9 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
     json_path = out_dir / "perf.json"
     if resume and json_path.exists():
         old = json.loads(json_path.read_text())
-        if old.get("meta", {}).get("profile", {}).get("name") != profile.name:
-            raise RunFolderError(f"--resume: {json_path} holds profile "
-                                 f"{old.get('meta', {}).get('profile', {}).get('name')!r}, not {profile.name!r}")
+        old_profile = old.get("meta", {}).get("profile", {}).get("name")
+        if old_profile != profile.name:
+            raise RunFolderError(f"--resume: {json_path} holds profile {old_profile!r}, not {profile.name!r}")
         kept = [k for k in SECTIONS if k in old and "error" not in old[k]]
         results.update({k: old[k] for k in kept})
         results["meta"]["resumed_sections"] = kept
