@@ -11,16 +11,19 @@ table copied on its own still says in which setting it was measured.
 METHOD minus the first run's, with 95% paired bootstrap intervals (stratified over settings, axes
 and OOD average as in every report). Valid where the runs share their episodes (the same seed and
 episode indices: initial states and environment noise are then the same), e.g. one lever added per
-run; refused when the seeds differ. Pairs exist only on the settings every run holds (a later run may
-cover fewer settings: its splits are then over those, and the table says which).
+run; refused when the seeds differ. Pairs exist only on the settings and episodes every run holds (a later
+run may cover fewer settings or fewer episodes: its splits are then over those, and the table says which).
 """
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import sys
 from typing import NamedTuple, Sequence
+
+import numpy as np
 
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS, episode_arrays
@@ -163,7 +166,17 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
                     cells[(setting, label)] = episode_arrays(records)
     if not any(k[1] == labels[0] for k in cells):
         raise RunFolderError(f"--across: {folders[0]} has no episodes of method {method!r}")
-    shared = {a: [s for s in ss if all((s, lab) in cells for lab in labels)] for a, ss in axes.items()}
+    fewer = {}  # a run that holds fewer episodes of a setting (a shorter or unfinished run): the shared ones
+    for setting in {s for s, _ in cells}:
+        held = [cells[(setting, lab)]["episode"] for lab in labels if (setting, lab) in cells]
+        common = functools.reduce(np.intersect1d, held)
+        if len(held) == len(labels) and any(e.size != common.size for e in held):
+            fewer[setting] = (common.size, max(e.size for e in held))
+            for lab in labels:
+                keep = np.isin(cells[(setting, lab)]["episode"], common)
+                cells[(setting, lab)] = {k: v[keep] for k, v in cells[(setting, lab)].items()}
+    shared = {a: [s for s in ss if all((s, lab) in cells and cells[(s, lab)]["episode"].size for lab in labels)]
+              for a, ss in axes.items()}
     restricted = shared != axes  # pairs exist only where every run holds the setting
     axes = {a: ss for a, ss in shared.items() if ss}
     if not axes:
@@ -174,6 +187,9 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     lines += [f"- run {i}: {folder} ({r.label})" for i, (folder, r) in enumerate(zip(folders, runs))]
     if restricted:
         lines.append(f"- paired over the settings every run holds: {', '.join(s for ss in axes.values() for s in ss)}")
+    if fewer:
+        counts = [f"{s} {fewer[s][0]} of {fewer[s][1]}" for ss in axes.values() for s in ss if s in fewer]
+        lines.append(f"- paired over the episodes every run holds: {', '.join(counts)}")
     rows = []
     for label, key in _splits(runs[0].summary):  # the first run's splits, in its report's order
         if (splits and key not in splits) or (key not in axes and key != OOD_AVERAGE):

@@ -8,6 +8,8 @@ import bench.__main__ as cli
 from bench.experiment import Experiment, run_config, run_experiment
 from bench.report import build_report
 from bench.methods import MethodSpec
+from bench.metrics import episode_arrays
+from bench.names import folder_setting
 from bench.profiles import Profile
 from bench.store import RunStore
 from policies.tabular import TabularPolicy
@@ -25,11 +27,11 @@ def noisy_world():
     return world, TabularPolicy(np.array([[[0.5, 0.0]], [[0.0, 0.0]], [[0.0, 2.0]]], np.float32))
 
 
-def run(out, world_model, profile=PROFILE, settings=("training", "shifted")):
+def run(out, world_model, profile=PROFILE, settings=("training", "shifted"), episodes=6):
     world, policy = noisy_world()
     axes = {a: [s] for a, s in (("training", "training"), ("shift", "shifted")) if s in settings}
     exp = Experiment(run="tabular", profile=profile, methods=("baseline", "psmc"), settings=settings,
-                     axes=axes, episodes=6, seed=0, replan_every=3,
+                     axes=axes, episodes=episodes, seed=0, replan_every=3,
                      world_model=world_model, world_for_setting=lambda s: world, policy=policy,
                      world_info={"name": "noisy"}, policy_info={"name": "tabular"}, episode_steps=6, chunk_len=1)
     with RunStore.open(str(out), run_config(exp), resume=False) as store:
@@ -189,6 +191,22 @@ def test_across_pairs_only_the_settings_every_run_holds(tmp_path, capsys):
     row = lines[next(i for i, line in enumerate(lines) if line.startswith("| OOD average | Success@once")) + 2]
     expected = b["settings"]["shifted"]["psmc"]["actions"]["value"] - a["settings"]["shifted"]["psmc"]["actions"]["value"]
     assert f"{expected:+.2f}" in row.replace("**", ""), (row, expected)
+
+
+def test_across_pairs_only_the_episodes_every_run_holds(tmp_path, capsys):
+    """A later run with fewer episodes (3 of the first run's 6, the same seed: the same first 3): --across
+    pairs those 3 episodes, says so, and its difference is b's mean minus a's mean over them."""
+    run(tmp_path / "a", "clone")
+    b = run(tmp_path / "b", "resampled", settings=("shifted",), episodes=3)
+    assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--across", "psmc"]) == 0
+    md = capsys.readouterr().out
+    assert "- paired over the episodes every run holds: shifted 3 of 6" in md
+    first = episode_arrays(RunStore.open_readonly(str(tmp_path / "a")).load(folder_setting("shifted"), "psmc"))
+    assert list(first["episode"][:3]) == [0, 1, 2]
+    expected = b["settings"]["shifted"]["psmc"]["actions"]["value"] - first["actions"][:3].mean()
+    lines = md.splitlines()
+    row = lines[next(i for i, line in enumerate(lines) if line.startswith("| OOD average | Success@once")) + 2]
+    assert "—" not in row and f"{expected:+.2f}" in row.replace("**", ""), (row, expected)
 
 
 def test_across_refuses_runs_it_cannot_pair_naming_why(tmp_path, capsys):
