@@ -12,6 +12,8 @@
 * Nothing is written into the checkout: a file or folder that appears there during the run (other
   than ``__pycache__``) fails the run (``git status --ignored``, checked on the controller).
 * Hypothesis is derandomised (fixed seeds) and has no deadline (jit compiles).
+* An xdist worker ends its process after its exit handlers, without the interpreter's finalisation (which
+  outlasted pytest-xdist's 10-s exit timeout at the end of every run).
 """
 from __future__ import annotations
 
@@ -80,14 +82,35 @@ def pytest_configure(config):
         _BEFORE = _untracked_paths()
 
 
+@pytest.hookimpl(trylast=True)  # the last unconfigure hook: a worker may end its process here
 def pytest_unconfigure(config):
     # JAX's exit handler frees every compiled program and cache (clear_backends, clear_caches): ~5 s in each xdist
     # worker after its ~2 000 compilations (measured, 2026-12-22), memory the process's exit returns anyway.
     jax_api = sys.modules.get("jax._src.api")
     if jax_api is not None:
         atexit.unregister(jax_api.clean_up)
-    if _is_controller(config) and _CACHE_IS_TEMPORARY:  # ~50 MB a run (compiled programs, trained models)
-        shutil.rmtree(CACHE_ROOT, ignore_errors=True)
+    if _is_controller(config):
+        if _CACHE_IS_TEMPORARY:  # ~50 MB a run (compiled programs, trained models)
+            shutil.rmtree(CACHE_ROOT, ignore_errors=True)
+    else:
+        _end_worker_process()
+
+
+def _end_worker_process() -> None:
+    """An xdist worker, its results sent (``workerfinished`` goes out in its sessionfinish), ends here: the exit
+    handlers run (the shared simulator pools' ``close``, multiprocessing's stop of daemonic children, Ray,
+    logging), then the process ends without the interpreter's finalisation. That finalisation ran for more than
+    10 s in the worker that ran the simulator tests, so the controller waited out pytest-xdist's 10-s exit
+    timeout and killed it, at the end of every run (docs/testing.md). A child process still alive after the
+    handlers (not daemonic): the normal exit, which waits for it."""
+    import multiprocessing
+
+    atexit._run_exitfuncs()
+    if multiprocessing.active_children():
+        return
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(0)
 
 
 @pytest.fixture(scope="session")
