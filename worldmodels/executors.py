@@ -230,6 +230,13 @@ class LocalExecutor(_OnOneSimulator, _Sharded):
         self.ops.close()
 
 
+def _check_timeouts(**timeouts: float) -> None:
+    """ValueError naming the first of the executor's timeouts (seconds) that is not > 0."""
+    for name, value in timeouts.items():
+        if not value > 0:
+            raise ValueError(f"{name} must be > 0, got {value}")
+
+
 # ---- worker processes ------------------------------------------------------------------------------
 
 def _worker_main(conn, factory, seed: int) -> None:
@@ -284,10 +291,7 @@ class WorkerPool(_Sharded):
             num_workers = max(1, len(os.sched_getaffinity(0)))
         if int(num_workers) < 1:
             raise ValueError(f"num_workers must be >= 1, got {num_workers}")
-        for name, value in (("step_timeout", step_timeout), ("start_timeout", start_timeout),
-                            ("alive_timeout", alive_timeout)):
-            if not value > 0:
-                raise ValueError(f"{name} must be > 0, got {value}")
+        _check_timeouts(step_timeout=step_timeout, start_timeout=start_timeout, alive_timeout=alive_timeout)
         if int(max_retries) < 0:
             raise ValueError(f"max_retries must be >= 0, got {max_retries}")
         if int(slices_per_worker) < 1:
@@ -497,8 +501,7 @@ class RayActorExecutor(_Sharded):
     def __init__(self, factory, num_actors: int = 1, *, address: str | None = None, max_retries: int = 2,
                  slices_per_actor: int = 1, actor_options: dict | None = None, actor_class=SimActor,
                  start_timeout: float = 300.0, step_timeout: float = 120.0):
-        if not step_timeout > 0:
-            raise ValueError(f"step_timeout must be > 0, got {step_timeout}")
+        _check_timeouts(start_timeout=start_timeout, step_timeout=step_timeout)
         for name, value, low in (("num_actors", num_actors, 1), ("max_retries", max_retries, 0),
                                  ("slices_per_actor", slices_per_actor, 1)):
             if not isinstance(value, int) or isinstance(value, bool) or value < low:

@@ -6,6 +6,7 @@ an exception inside a unit is not retried and names the unit, batched units run 
 an address where no cluster listens is refused within seconds, named."""
 import os
 import signal
+import subprocess
 import sys
 
 import jax.numpy as jnp
@@ -17,6 +18,7 @@ from bench.experiment import Experiment
 from bench.methods import MethodSpec
 from bench.profiles import Profile
 from policies.tabular import TabularPolicy
+from tests.helpers.paths import ROOT
 from tests.helpers.runs import load, run
 from worldmodels.discrete import TabularWorld
 
@@ -134,10 +136,6 @@ def test_an_address_where_no_cluster_listens_fails_fast_and_names_it(tmp_path):
     """``ray.init(address=...)`` alone retries such an address for minutes; the probe refuses it at once
     (4 s for the whole command on a quiet machine, most of it imports). The subprocess's 60-s limit tells
     the two apart without timing the refusal itself (planted: no probe -> TimeoutExpired)."""
-    import subprocess
-
-    from tests.helpers.paths import ROOT
-
     argv = [sys.executable, "-m", "bench", "toy", "--profile", "smoke", "--settings", "training", "--episodes", "1",
             "--methods", "baseline", "--policy-init", "random", "--executor", "ray", "--ray-address", "127.0.0.1:1",
             "--out", str(tmp_path / "run"), "--no-progress", "--no-plot"]
@@ -150,10 +148,6 @@ def test_a_cluster_without_a_cpu_is_refused_at_once_naming_it():
     """Units are tasks of 1 CPU: on a cluster with none (a head started with --num-cpus=0, no node joined)
     they waited for ever; the executor refuses it when it starts, naming the shortfall, and shuts down the
     cluster it started (a subprocess: its own local cluster of 0 CPUs beside the run's)."""
-    import subprocess
-
-    from tests.helpers.paths import ROOT
-
     code = "from bench.executors import RayUnitExecutor\nRayUnitExecutor(num_cpus=0)"
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert res.returncode == 1, res.stderr[-2000:]
