@@ -5,7 +5,9 @@ calls (alpha, ess_threshold, temperature) are traced leaves, so ``jax.jit(psmc.p
 once and a new alpha does not retrace. Built from Python numbers a config is also hashable, so
 ``jax.jit(..., static_argnames="config")`` works too (then each alpha compiles anew).
 Validation runs on construction with concrete values; unflattening (with tracers under jit/vmap)
-skips it.
+skips it. A traced field may hold an array (a vmapped axis of configs); where a planner runs, it must be
+a scalar (``check_traced_scalars``, called by ``psmc.smc.init``, ``mh_plan``; ``sample_chunk`` checks its
+temperature the same way).
 """
 from __future__ import annotations
 
@@ -49,6 +51,23 @@ def _check_real(name: str, value: Any, low: float, high: float, low_open: bool, 
         raise ValueError(f"{name} must lie in {lo}{low}, {high}{hi}, got {value!r}")
 
 
+def _check_scalar(name: str, value: Any) -> None:
+    """ValueError naming ``name`` unless ``value`` is a scalar (traced or not: its shape is known at trace time).
+
+    A config may hold arrays (a vmapped axis of configs); where a planner runs, each value is one number.
+    """
+    if np.ndim(value) != 0:
+        raise ValueError(f"{name} must be a scalar where the planner runs, got shape {np.shape(value)}; to run "
+                         "several values, jax.vmap over them (a function of one value, or a config whose traced "
+                         "fields all share that leading axis)")
+
+
+def check_traced_scalars(config: Any) -> None:
+    """``_check_scalar`` on each traced field of a sampler config (alpha, ess_threshold, ...), named config.<field>."""
+    for name in type(config).traced_fields:
+        _check_scalar(f"config.{name}", getattr(config, name))
+
+
 def _check_choice(name: str, value: Any, choices: tuple[str, ...]) -> None:
     if value not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {value!r}")
@@ -78,6 +97,7 @@ def _register_config(cls, leaf_fields: tuple[str, ...]):
         return cfg
 
     jax.tree_util.register_pytree_node(cls, flatten, unflatten)
+    cls.traced_fields = leaf_fields
     return cls
 
 

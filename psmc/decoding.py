@@ -12,7 +12,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc.chunk_distribution as cd
-from psmc.config import _check_real
+from psmc.config import _check_real, _check_scalar
 from psmc.protocols import check_methods
 
 Array = jax.Array
@@ -21,11 +21,12 @@ Array = jax.Array
 def sample_chunk(key: Array, policy: Any, obs: Any, temperature: Array, top_k: int | None = None) -> Array:
     """int32[J]: one chunk sampled from the policy at ``temperature`` (>= 0; 0 is greedy).
 
-    A concrete negative or non-finite ``temperature`` is a ValueError naming it (a traced one is
-    not checked: it may vary without recompiling). Invalid logits (NaN / +inf / an all -inf slot)
+    A ``temperature`` that is not a scalar is a ValueError naming it, and so is a concrete negative or
+    non-finite one (a traced one's value is not checked: it may vary without recompiling). Invalid logits (NaN / +inf / an all -inf slot)
     fall back to uniform sampling so the tokens are always valid bins.
     """
     check_methods("policy", policy, ("logits",))
+    _check_scalar("temperature", temperature)
     _check_real("temperature", temperature, 0.0, np.inf, low_open=False)
     logits = policy.logits(obs)
     cd.check_logits_shape(logits)

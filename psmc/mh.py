@@ -20,7 +20,7 @@ import jax
 import jax.numpy as jnp
 
 import psmc.chunk_distribution as cd
-from psmc.config import MHConfig
+from psmc.config import MHConfig, check_traced_scalars
 from psmc.protocols import check_protocols, check_state
 from psmc._tree import broadcast_state, get_at, set_at, where
 
@@ -110,6 +110,7 @@ def mh_plan(key: Array, policy: Any, world: Any, state0: Any, config: MHConfig) 
         raise ValueError(f"config must be a psmc.MHConfig, got {type(config).__name__}")
     check_protocols(policy, world)
     check_state(state0)
+    check_traced_scalars(config)
     horizon, block, moves = config.horizon, config.block_size, config.num_steps
     num_blocks = -(-horizon // block)
 

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 
 import psmc.chunk_distribution as cd
 from psmc._tree import broadcast_state, take_particles
-from psmc.config import PowerSMCConfig
+from psmc.config import PowerSMCConfig, check_traced_scalars
 from psmc.protocols import check_protocols, check_state
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
@@ -152,6 +152,7 @@ def init(state0: Any, config: PowerSMCConfig) -> SMCState:
     a_0 = 1 + (alpha - 1) / R for the fixed ramp (alpha when R = 0), 1 for the adaptive schedule.
     """
     check_state(state0)
+    check_traced_scalars(config)
     num = config.num_particles
     exponents = chunk_exponents(config.alpha, config.horizon, config.ramp_chunks)
     return SMCState(
@@ -221,6 +222,7 @@ def step(key: Array, state: SMCState, policy: Any, world: Any, stage: Stage) -> 
 def run_chunks(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> tuple[SMCState, ChunkInfo]:
     """``init``, then a ``lax.scan`` of ``step`` over the P chunks (one key of ``split(key, P)`` each):
     the final SMCState and the ChunkInfo stacked over chunks (leading axis P). No genealogy."""
+    state = init(state0, config)
     horizon = config.horizon
     exponents = chunk_exponents(config.alpha, horizon, config.ramp_chunks)  # once, not per chunk
     stages = (exponents[1:], resample_checks(horizon, config.resample_every), jnp.arange(horizon) == horizon - 1)
@@ -229,7 +231,7 @@ def run_chunks(key: Array, policy: Any, world: Any, state0: Any, config: PowerSM
         key_m, next_exponent, check, last = xs
         return step(key_m, carry, policy, world, Stage(config, next_exponent, check, last))
 
-    return jax.lax.scan(chunk, init(state0, config), (jax.random.split(key, horizon), *stages))
+    return jax.lax.scan(chunk, state, (jax.random.split(key, horizon), *stages))
 
 
 def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> SMCOutput:

@@ -107,3 +107,38 @@ def test_power_smc_and_mh_reject_wrong_config_type_bad_protocol_objects_and_a_le
             psmc.mh_plan(key, policy, world, state0, mh)
         with pytest.raises(ValueError, match="state0"):
             psmc.smc.init(state0, psmc.PowerSMCConfig(num_particles=4, horizon=2))
+
+
+def test_a_traced_field_that_is_not_a_scalar_is_refused_by_name_and_a_vmapped_config_runs():
+    """A config may hold arrays (a vmapped axis of configs), but where a planner runs each traced field
+    is one number: an array there was a broadcasting error deep in the first chunk (alpha), a shape error
+    in lax.cond (ess_threshold), or, for MH's temperature of shape (1,), no error at all."""
+    from policies.tabular import TabularPolicy
+    from worldmodels.discrete import TabularWorld
+    import numpy as np
+
+    world = TabularWorld.from_probs(np.full((2, 2, 2), 0.5))
+    policy = TabularPolicy(jnp.zeros((2, 1, 2)))
+    key, state0, two = jax.random.PRNGKey(0), jnp.int32(0), jnp.array([0.5, 0.6])
+    smc = psmc.PowerSMCConfig(num_particles=4, horizon=2, ramp_chunks=2)
+    mh = psmc.MHConfig(horizon=2, num_steps=1)
+    for field in ("alpha", "ess_threshold", "adaptive_ess"):
+        bad = dataclasses.replace(smc, **{field: two + 1.0 if field == "alpha" else two})
+        for run in (psmc.power_smc, jax.jit(psmc.power_smc)):
+            with pytest.raises(ValueError, match=f"config.{field} must be a scalar where the planner runs, got shape"):
+                run(key, policy, world, state0, bad)
+        with pytest.raises(ValueError, match=f"config.{field} must be a scalar"):
+            psmc.smc.init(state0, bad)
+    for field in ("alpha", "temperature"):
+        with pytest.raises(ValueError, match=rf"config.{field} must be a scalar .* shape \(1,\)"):
+            psmc.mh_plan(key, policy, world, state0, dataclasses.replace(mh, **{field: jnp.array([2.0])}))
+    with pytest.raises(ValueError, match="temperature must be a scalar"):
+        psmc.sample_chunk(key, policy, state0, two)
+    # the supported ways: a config whose traced fields share a leading axis, and a function of one value
+    batched = dataclasses.replace(smc, alpha=two + 1.0, ess_threshold=two, adaptive_ess=two)
+    out = jax.vmap(lambda c: psmc.power_smc(key, policy, world, state0, c))(batched)
+    one = psmc.power_smc(key, policy, world, state0, dataclasses.replace(smc, alpha=1.6, ess_threshold=0.6,
+                                                                         adaptive_ess=0.6))
+    np.testing.assert_array_equal(np.asarray(out.tokens[1]), np.asarray(one.tokens))
+    tokens = jax.vmap(lambda t: psmc.sample_chunk(key, policy, state0, t))(two)
+    assert tokens.shape == (2, 1)  # two temperatures, J = 1 slot
