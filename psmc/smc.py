@@ -260,9 +260,13 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
 
 
 def select_index(key: Array, out: SMCOutput) -> Array:
-    """int32[]: index of one terminal particle drawn from the normalised terminal weights."""
+    """int32[]: index of one terminal particle drawn from the normalised terminal weights (``out`` of one
+    planner; a batch of outputs is refused: jax.vmap the selection)."""
     if not (hasattr(out, "tokens") and hasattr(out, "log_weights")):
         raise ValueError(f"out must be a psmc.SMCOutput (tokens, log_weights), got {type(out).__name__}")
+    if jnp.ndim(out.log_weights) != 1:  # a batch of outputs would index its batch axis: a plan of the wrong shape
+        raise ValueError(f"out.log_weights must be float[N] (one planner's output), got shape "
+                         f"{jnp.shape(out.log_weights)}; for a batch of outputs, jax.vmap the selection")
     return jax.random.categorical(key, out.log_weights).astype(jnp.int32)
 
 

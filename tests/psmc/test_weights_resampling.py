@@ -1,4 +1,6 @@
 """Log-weight utilities and the three resampling schemes, edge cases and statistics."""
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -95,11 +97,19 @@ def test_systematic_has_lower_variance_than_multinomial():
     assert var_sys < 0.5 * var_mult
 
 
+class Plans(NamedTuple):
+    """The two fields of an SMCOutput that select_plan reads."""
+
+    tokens: jax.Array
+    log_weights: jax.Array
+
+
 @pytest.mark.parametrize("scheme", sorted(RESAMPLERS))
 def test_bad_arguments_are_refused_by_name_before_tracing(scheme):
     """num fixes the output's shape (an int >= 1) and the weights are float[N], N >= 1: anything else
     is a ValueError naming the argument (num = 0 used to return an empty array, a [2, 4] array was
-    resampled as if flat, an empty one failed inside a reduction); select_plan names ``out``."""
+    resampled as if flat, an empty one failed inside a reduction); select_plan names ``out``, and
+    ``out.log_weights`` for a batch of outputs."""
     key = jax.random.PRNGKey(0)
     for num in (0, -2, 2.5, True):
         with pytest.raises(ValueError, match="num must be"):
@@ -112,3 +122,8 @@ def test_bad_arguments_are_refused_by_name_before_tracing(scheme):
     assert RESAMPLERS[scheme](key, jnp.zeros(4), np.int64(3)).shape == (3,)  # a NumPy int is an int
     with pytest.raises(ValueError, match="out must be a psmc.SMCOutput"):
         psmc.select_plan(key, None)
+    # a batch of two outputs (a vmapped planner's): its plan was silently rows of the batch axis, shape [2, 4, P, J]
+    batch = Plans(tokens=jnp.arange(2 * 4 * 3).reshape(2, 4, 3, 1), log_weights=jnp.zeros((2, 4)))
+    with pytest.raises(ValueError, match=r"out.log_weights must be float\[N\] .* got shape \(2, 4\)"):
+        psmc.select_plan(key, batch)
+    assert jax.vmap(psmc.select_plan)(jax.random.split(key, 2), batch).shape == (2, 3, 1)
