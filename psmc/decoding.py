@@ -22,8 +22,8 @@ def sample_chunk(key: Array, policy: Any, obs: Any, temperature: Array, top_k: i
     """int32[J]: one chunk sampled from the policy at ``temperature`` (>= 0; 0 is greedy).
 
     A ``temperature`` that is not a scalar is a ValueError naming it, and so is a concrete negative or
-    non-finite one (a traced one's value is not checked: it may vary without recompiling). Invalid logits (NaN / +inf / an all -inf slot)
-    fall back to uniform sampling so the tokens are always valid bins.
+    non-finite one (a traced one's value is not checked: it may vary without recompiling). Invalid
+    logits (NaN / +inf / an all -inf slot) fall back to uniform sampling so the tokens are always valid bins.
     """
     check_methods("policy", policy, ("logits",))
     _check_scalar("temperature", temperature)
