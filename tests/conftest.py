@@ -6,6 +6,8 @@
   points the notebooks (and any subprocess) there.
 * One JAX persistent compilation cache per run, shared by this process and its subprocesses
   (notebook kernels, the crash and sharding subprocesses, Ray workers) through the environment.
+* Each pytest-xdist worker runs on its own share of the CPUs (``worker_cpus``), so that XLA:CPU, which sizes its
+  thread pools by the CPU affinity, runs one pool per core instead of two pools on every core.
 * One trained toy policy per run (``toy_policy``), trained on first use and shared by every test and
   notebook that needs it.
 * Nothing skips but GPU tests: a skipped test (or module) that is not marked ``gpu`` fails the run.
@@ -47,6 +49,24 @@ FAST_COMPILE_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_
 _xla_flags = os.environ.get("XLA_FLAGS", "").split()
 _xla_flags += [f for f in FAST_COMPILE_XLA_FLAGS if not any(g.split("=")[0] == f.split("=")[0] for g in _xla_flags)]
 os.environ["XLA_FLAGS"] = " ".join(_xla_flags)
+
+# Each xdist worker on its own share of the CPUs the run started with (the controller records them; workers and their
+# subprocesses inherit the variable and the affinity): -6% of the suite's time (docs/testing.md, "Budget").
+SUITE_CPUS = tuple(int(c) for c in os.environ.setdefault(
+    "PSMC_SUITE_CPUS", ",".join(map(str, sorted(os.sched_getaffinity(0))))).split(","))
+
+
+def worker_cpus(cpus: tuple[int, ...], index: int, count: int) -> set[int]:
+    """The CPUs of xdist worker ``index`` of ``count``: contiguous shares of ``cpus`` as equal as they divide
+    (one CPU each, round robin, when there are more workers than CPUs)."""
+    if count >= len(cpus):
+        return {cpus[index % len(cpus)]}
+    return set(cpus[index * len(cpus) // count: (index + 1) * len(cpus) // count])
+
+
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.sched_setaffinity(0, worker_cpus(SUITE_CPUS, int(os.environ["PYTEST_XDIST_WORKER"][2:]),
+                                        int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
 
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402
