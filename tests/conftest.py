@@ -64,9 +64,16 @@ def worker_cpus(cpus: tuple[int, ...], index: int, count: int) -> set[int]:
     return set(cpus[index * len(cpus) // count: (index + 1) * len(cpus) // count])
 
 
+def suite_process_cpus() -> set[int]:
+    """The CPUs a process of the suite runs on: its xdist worker's share, or all of ``SUITE_CPUS`` without xdist."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER")
+    if not worker:
+        return set(SUITE_CPUS)
+    return worker_cpus(SUITE_CPUS, int(worker[2:]), int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
+
+
 if os.environ.get("PYTEST_XDIST_WORKER"):
-    os.sched_setaffinity(0, worker_cpus(SUITE_CPUS, int(os.environ["PYTEST_XDIST_WORKER"][2:]),
-                                        int(os.environ["PYTEST_XDIST_WORKER_COUNT"])))
+    os.sched_setaffinity(0, suite_process_cpus())
 
 import pytest  # noqa: E402
 from hypothesis import settings  # noqa: E402

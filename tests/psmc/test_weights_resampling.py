@@ -108,8 +108,7 @@ class Plans(NamedTuple):
 def test_bad_arguments_are_refused_by_name_before_tracing(scheme):
     """num fixes the output's shape (an int >= 1) and the weights are float[N], N >= 1: anything else
     is a ValueError naming the argument (num = 0 used to return an empty array, a [2, 4] array was
-    resampled as if flat, an empty one failed inside a reduction); select_plan names ``out``, and
-    ``out.log_weights`` for a batch of outputs."""
+    resampled as if flat, an empty one failed inside a reduction)."""
     key = jax.random.PRNGKey(0)
     for num in (0, -2, 2.5, True):
         with pytest.raises(ValueError, match="num must be"):
@@ -120,6 +119,11 @@ def test_bad_arguments_are_refused_by_name_before_tracing(scheme):
         with pytest.raises(ValueError, match="log_weights must be float"):
             psmc.ess(jnp.zeros(shape))
     assert RESAMPLERS[scheme](key, jnp.zeros(4), np.int64(3)).shape == (3,)  # a NumPy int is an int
+
+
+def test_select_plan_refuses_what_is_not_one_planners_output():
+    """select_plan names ``out`` for what is not an SMCOutput, and ``out.log_weights`` for a batch of outputs."""
+    key = jax.random.PRNGKey(0)
     with pytest.raises(ValueError, match="out must be a psmc.SMCOutput"):
         psmc.select_plan(key, None)
     # a batch of two outputs (a vmapped planner's): its plan was silently rows of the batch axis, shape [2, 4, P, J]

@@ -4,7 +4,7 @@ import os
 import subprocess
 import sys
 
-from tests.conftest import SUITE_CPUS, worker_cpus
+from tests.conftest import SUITE_CPUS, suite_process_cpus, worker_cpus
 
 
 def test_the_shares_are_disjoint_non_empty_and_cover_the_cpus():
@@ -21,10 +21,8 @@ def test_the_shares_are_disjoint_non_empty_and_cover_the_cpus():
 
 
 def test_this_process_and_its_subprocesses_run_on_the_workers_share():
-    worker = os.environ.get("PYTEST_XDIST_WORKER")
-    expected = (worker_cpus(SUITE_CPUS, int(worker[2:]), int(os.environ["PYTEST_XDIST_WORKER_COUNT"]))
-                if worker else set(SUITE_CPUS))  # a run without xdist is not pinned
-    assert os.sched_getaffinity(0) == expected, (worker, SUITE_CPUS)
+    expected = suite_process_cpus()  # a run without xdist is not pinned: all of SUITE_CPUS
+    assert os.sched_getaffinity(0) == expected, (os.environ.get("PYTEST_XDIST_WORKER"), SUITE_CPUS)
     child = subprocess.run([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
                            capture_output=True, text=True, check=True, timeout=60)
     assert child.stdout.strip() == str(sorted(expected))
