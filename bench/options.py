@@ -20,8 +20,9 @@ def split_names(given: Sequence[str]) -> list[str]:
     return [n for g in given for n in g.replace(",", " ").split()]
 
 
-def positive_int(option: str, minimum: int = 1):
-    """An argparse type: an int >= ``minimum`` (default 1), else an error naming ``option``."""
+def positive_int(option: str, minimum: int = 1, maximum: int | None = None):
+    """An argparse type: an int >= ``minimum`` (default 1) and <= ``maximum`` (if given), else an error
+    naming ``option``."""
     def parse(text: str) -> int:
         try:
             value = int(text)
@@ -29,8 +30,16 @@ def positive_int(option: str, minimum: int = 1):
             raise argparse.ArgumentTypeError(f"{option} must be an integer, got {text!r}") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"{option} must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"{option} must be <= {maximum}, got {value}")
         return value
     return parse
+
+
+def seed_int(option: str):
+    """An argparse type: a seed in [0, 2**32 - 1]. JAX's PRNGKey keeps only a seed's low 32 bits (2**32 would
+    give seed 0's episodes) and numpy's seed sequences refuse negative seeds (which failed only at the report)."""
+    return positive_int(option, 0, 2**32 - 1)
 
 
 WORLD_MODEL_HELP = {
@@ -99,8 +108,9 @@ def add_output_options(parser: argparse.ArgumentParser, *, default_out: str | No
     --seed, --bootstrap, --stop-after, --report-only, --no-plot, --no-progress."""
     parser.add_argument("--out", type=writable_folder, default=default_out, metavar="DIR", help=out_help)
     parser.add_argument("--resume", action="store_true", help=resume_help)
-    parser.add_argument("--seed", type=int, default=0,
-                        help="seed of the episode keys (initial states, environment and planner noise; default 0).")
+    parser.add_argument("--seed", type=seed_int("--seed"), default=0,
+                        help="seed of the episode keys (initial states, environment and planner noise), 0 .. 2**32-1 "
+                             "(default 0).")
     parser.add_argument("--bootstrap", type=positive_int("--bootstrap"), default=2000, metavar="B",
                         help="bootstrap resamples for the 95%% intervals (default 2000).")
     parser.add_argument("--stop-after", type=positive_int("--stop-after"), default=None, metavar="K",
@@ -247,7 +257,8 @@ def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_wh
     parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
                         help=f"where the BC-trained {what} is cached (.npz + JSON); {trained_where} if absent "
                              "(default: .cache/policies).")
-    parser.add_argument("--policy-seed", type=int, default=0, help=f"training seed of the {what} (default 0).")
+    parser.add_argument("--policy-seed", type=seed_int("--policy-seed"), default=0,
+                        help=f"training seed of the {what}, 0 .. 2**32-1 (default 0).")
     parser.add_argument("--policy-init", choices=("trained", "random"), default="trained",
                         help=f"trained: the BC-trained {what} (default). random: the same chunk head with "
                              "untrained random weights (seed --policy-seed), for plumbing checks only; its "

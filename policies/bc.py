@@ -69,7 +69,7 @@ class TrainConfig(HeadFitConfig):
 
     def validate(self) -> "TrainConfig":
         self.check_head_fit()
-        check_fields(self, positive_ints=("num_episodes",), ints=("seed",),
+        check_fields(self, positive_ints=("num_episodes",), seeds=("seed",),
                      nonnegative_numbers=("expert_noise", "expert_disturbance", "grip_flip"))
         if self.setting != "training":
             raise ValueError(f"setting: the toy policy is trained on the training setting only, got {self.setting!r}")

@@ -66,8 +66,8 @@ class ManiSkillTrainConfig(HeadFitConfig):
         self.check_head_fit()
         check_fields(self, positive_ints=("num_episodes", "episode_steps", "chunk_len", "noise_every", "dagger_episodes",
                                           "collect_workers"),
-                     nonnegative_ints=("dagger_rounds",), nonnegative_numbers=("expert_noise", "dagger_temperature"),
-                     bools=("plan_labels", "fine_features"))
+                     nonnegative_ints=("dagger_rounds",), seeds=("seed",),
+                     nonnegative_numbers=("expert_noise", "dagger_temperature"), bools=("plan_labels", "fine_features"))
         if self.episode_steps < self.chunk_len:
             raise ValueError(f"episode_steps ({self.episode_steps}) must be >= chunk_len ({self.chunk_len})")
         if self.plan_labels and self.noise_every < self.chunk_len and self.expert_noise > 0:

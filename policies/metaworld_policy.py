@@ -103,7 +103,7 @@ class MetaWorldTrainConfig(HeadFitConfig):
     def validate(self) -> "MetaWorldTrainConfig":
         self.check_head_fit()
         check_fields(self, positive_ints=("demo_episodes", "dagger_episodes", "chunk_len", "workers"),
-                     nonnegative_ints=("dagger_rounds",))
+                     nonnegative_ints=("dagger_rounds",), seeds=("seed",))
         if not self.tasks or len(set(self.tasks)) != len(self.tasks):
             raise ValueError(f"tasks: expected distinct task names, got {self.tasks!r}")
         return self

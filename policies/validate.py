@@ -17,10 +17,11 @@ def _is_int(v: Any) -> bool:
 
 
 def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_ints: Iterable[str] = (),
-                 ints: Iterable[str] = (), nonnegative_numbers: Iterable[str] = (),
+                 seeds: Iterable[str] = (), nonnegative_numbers: Iterable[str] = (),
                  positive_numbers: Iterable[str] = (), bools: Iterable[str] = ()) -> None:
     """Checks the named fields of ``config`` (a dataclass instance): positive_ints >= 1,
-    nonnegative_ints >= 0, ints any int (never a bool), nonnegative_numbers finite >= 0,
+    nonnegative_ints >= 0, seeds an int in [0, 2**32 - 1] (JAX's PRNGKey keeps a seed's low 32 bits, so 2**32
+    would be seed 0; numpy refuses a negative seed), nonnegative_numbers finite >= 0,
     positive_numbers finite > 0, bools a bool."""
     for f in positive_ints:
         v = getattr(config, f)
@@ -30,10 +31,10 @@ def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_
         v = getattr(config, f)
         if not _is_int(v) or v < 0:
             raise ValueError(f"{f}: expected an int >= 0, got {v!r}")
-    for f in ints:
+    for f in seeds:
         v = getattr(config, f)
-        if not _is_int(v):
-            raise ValueError(f"{f}: expected an int, got {v!r}")
+        if not _is_int(v) or not 0 <= v < 2**32:
+            raise ValueError(f"{f}: expected an int in [0, 2**32 - 1], got {v!r}")
     for f in nonnegative_numbers:
         v = getattr(config, f)
         if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):

@@ -530,7 +530,6 @@ class RayActorExecutor(_Sharded):
             self.close()  # the actors started so far, and the cluster if this call started it
             raise
         self.layout = infos[0][2]
-        self.hosts = [f"{h}:{p}" for h, p, _ in infos]
 
     def _new_actor(self, cls, i: int):
         return cls.remote(self.factory, i)

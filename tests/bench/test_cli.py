@@ -46,6 +46,9 @@ def test_toy_help_explains_each_option(capsys):
     (["--horizon", "0"], "--horizon must be >= 1"),
     (["--learned-members", "3"], "--learned-members: needs --world-model learned"),
     (["--world-model", "learned", "--learned-rounds", "-1"], "--learned-rounds must be >= 0"),
+    (["--seed", "-1"], "--seed must be >= 0"),  # numpy's seed sequences take no negative seed: the report failed
+    (["--policy-seed", "-1"], "--policy-seed must be >= 0"),
+    (["--seed", str(2**32)], "--seed must be <= 4294967295"),  # PRNGKey(2**32) is PRNGKey(0)
     (["--executor", "ray", "--ray-address", "nohost"], "--ray-address: a Ray address is HOST:PORT"),
 ])
 def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path):

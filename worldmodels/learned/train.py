@@ -83,7 +83,7 @@ class LearnedTrainConfig:
     def validate(self) -> "LearnedTrainConfig":
         check_fields(self, positive_ints=("num_episodes", "steps", "batch_size", "hidden", "layers", "members",
                                           "aggregation_episodes", "aggregation_particles", "aggregation_horizon"),
-                     nonnegative_ints=("aggregation_rounds",), ints=("seed",), positive_numbers=("learning_rate",),
+                     nonnegative_ints=("aggregation_rounds",), seeds=("seed",), positive_numbers=("learning_rate",),
                      nonnegative_numbers=("weight_decay",))
         if self.num_episodes < 2:
             raise ValueError(f"num_episodes: expected >= 2 (some are held out), got {self.num_episodes!r}")
