@@ -119,7 +119,7 @@ class SimEnv:
         self.spec = spec
         self.num_envs = num_envs
         self._torch = torch
-        with physics_only_render_stub(spec.obs_mode, spec.render_backend) as self.stubbed:
+        with physics_only_render_stub(spec.obs_mode, spec.render_backend):
             env = gym.make(spec.env_id, num_envs=num_envs, obs_mode=spec.obs_mode,
                            reward_mode=spec.reward_mode, control_mode=spec.control_mode,
                            sim_backend=spec.sim_backend, render_backend=spec.render_backend,

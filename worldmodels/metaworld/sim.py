@@ -160,7 +160,6 @@ class MetaWorldSim:
         self.spec = mujoco.mjtState.mjSTATE_INTEGRATION
         self.warm_start = warm_start
         self.restore_py = restore_py  # planted bug for the tests: Python-side attributes not restored
-        self._orig_rand_vec = self.env._get_state_rand_vec
         # the object the settings act on: the body of the first free joint (the manipulated object:
         # pick-place's puck, basketball's ball); tasks without one: the body of the last joint (the
         # drawer's slide, the button's)
@@ -169,7 +168,6 @@ class MetaWorldSim:
         body = int(m.jnt_bodyid[self._obj_joint])
         free = bool(frees)
         space = self.env._random_reset_space
-        self._ring = None
         self._pristine = self._model_arrays()  # every numeric MjModel array as built: what each reset starts from
         self._pristine_stat = {n: np.array(getattr(m.stat, n), copy=True) for n in _STAT_FIELDS}
         self.main_body = body
