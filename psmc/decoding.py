@@ -13,6 +13,7 @@ import numpy as np
 
 import psmc.chunk_distribution as cd
 from psmc.config import _check_real, _check_scalar
+from psmc.keys import check_key
 from psmc.protocols import check_methods
 
 Array = jax.Array
@@ -25,6 +26,7 @@ def sample_chunk(key: Array, policy: Any, obs: Any, temperature: Array, top_k: i
     non-finite one (a traced one's value is not checked: it may vary without recompiling). Invalid
     logits (NaN / +inf / an all -inf slot) fall back to uniform sampling so the tokens are always valid bins.
     """
+    check_key(key)
     check_methods("policy", policy, ("logits",))
     _check_scalar("temperature", temperature)
     _check_real("temperature", temperature, 0.0, np.inf, low_open=False)

@@ -21,6 +21,7 @@ import jax.numpy as jnp
 
 import psmc.chunk_distribution as cd
 from psmc.config import MHConfig, check_traced_scalars
+from psmc.keys import check_key
 from psmc.protocols import check_protocols, check_state
 from psmc._tree import broadcast_state, get_at, set_at, where
 
@@ -108,6 +109,7 @@ def mh_plan(key: Array, policy: Any, world: Any, state0: Any, config: MHConfig) 
     """
     if not isinstance(config, MHConfig):
         raise ValueError(f"config must be a psmc.MHConfig, got {type(config).__name__}")
+    check_key(key)
     check_protocols(policy, world)
     check_state(state0)
     check_traced_scalars(config)

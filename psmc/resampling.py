@@ -14,13 +14,16 @@ import jax
 import jax.numpy as jnp
 
 from psmc.config import _check_int
+from psmc.keys import check_key
 from psmc.weights import all_invalid, check_log_weights, sanitize_log_weights
 
 Array = jax.Array
 
 
-def _check_num(num: int) -> int:
-    """``num``, the number of indices drawn, as a Python int >= 1 (it fixes the output's shape)."""
+def _check_key_and_num(key: Array, num: int) -> int:
+    """``num``, the number of indices drawn, as a Python int >= 1 (it fixes the output's shape), once ``key``
+    is checked to be one PRNG key."""
+    check_key(key)
     _check_int("num", num, 1)
     return int(num)
 
@@ -45,21 +48,21 @@ def _invert_cdf(cumulative: Array, uniforms: Array) -> Array:
 
 def systematic_resample(key: Array, log_weights: Array, num: int) -> Array:
     """int32[num]: systematic resampling, u_k = (k + U) / num with one U ~ Unif[0, 1) (paper.md 3.2)."""
-    num = _check_num(num)
+    num = _check_key_and_num(key, num)
     u = (jnp.arange(num) + jax.random.uniform(key, ())) / num
     return _invert_cdf(_cumulative_weights(log_weights), u)
 
 
 def stratified_resample(key: Array, log_weights: Array, num: int) -> Array:
     """int32[num]: stratified resampling, u_k = (k + U_k) / num with independent U_k ~ Unif[0, 1)."""
-    num = _check_num(num)
+    num = _check_key_and_num(key, num)
     u = (jnp.arange(num) + jax.random.uniform(key, (num,))) / num
     return _invert_cdf(_cumulative_weights(log_weights), u)
 
 
 def multinomial_resample(key: Array, log_weights: Array, num: int) -> Array:
     """int32[num]: multinomial resampling, num i.i.d. draws from the normalised weights."""
-    num = _check_num(num)
+    num = _check_key_and_num(key, num)
     u = jax.random.uniform(key, (num,))
     return _invert_cdf(_cumulative_weights(log_weights), u)
 

@@ -31,6 +31,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from psmc.config import PowerSMCConfig
+from psmc.keys import check_key
 from psmc.smc import SMCOutput, power_smc
 
 PARTICLE_AXIS = "particles"
@@ -72,6 +73,7 @@ def sharded_power_smc(key: jax.Array, policy: Any, world: Any, state0: Any, conf
                       mesh: Mesh | None = None) -> SMCOutput:
     """``power_smc`` (Algorithm A1) with the particle axis sharded over ``mesh`` (default: all
     devices); the output's particle axes stay sharded (see ``output_shardings``)."""
+    check_key(key)
     mesh = particle_mesh() if mesh is None else mesh
     if not isinstance(config, PowerSMCConfig):
         raise ValueError(f"config must be a psmc.PowerSMCConfig, got {type(config).__name__}")

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import psmc.chunk_distribution as cd
 from psmc._tree import broadcast_state, take_particles
 from psmc.config import PowerSMCConfig, check_traced_scalars
+from psmc.keys import check_key
 from psmc.protocols import check_protocols, check_state
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
@@ -173,6 +174,7 @@ def step(key: Array, state: SMCState, policy: Any, world: Any, stage: Stage) -> 
     reweighting (a_{m+1} - a_m) * log_score (A.6) with a_{m+1} from the fixed ramp or the adaptive
     schedule (alpha after the last chunk), and systematic resampling at a check when ESS < kappa N.
     """
+    check_key(key)
     config = stage.config
     num = state.log_weights.shape[0]
     alpha = jnp.asarray(config.alpha, dtype=jnp.result_type(float))
@@ -222,6 +224,7 @@ def step(key: Array, state: SMCState, policy: Any, world: Any, stage: Stage) -> 
 def run_chunks(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMCConfig) -> tuple[SMCState, ChunkInfo]:
     """``init``, then a ``lax.scan`` of ``step`` over the P chunks (one key of ``split(key, P)`` each):
     the final SMCState and the ChunkInfo stacked over chunks (leading axis P). No genealogy."""
+    check_key(key)
     state = init(state0, config)
     horizon = config.horizon
     exponents = chunk_exponents(config.alpha, horizon, config.ramp_chunks)  # once, not per chunk
@@ -242,7 +245,7 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
     vmappable over key / state0 / policy / world leaves / alpha.
     """
     _check_inputs(policy, world, config)
-    final, infos = run_chunks(key, policy, world, state0, config)
+    final, infos = run_chunks(key, policy, world, state0, config)  # checks the key
     degenerate = final.degenerate | all_invalid(final.log_weights)
     return SMCOutput(
         tokens=backtrack_plans(infos.tokens, infos.ancestors),
@@ -262,6 +265,7 @@ def power_smc(key: Array, policy: Any, world: Any, state0: Any, config: PowerSMC
 def select_index(key: Array, out: SMCOutput) -> Array:
     """int32[]: index of one terminal particle drawn from the normalised terminal weights (``out`` of one
     planner; a batch of outputs is refused: jax.vmap the selection)."""
+    check_key(key)
     if not (hasattr(out, "tokens") and hasattr(out, "log_weights")):
         raise ValueError(f"out must be a psmc.SMCOutput (tokens, log_weights), got {type(out).__name__}")
     if jnp.ndim(out.log_weights) != 1:  # a batch of outputs would index its batch axis: a plan of the wrong shape
