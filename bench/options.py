@@ -12,6 +12,7 @@ from bench.experiment import Experiment
 from bench.profiles import Profile
 from bench.report import build_report
 from bench.store import RunStore, writable_folder
+from policies.validate import MAX_SEED
 from worldmodels.ray_cluster import host_port
 
 
@@ -37,9 +38,9 @@ def positive_int(option: str, minimum: int = 1, maximum: int | None = None):
 
 
 def seed_int(option: str):
-    """An argparse type: a seed in [0, 2**32 - 1]. JAX's PRNGKey keeps only a seed's low 32 bits (2**32 would
-    give seed 0's episodes) and numpy's seed sequences refuse negative seeds (which failed only at the report)."""
-    return positive_int(option, 0, 2**32 - 1)
+    """An argparse type: a seed in [0, policies.validate.MAX_SEED] (a negative --seed failed only at the report,
+    in numpy's seed sequence; 2**32 gave seed 0's episodes)."""
+    return positive_int(option, 0, MAX_SEED)
 
 
 WORLD_MODEL_HELP = {

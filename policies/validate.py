@@ -8,6 +8,9 @@ import math
 from typing import Any, Iterable
 
 
+MAX_SEED = 2**32 - 1  # JAX's PRNGKey keeps a seed's low 32 bits (2**32 would be seed 0); numpy refuses seeds < 0
+
+
 class CacheFolderError(OSError):
     """A cache folder that cannot be made (a file in the way, no permission); raised before any training."""
 
@@ -20,8 +23,7 @@ def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_
                  seeds: Iterable[str] = (), nonnegative_numbers: Iterable[str] = (),
                  positive_numbers: Iterable[str] = (), bools: Iterable[str] = ()) -> None:
     """Checks the named fields of ``config`` (a dataclass instance): positive_ints >= 1,
-    nonnegative_ints >= 0, seeds an int in [0, 2**32 - 1] (JAX's PRNGKey keeps a seed's low 32 bits, so 2**32
-    would be seed 0; numpy refuses a negative seed), nonnegative_numbers finite >= 0,
+    nonnegative_ints >= 0, seeds an int in [0, MAX_SEED], nonnegative_numbers finite >= 0,
     positive_numbers finite > 0, bools a bool."""
     for f in positive_ints:
         v = getattr(config, f)
@@ -33,7 +35,7 @@ def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_
             raise ValueError(f"{f}: expected an int >= 0, got {v!r}")
     for f in seeds:
         v = getattr(config, f)
-        if not _is_int(v) or not 0 <= v < 2**32:
+        if not _is_int(v) or not 0 <= v <= MAX_SEED:
             raise ValueError(f"{f}: expected an int in [0, 2**32 - 1], got {v!r}")
     for f in nonnegative_numbers:
         v = getattr(config, f)
