@@ -27,6 +27,7 @@ from bench.profiles import Profile
 from bench.report import build_report
 from bench.runner import check_replan_every
 from bench.store import RunStore, normalise
+from policies.validate import MAX_SEED
 
 FORMAT_VERSION = 1
 
@@ -54,6 +55,8 @@ class Experiment:
     def __post_init__(self):
         if self.episodes < 1:
             raise ValueError(f"episodes must be >= 1, got {self.episodes}")
+        if not 0 <= self.seed <= MAX_SEED:  # the report's numpy seed sequences refuse < 0; PRNGKey keeps 32 bits
+            raise ValueError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
         known = self.profile.all_method_names
         unknown = [m for m in self.methods if m not in known]
         if unknown:

@@ -22,22 +22,23 @@ def _raw_key_shape() -> tuple[int, ...]:
     return tuple(jax.eval_shape(lambda: jax.random.PRNGKey(0)).shape)
 
 
-def _is_one_key(key: Any) -> bool:
-    shape, dtype = getattr(key, "shape", None), getattr(key, "dtype", None)
-    if shape is None or dtype is None:
-        return False
+def _is_one_key(shape: tuple, dtype: Any) -> bool:
     if jax.dtypes.issubdtype(dtype, jax.dtypes.prng_key):
         return tuple(shape) == ()
     return np.dtype(dtype) == jnp.uint32 and tuple(shape) == _raw_key_shape()
 
 
-def check_key(key: Any, name: str = "key") -> None:
-    """ValueError naming ``name`` unless ``key`` is one PRNG key: a typed key of shape ()
+def check_key(key: Any) -> None:
+    """ValueError naming ``key`` unless it is one PRNG key: a typed key of shape ()
     (``jax.random.key(seed)``) or raw key data uint32[2] (``jax.random.PRNGKey(seed)``; the shape of the
     default implementation). Raised before any tracing of the sampler. For several keys, ``jax.vmap``
     over them."""
-    if not _is_one_key(key):
-        shape, dtype = getattr(key, "shape", None), getattr(key, "dtype", None)
-        got = f"{type(key).__name__} {key!r}" if shape is None else f"{dtype}{list(shape)}"
-        raise ValueError(f"{name} must be one PRNG key (jax.random.key(seed), or jax.random.PRNGKey(seed): "
-                         f"uint32{list(_raw_key_shape())}), got {got}; for a batch of keys, jax.vmap over them")
+    shape, dtype = getattr(key, "shape", None), getattr(key, "dtype", None)
+    if shape is None or dtype is None:
+        got = f"{type(key).__name__} {key!r}"
+    elif _is_one_key(shape, dtype):
+        return
+    else:
+        got = f"{dtype}{list(shape)}"
+    raise ValueError(f"key must be one PRNG key (jax.random.key(seed), or jax.random.PRNGKey(seed): "
+                     f"uint32{list(_raw_key_shape())}), got {got}; for a batch of keys, jax.vmap over them")

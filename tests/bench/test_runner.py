@@ -243,3 +243,12 @@ def test_report_header_states_scale_methods_and_chunks_by_hand():
     assert "replan every 2 chunks" in header and "(2000 resamples" in header
     assert "these results come from 3 processes (resumed)" in header
     assert "(10 chunks of 8)" in report_header(config, ["psmc"], 50, 1, 80, 8)
+
+
+def test_a_seed_outside_32_bits_is_refused_before_any_episode():
+    """The command line refuses it too (test_cli); an Experiment built in code ran every episode with seed -1
+    and then failed in the report's numpy seed sequence."""
+    for bad in (-1, 2**32):
+        with pytest.raises(ValueError, match=r"seed must be in \[0, 4294967295\]"):
+            make_experiment(seed=bad)
+    make_experiment(seed=2**32 - 1)
