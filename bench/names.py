@@ -54,6 +54,11 @@ def _readable(name: str) -> str:
 
 
 def setting_label(name: str) -> str:
+    """'Unseen position (object & receptacle)'; a multi-task key ("push-v3.training" or "push-v3/training")
+    -> 'push-v3: Training (IND)'."""
+    task, sep, setting = folder_setting(name).partition(TASK_SEP)
+    if sep and task and setting:
+        return f"{task}: {setting_label(setting)}"
     return SETTING_LABELS.get(name, _readable(name))
 
 

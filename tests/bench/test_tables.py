@@ -123,3 +123,13 @@ def test_best_is_bold_for_every_method_tied_at_the_printed_precision():
     once, actions = a2[0], a2[2]
     assert [c.split(" ")[0] for c in actions[2:]] == ["**40.00**", "45.00", "**40.00**"]
     assert [c.split(" ")[0] for c in once[2:]] == ["**0.500**", "0.200", "**0.500**"]
+
+
+def test_a_multi_task_setting_row_names_its_task_and_the_setting_in_the_papers_words():
+    # Meta-World's settings are "task.setting" in the run folder and "task/setting" in summary.json
+    from bench.names import setting_label
+
+    assert setting_label("push-v3.mid_episode_reposition") == "push-v3: Mid-episode object reposition"
+    assert setting_label("push-v3/training") == "push-v3: Training (IND)"
+    assert setting_label("pick-place-v3.heavy_object") == "pick-place-v3: Heavy object"
+    assert setting_label("unseen_table") == "Unseen table"  # single-task names unchanged
