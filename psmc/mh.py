@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import psmc.chunk_distribution as cd
 from psmc.config import MHConfig, check_traced_scalars
 from psmc.keys import check_key
-from psmc.protocols import check_protocols, check_state
+from psmc.protocols import check_protocols, check_state, step_world
 from psmc._tree import broadcast_state, get_at, set_at, where
 
 Array = jax.Array
@@ -53,7 +53,7 @@ def _one_chunk(key, policy, world, state, inverse_temperature, top_k, target):
     logits = policy.logits(world.observe(state))
     cd.check_logits_shape(logits)
     tokens, log_q, log_q_beta, _ = cd.propose_tokens(k_tok, logits, inverse_temperature, top_k)
-    next_state, info = world.step(state, policy.decode(tokens), k_world)
+    next_state, info = step_world(world, state, policy.decode(tokens), k_world)
     if target == "full":
         if "log_prob" not in info:
             raise ValueError('target="full" needs the world to return info["log_prob"] = log T(xi | s, A)')

@@ -6,6 +6,7 @@ recompiles. psmc only ever calls the methods below, always under ``jax.vmap`` ov
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import jax
@@ -61,3 +62,14 @@ def check_state(state0: Any) -> None:
     batch particles along the leaves' leading axis."""
     if not jax.tree_util.tree_leaves(state0):
         raise ValueError(f"state0 must be a pytree with at least one array leaf (the world's state), got {state0!r}")
+
+
+def step_world(world: Any, state: State, actions: Any, key: Array) -> tuple[State, dict]:
+    """``world.step(state, actions, key)``, with a ValueError naming ``world.step`` (at trace time) unless it
+    returns the protocol's pair ``(next_state, info)`` with ``info`` a dict."""
+    out = world.step(state, actions, key)
+    if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], Mapping)):
+        got = (f"a tuple of {len(out)}" if isinstance(out, tuple) else
+               f"an array of shape {tuple(out.shape)}" if hasattr(out, "shape") else type(out).__name__)
+        raise ValueError(f"world.step(state, actions, key) must return (next_state, info) with info a dict, got {got}")
+    return out

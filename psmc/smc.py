@@ -25,7 +25,7 @@ import psmc.chunk_distribution as cd
 from psmc._tree import broadcast_state, take_particles
 from psmc.config import PowerSMCConfig, check_traced_scalars
 from psmc.keys import check_key
-from psmc.protocols import check_protocols, check_state
+from psmc.protocols import check_protocols, check_state, step_world
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
 from psmc.weights import all_invalid, ess, logsumexp, normalize
@@ -96,7 +96,8 @@ def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Ar
     tokens, log_q, log_q_beta, valid = jax.vmap(lambda k, z: cd.propose_tokens(k, z, exponent, top_k))(
         jax.random.split(k_tokens, num), logits)  # from a_m * z
     actions = jax.vmap(policy.decode)(tokens)
-    next_states, info = jax.vmap(world.step)(states, actions, jax.random.split(k_world, num))
+    next_states, info = jax.vmap(lambda s, a, k: step_world(world, s, a, k))(
+        states, actions, jax.random.split(k_world, num))
     return tokens, log_q, log_q_beta, valid, next_states, info
 
 

@@ -50,6 +50,32 @@ def test_wrong_logits_shape_is_refused_at_trace_time():
         psmc.sample_chunk(jax.random.PRNGKey(0), policy, jnp.int32(0), 0.6)
 
 
+def _bad_step_world(how: str):
+    """The tabular world whose step breaks the protocol's (next_state, info) pair in the way ``how`` names."""
+
+    class BadStepWorld(NamedTuple):
+        world: TabularWorld
+
+        def observe(self, state):
+            return self.world.observe(state)
+
+        def step(self, state, actions, key):
+            next_state, info = self.world.step(state, actions, key)
+            return {"state_only": next_state, "triple": (next_state, info, info), "info_list": (next_state, [])}[how]
+
+    return BadStepWorld(_world())
+
+
+@pytest.mark.parametrize("how, got", [("state_only", r"an array of shape \(\)"), ("triple", "a tuple of 3"), ("info_list", "a dict, got")])
+def test_a_world_step_that_breaks_the_protocol_is_refused_by_name_at_trace_time(how, got):
+    world = _bad_step_world(how)
+    message = rf"world.step\(state, actions, key\) must return \(next_state, info\) .*{got}"
+    with pytest.raises(ValueError, match=message):
+        jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), TabularPolicy(jnp.zeros((3, 1, 2))), world, jnp.int32(0), CFG)
+    with pytest.raises(ValueError, match=message):
+        psmc.mh_plan(jax.random.PRNGKey(0), TabularPolicy(jnp.zeros((3, 1, 2))), world, jnp.int32(0), psmc.MHConfig(horizon=2, block_size=2, num_steps=2))
+
+
 @pytest.mark.parametrize("bad", [jnp.nan, jnp.inf, "empty"])
 def test_invalid_logits_in_some_states_drop_those_particles(bad):
     table = np.zeros((3, 1, 2), np.float32)
