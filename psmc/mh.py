@@ -22,7 +22,7 @@ import jax.numpy as jnp
 import psmc.chunk_distribution as cd
 from psmc.config import MHConfig, check_traced_scalars
 from psmc.keys import check_key
-from psmc.protocols import check_protocols, check_state, step_world
+from psmc.protocols import check_protocols, check_state, segment_log_prob, step_world
 from psmc._tree import broadcast_state, get_at, set_at, where
 
 Array = jax.Array
@@ -54,13 +54,7 @@ def _one_chunk(key, policy, world, state, inverse_temperature, top_k, target):
     cd.check_logits_shape(logits)
     tokens, log_q, log_q_beta, _ = cd.propose_tokens(k_tok, logits, inverse_temperature, top_k)
     next_state, info = step_world(world, state, policy.decode(tokens), k_world)
-    if target == "full":
-        if "log_prob" not in info:
-            raise ValueError('target="full" needs the world to return info["log_prob"] = log T(xi | s, A)')
-        log_t = jnp.reshape(info["log_prob"], ())
-    else:
-        log_t = jnp.zeros(())
-    return tokens, log_q, log_q_beta, log_t, next_state
+    return tokens, log_q, log_q_beta, segment_log_prob(info, target, ()), next_state
 
 
 def regenerate(key, policy, world, plan: MHState, start, stop, config: MHConfig) -> MHState:

@@ -10,6 +10,7 @@ from collections.abc import Mapping
 from typing import Any, Protocol, runtime_checkable
 
 import jax
+import jax.numpy as jnp
 
 Array = jax.Array
 State = Any
@@ -73,3 +74,13 @@ def step_world(world: Any, state: State, actions: Any, key: Array) -> tuple[Stat
                f"an array of shape {tuple(out.shape)}" if hasattr(out, "shape") else type(out).__name__)
         raise ValueError(f"world.step(state, actions, key) must return (next_state, info) with info a dict, got {got}")
     return out
+
+
+def segment_log_prob(info: dict, target: str, shape: tuple[int, ...]) -> Array:
+    """float[shape] log T(xi | s, A) of the realised segments, ``info["log_prob"]`` reshaped, for target "full"
+    (a ValueError when the world does not return it); zeros for target "policy", which ignores it."""
+    if target == "policy":
+        return jnp.zeros(shape)
+    if "log_prob" not in info:
+        raise ValueError('target="full" needs the world to return info["log_prob"] = log T(xi | s, A)')
+    return jnp.reshape(info["log_prob"], shape)

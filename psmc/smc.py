@@ -25,7 +25,7 @@ import psmc.chunk_distribution as cd
 from psmc._tree import broadcast_state, take_particles
 from psmc.config import PowerSMCConfig, check_traced_scalars
 from psmc.keys import check_key
-from psmc.protocols import check_protocols, check_state, step_world
+from psmc.protocols import check_protocols, check_state, segment_log_prob, step_world
 from psmc.resampling import RESAMPLERS
 from psmc.schedule import adaptive_next_exponent, chunk_exponents, resample_checks, stage_reweighting
 from psmc.weights import all_invalid, ess, logsumexp, normalize
@@ -99,15 +99,6 @@ def propose_chunk(key: Array, policy: Any, world: Any, states: Any, exponent: Ar
     next_states, info = jax.vmap(lambda s, a, k: step_world(world, s, a, k))(
         states, actions, jax.random.split(k_world, num))
     return tokens, log_q, log_q_beta, valid, next_states, info
-
-
-def _segment_log_prob(info: dict, num: int, target: str) -> Array:
-    """float[N] log T_m(xi_m) for target "full" (from info["log_prob"]), zeros for "policy"."""
-    if target == "policy":
-        return jnp.zeros((num,))
-    if "log_prob" not in info:
-        raise ValueError('target="full" needs the world to return info["log_prob"] = log T(xi | s, A)')
-    return jnp.reshape(info["log_prob"], (num,))
 
 
 def _finite_or_neg_inf(x: Array) -> Array:
@@ -184,7 +175,7 @@ def step(key: Array, state: SMCState, policy: Any, world: Any, stage: Stage) -> 
     tokens, log_q, log_q_beta, valid, next_states, info = propose_chunk(
         k_prop, policy, world, state.world_states, a_now, config.top_k
     )
-    log_t = _segment_log_prob(info, num, config.target)
+    log_t = segment_log_prob(info, config.target, (num,))
     increment = a_now * log_q - log_q_beta + jnp.where(a_now == 1.0, 0.0, (a_now - 1.0) * log_t)
     increment = jnp.where(valid, _finite_or_neg_inf(increment), -jnp.inf)
     log_score = state.log_score + jnp.where(valid, _finite_or_neg_inf(log_q + log_t), -jnp.inf)

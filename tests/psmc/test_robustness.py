@@ -1,4 +1,5 @@
 """Bad policies and invalid logits: clear trace-time errors, NaN-free drop-out, degenerate flag."""
+import dataclasses
 from typing import NamedTuple
 
 import jax
@@ -61,7 +62,8 @@ def _bad_step_world(how: str):
 
         def step(self, state, actions, key):
             next_state, info = self.world.step(state, actions, key)
-            return {"state_only": next_state, "triple": (next_state, info, info), "info_list": (next_state, [])}[how]
+            return {"state_only": next_state, "triple": (next_state, info, info), "info_list": (next_state, []),
+                    "no_log_prob": (next_state, {})}[how]
 
     return BadStepWorld(_world())
 
@@ -74,6 +76,17 @@ def test_a_world_step_that_breaks_the_protocol_is_refused_by_name_at_trace_time(
         jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), TabularPolicy(jnp.zeros((3, 1, 2))), world, jnp.int32(0), CFG)
     with pytest.raises(ValueError, match=message):
         psmc.mh_plan(jax.random.PRNGKey(0), TabularPolicy(jnp.zeros((3, 1, 2))), world, jnp.int32(0), psmc.MHConfig(horizon=2, block_size=2, num_steps=2))
+
+
+def test_the_full_target_without_info_log_prob_is_refused_by_name_and_the_policy_target_ignores_it():
+    world, policy = _bad_step_world("no_log_prob"), TabularPolicy(jnp.zeros((3, 1, 2)))
+    mh_config = psmc.MHConfig(horizon=2, block_size=2, num_steps=2)
+    with pytest.raises(ValueError, match=r'target="full" needs the world to return info\["log_prob"\]'):
+        psmc.power_smc(jax.random.PRNGKey(0), policy, world, jnp.int32(0), dataclasses.replace(CFG, target="full"))
+    with pytest.raises(ValueError, match=r'target="full" needs the world to return info\["log_prob"\]'):
+        psmc.mh_plan(jax.random.PRNGKey(0), policy, world, jnp.int32(0), dataclasses.replace(mh_config, target="full"))
+    assert not psmc.power_smc(jax.random.PRNGKey(0), policy, world, jnp.int32(0), CFG).degenerate
+    assert psmc.mh_plan(jax.random.PRNGKey(0), policy, world, jnp.int32(0), mh_config).tokens.shape == (2, 1)
 
 
 @pytest.mark.parametrize("bad", [jnp.nan, jnp.inf, "empty"])
