@@ -58,6 +58,9 @@ def test_unknown_task_and_setting_are_refused_by_name():
     for steps in (0, 2.5):  # before any simulator is built (a pool would start its workers first)
         with pytest.raises(ValueError, match="episode_steps: expected an int >= 1"):
             make_world("pick-place-v3", backend="pool", episode_steps=steps)
+    for seed in (-1, 2**32, True, 1.0):  # numpy's own error for -1 named nothing
+        with pytest.raises(ValueError, match=r"seed: expected an int in \[0, 2\*\*32 - 1\]"):
+            make_world("pick-place-v3", seed=seed)
     with pytest.raises(ValueError, match="setting: 'mid_episode_reposition' moves a free object"):
         _drawer_reposition()
 

@@ -186,10 +186,15 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
     backend: "local" (one physx_cpu env in this process), "pool" (``num_workers`` spawned physx_cpu
     workers), "ray" (``num_workers`` Ray actors, default 1, one physx_cpu env each: worldmodels.maniskill.ray_actors;
     ``address=`` joins a cluster), or "gpu" (one physx_cuda env with ``num_envs`` rows; needs a GPU and the PhysX GPU library).
+    seed: the seed of the local or GPU simulator's first reset when it is built; every episode's
+    randomisation comes from ``reset(key)``, so no result depends on it (pool and Ray workers build
+    theirs with their index).
     Call ``world.close()`` when done (it stops worker processes).
     """
     if int(chunk_len) < 1:
         raise ValueError(f"chunk_len must be >= 1, got {chunk_len}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**32 - 1:
+        raise ValueError(f"seed: expected an int in [0, 2**32 - 1], got {seed!r}")
     if not np.isfinite(action_noise) or action_noise < 0:
         raise ValueError(f"action_noise must be finite and >= 0, got {action_noise}")
     spec = EnvSpec(env_id=env_id, control_mode=control_mode, reward_mode=reward_mode,

@@ -167,6 +167,8 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
 
     backend: "local" (one env in this process), "pool" (``num_workers`` spawned processes; default:
     the CPU cores), "ray" (``num_workers`` Ray actors, default 1; ``address=`` joins a cluster).
+    seed: the seed of the local simulator's first reset when it is built; every episode's randomisation
+    comes from ``reset(key)``, so no result depends on it (pool and Ray workers build theirs with their index).
     ``executor_kwargs`` go to the executor (e.g. ``slices_per_worker``, ``step_timeout``) and to the
     simulator factory (``warm_start``, ``restore_py``: the planted bugs of the exactness tests).
     rewards: False (default, what planners need): info["reward"] is 0 and, for the tasks of
@@ -183,6 +185,8 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
         raise ValueError(f"setting: unknown setting {setting!r}; known: {SETTINGS}")
     if not isinstance(chunk_len, int) or isinstance(chunk_len, bool) or chunk_len < 1:
         raise ValueError(f"chunk_len: expected an int >= 1, got {chunk_len!r}")
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**32 - 1:
+        raise ValueError(f"seed: expected an int in [0, 2**32 - 1], got {seed!r}")
     if episode_steps is not None and (not isinstance(episode_steps, int) or isinstance(episode_steps, bool)
                                       or episode_steps < 1):
         raise ValueError(f"episode_steps: expected an int >= 1 or None, got {episode_steps!r}")

@@ -115,6 +115,15 @@ def test_bad_actions_shape_is_refused(pick_world):
         pick_world.step(s0, jnp.zeros((8, 3)), jax.random.key(0))
 
 
+@pytest.mark.parametrize("kwargs, message", [({"seed": -1}, r"seed: expected an int in \[0, 2\*\*32 - 1\], got -1"),
+                                             ({"seed": 2.0}, "seed: expected an int"),
+                                             ({"chunk_len": 0}, "chunk_len must be >= 1"),
+                                             ({"action_noise": -0.1}, "action_noise must be finite and >= 0")])
+def test_bad_arguments_are_refused_by_name_before_a_simulator_is_built(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        make_world("PickCube-v1", backend="local", **kwargs)
+
+
 def test_action_noise_changes_outcome_and_reports_log_prob():
     world = make_world("PickCube-v1", backend="local", action_noise=0.1)
     try:
