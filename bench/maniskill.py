@@ -17,9 +17,10 @@ import sys
 
 from bench.experiment import pytree_fingerprint, run_and_report
 from bench.methods import MethodSpec
-from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
+from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders, table_a1
 from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train, random_chunk_policy
+from policies.validate import positive_int
 from worldmodels.maniskill import settings as ms
 from worldmodels.maniskill.settings import AXES, CHUNK_LEN, SettingWorld, make_base_world
 

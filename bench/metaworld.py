@@ -22,13 +22,14 @@ import numpy as np
 
 from bench.experiment import pytree_fingerprint, run_and_report
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
-from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int, split_names
+from bench.options import add_policy_options, add_run_options, experiment_from_args, split_names
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 from bench.report import run_report, summary_to_json
 from bench.store import normalise, write_json_atomic, write_text_atomic
 from bench.summary import summarize
 from bench.tables import report_markdown
 from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
+from policies.validate import positive_int
 from worldmodels.metaworld import make_world, sim as mw
 from worldmodels.metaworld.sim import task_names
 from worldmodels.metaworld.world import CHUNK_LEN, DEFAULT_EPISODE_STEPS, EPISODE_STEPS

@@ -12,35 +12,13 @@ from bench.experiment import Experiment
 from bench.profiles import Profile
 from bench.report import build_report
 from bench.store import RunStore, writable_folder
-from policies.validate import MAX_SEED
+from policies.validate import positive_int, seed_int
 from worldmodels.ray_cluster import host_port
 
 
 def split_names(given: Sequence[str]) -> list[str]:
     """The names in an option's values, each space or comma separated: ["a,b", "c"] -> ["a", "b", "c"]."""
     return [n for g in given for n in g.replace(",", " ").split()]
-
-
-def positive_int(option: str, minimum: int = 1, maximum: int | None = None):
-    """An argparse type: an int >= ``minimum`` (default 1) and <= ``maximum`` (if given), else an error
-    naming ``option``."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{option} must be >= {minimum}, got {value}")
-        if maximum is not None and value > maximum:
-            raise argparse.ArgumentTypeError(f"{option} must be <= {maximum}, got {value}")
-        return value
-    return parse
-
-
-def seed_int(option: str):
-    """An argparse type: a seed in [0, policies.validate.MAX_SEED] (a negative --seed failed only at the report,
-    in numpy's seed sequence; 2**32 gave seed 0's episodes)."""
-    return positive_int(option, 0, MAX_SEED)
 
 
 WORLD_MODEL_HELP = {

@@ -38,7 +38,7 @@ from bench.methods import MethodSpec
 from bench.metrics import METRIC_LABELS
 from bench.names import TRAINING_AXIS, axis_label
 from bench.options import (add_execution_options, add_output_options, add_policy_options, add_settings_option,
-                           execution_from_args, expand_names, positive_int)
+                           execution_from_args, expand_names)
 from bench.plot import save_figure
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile, decoders
 from bench.report import episode_seconds, machine_line, run_report
@@ -46,6 +46,7 @@ from bench.store import RunStore, write_json_atomic, write_text_atomic
 from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, estimate_json, summarize
 from bench.tables import MISSING, format_or_missing, markdown_table
 from bench.toy import attach_toy_world, load_policy, toy_axes
+from policies.validate import positive_int
 
 DESCRIPTION = __doc__ + """
 Examples:

@@ -18,12 +18,13 @@ import jax
 import jax.numpy as jnp
 
 from bench.experiment import pytree_fingerprint, run_and_report
-from bench.options import add_policy_options, add_run_options, experiment_from_args, positive_int
+from bench.options import add_policy_options, add_run_options, experiment_from_args
 from bench.profiles import PROFILES
 from bench.report import build_report
 from policies import mlp
 from policies.binned import BinnedChunkPolicy
 from policies.toy_policy import load_or_train_toy_policy
+from policies.validate import positive_int
 from worldmodels import toy
 from worldmodels.clone import ResampledWorld, clonable
 from worldmodels.learned.quality import write_quality_report

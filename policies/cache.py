@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from policies.binned import BinnedChunkPolicy, make_policy
-from policies.validate import CacheFolderError
+from policies.validate import CacheFolderError, seed_int
 
 
 def json_digest(obj) -> str:
@@ -116,7 +116,7 @@ def load_or_train_command(prog: str, what: str, load_or_train, config_type, defa
                                      "training record (JSON).")
     parser.add_argument("--cache-dir", default=default_cache_dir, metavar="DIR",
                         help=f"the policy cache (.npz + JSON; default {default_cache_dir})")
-    parser.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    parser.add_argument("--seed", type=seed_int("--seed"), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
     args = parser.parse_args(argv)
     _, meta = load_or_train(args.cache_dir, config_type(seed=args.seed), verbose=True)
     print(json.dumps(meta, indent=1))

@@ -24,6 +24,7 @@ import psmc
 from policies.bc import TrainConfig, train
 from policies.binned import BinnedChunkPolicy
 from policies.cache import cached, ensure_cache_dir, load_policy, save_policy
+from policies.validate import positive_int, seed_int
 from worldmodels.rollout import unroll
 from worldmodels.toy import SETTINGS, make_world
 
@@ -101,14 +102,12 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m policies.toy_policy",
                                 description="Train/load the toy BC policy and measure baseline decoding per setting.")
     p.add_argument("--cache-dir", default=DEFAULT_CACHE_DIR, help="where the .npz/.json policy cache lives")
-    p.add_argument("--seed", type=int, default=0, help="training seed")
-    p.add_argument("--episodes", type=int, default=128, help="closed-loop episodes per setting")
+    p.add_argument("--seed", type=seed_int("--seed"), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
+    p.add_argument("--episodes", type=positive_int("--episodes"), default=128, help="closed-loop episodes per setting")
     p.add_argument("--temperature", type=float, default=0.6, help="decoding temperature (paper: 0.6)")
     p.add_argument("--settings", nargs="*", default=None, help="settings to evaluate (default: all 16)")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     a = p.parse_args(argv)
-    if a.episodes < 1:
-        p.error("--episodes: expected >= 1")
     t0 = time.time()
     policy = load_or_train_toy_policy(a.cache_dir, a.seed, verbose=True)
     print(f"policy ready in {time.time() - t0:.1f} s", flush=True)

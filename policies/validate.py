@@ -1,9 +1,11 @@
 """One validator for the training configurations (toy / ManiSkill / Meta-World policies, the learned
 world model): each field is checked by kind, and the first offending field is named in the
 ``ValueError`` before any work starts. ``CacheFolderError``: their cache folder cannot be made
-(``policies.cache.ensure_cache_dir``, also before any work). No JAX here: the command line imports it."""
+(``policies.cache.ensure_cache_dir``, also before any work). ``positive_int`` / ``seed_int``: the argparse
+types of bench's and policies' command lines. No JAX here: the command line imports it."""
 from __future__ import annotations
 
+import argparse
 import math
 from typing import Any, Iterable
 
@@ -49,3 +51,27 @@ def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_
         v = getattr(config, f)
         if not isinstance(v, bool):
             raise ValueError(f"{f}: expected a bool, got {v!r}")
+
+
+# ---- the command lines' argparse types (bench's and policies'): an error names the option
+
+def positive_int(option: str, minimum: int = 1, maximum: int | None = None):
+    """An argparse type: an int >= ``minimum`` (default 1) and <= ``maximum`` (if given), else an error
+    naming ``option``."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{option} must be >= {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"{option} must be <= {maximum}, got {value}")
+        return value
+    return parse
+
+
+def seed_int(option: str):
+    """An argparse type: a seed in [0, MAX_SEED] (a negative --seed failed only at the report,
+    in numpy's seed sequence; 2**32 gave seed 0's episodes)."""
+    return positive_int(option, 0, MAX_SEED)

@@ -37,3 +37,19 @@ def test_the_command_loads_its_seeds_config_from_its_cache_dir(tmp_path, capsys)
         load_or_train_command("prog", "policy", load_or_train, MetaWorldTrainConfig, ".cache/policies",
                               ["--seeds", "3"])
     assert exc.value.code == 2 and len(calls) == 1  # refused before the call
+
+
+@pytest.mark.parametrize("argv, message", [(["--seed", "-1"], "--seed must be >= 0, got -1"),
+                                           (["--seed", str(2**32)], f"--seed must be <= {2**32 - 1}")])
+def test_a_seed_outside_32_bits_is_refused_by_argparse_naming_the_option(argv, message, capsys):
+    # before: the training config's ValueError traceback (toy) or numpy's bare error (simulators)
+    from policies import toy_policy
+
+    calls = []
+    with pytest.raises(SystemExit) as exc:
+        load_or_train_command("prog", "policy", lambda *a, **k: calls.append(a), MetaWorldTrainConfig,
+                              ".cache/policies", argv)
+    assert exc.value.code == 2 and not calls and message in capsys.readouterr().err
+    with pytest.raises(SystemExit) as exc:
+        toy_policy.main(argv)
+    assert exc.value.code == 2 and message in capsys.readouterr().err
