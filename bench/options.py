@@ -8,7 +8,7 @@ import argparse
 from typing import Mapping, Sequence
 
 from bench.executors import Execution
-from bench.experiment import Experiment
+from bench.experiment import Experiment, run_config
 from bench.profiles import Profile
 from bench.report import build_report
 from bench.store import RunStore, writable_folder
@@ -153,7 +153,8 @@ def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequen
 
 def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace, *, run: str,
                          profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]], report=None):
-    """The validated ``Experiment`` and output folder of a run; ``None`` after ``--report-only``.
+    """The validated ``Experiment`` and output folder of a run (the folder checked as ``RunStore.open`` will, but
+    for the world and policy, not known yet); ``None`` after ``--report-only``.
 
     With ``--report-only`` the report of the episodes already in ``--out`` is printed (under the
     profile recorded there: ``report(exp, store) -> markdown``, the run's own as in ``run_and_report``;
@@ -179,6 +180,9 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
         print(report(exp, store) if report is not None else
               build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
         return None
+    # the folder's checks (no run there without --resume; the same config with it) before the policy is loaded or
+    # trained (minutes) and the simulators start: only what those two add to config.json is compared later
+    RunStore.check_open(out, run_config(exp), args.resume, later=("world", "policy"))
     return exp, out
 
 

@@ -22,7 +22,7 @@ import os
 import re
 import socket
 import tempfile
-from typing import Any, Iterable
+from typing import Any, Iterable, Sequence
 
 CONFIG_NAME = "config.json"
 LOCK_NAME = ".lock"
@@ -112,8 +112,8 @@ def config_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:
     return [] if stored == new else [f"{prefix}: {stored!r} in the folder != {new!r} now"]
 
 
-def _without_methods(config: Any) -> Any:
-    return {k: v for k, v in config.items() if k != "methods"} if isinstance(config, dict) else config
+def _without(config: Any, keys: Sequence[str]) -> Any:
+    return {k: v for k, v in config.items() if k not in keys} if isinstance(config, dict) else config
 
 
 def _check_name(kind: str, name: str) -> str:
@@ -151,30 +151,41 @@ class RunStore:
         must have the same parameters, a method new to the folder is added to its config.json.
         A folder without config.json is started fresh either way.
         """
-        config = normalise(config)
-        path = os.path.join(out_dir, CONFIG_NAME)
-        if os.path.exists(path):
-            if not resume:
-                raise RunFolderError(
-                    f"--out {out_dir!r} already holds a run ({path}); pass --resume to continue it, "
-                    "or choose another --out")
-            stored = cls.open_readonly(out_dir).config
-            diffs = config_differences(_without_methods(stored), _without_methods(config))
-            shared = set(stored.get("methods", {})) & set(config.get("methods", {}))
-            diffs += config_differences({m: stored["methods"][m] for m in shared},
-                                        {m: config["methods"][m] for m in shared}, "methods")
-            if diffs:
-                raise ConfigMismatchError(
-                    f"--resume: the run in {out_dir!r} was made with a different config, refusing to "
-                    "mix results; use another --out or the same options. Differences:\n  "
-                    + "\n  ".join(diffs))
-            # methods new to this folder are added to its config (their episodes do not exist yet)
-            config = {**stored, "methods": {**stored.get("methods", {}), **config.get("methods", {})}}
+        config = cls._config_to_write(out_dir, config, resume)
         store = cls(out_dir, config)
         store._acquire_lock()
         store._remove_temporaries()
-        write_json_atomic(path, config)
+        write_json_atomic(os.path.join(out_dir, CONFIG_NAME), config)
         return store
+
+    @classmethod
+    def check_open(cls, out_dir: str, config: dict, resume: bool, later: Sequence[str] = ()) -> None:
+        """The checks of ``open`` (the same errors), reading only, with the top-level keys in ``later`` left
+        out: what a run can check before it loads (or trains) the policy and builds the world that
+        ``later`` ("policy", "world") describe."""
+        cls._config_to_write(out_dir, config, resume, skip=tuple(later))
+
+    @classmethod
+    def _config_to_write(cls, out_dir: str, config: dict, resume: bool, skip: tuple = ()) -> dict:
+        """``config`` merged with the folder's (``open``'s rules), or RunFolderError / ConfigMismatchError."""
+        config = normalise(config)
+        path = os.path.join(out_dir, CONFIG_NAME)
+        if not os.path.exists(path):
+            return config
+        if not resume:
+            raise RunFolderError(f"--out {out_dir!r} already holds a run ({path}); pass --resume to continue it, "
+                                 "or choose another --out")
+        stored = cls.open_readonly(out_dir).config
+        diffs = config_differences(_without(stored, ("methods", *skip)), _without(config, ("methods", *skip)))
+        shared = set(stored.get("methods", {})) & set(config.get("methods", {}))
+        diffs += config_differences({m: stored["methods"][m] for m in shared},
+                                    {m: config["methods"][m] for m in shared}, "methods")
+        if diffs:
+            raise ConfigMismatchError(
+                f"--resume: the run in {out_dir!r} was made with a different config, refusing to "
+                "mix results; use another --out or the same options. Differences:\n  " + "\n  ".join(diffs))
+        # methods new to this folder are added to its config (their episodes do not exist yet)
+        return {**stored, "methods": {**stored.get("methods", {}), **config.get("methods", {})}}
 
     @classmethod
     def open_readonly(cls, out_dir: str) -> "RunStore":

@@ -33,7 +33,7 @@ import os
 import sys
 from typing import Mapping, Sequence
 
-from bench.experiment import Experiment, run_and_report
+from bench.experiment import Experiment, run_and_report, run_config
 from bench.methods import MethodSpec
 from bench.metrics import METRIC_LABELS
 from bench.names import TRAINING_AXIS, axis_label
@@ -349,6 +349,7 @@ def main(args: argparse.Namespace) -> int:
     if args.report_only:
         print(report(exp, RunStore.open_readonly(args.out)))
         return 0
+    RunStore.check_open(args.out, run_config(exp), args.resume, later=("world", "policy"))  # before the policy
     attach_toy_world(exp, load_policy(args), args)
     print(f"bench sweep: {len(exp.methods) - 1} grid points + baseline x {len(exp.settings)} settings x "
           f"{exp.episodes} episodes -> {args.out}", file=sys.stderr)

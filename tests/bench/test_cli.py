@@ -125,3 +125,19 @@ def test_learned_world_model_defaults_to_the_best_measured_configuration():
     assert (paper.replan_every, paper.horizon, paper.learned_members, paper.learned_rounds) == (10, 10, 1, 0)
     clone = parsed()  # the other world models keep the profile's protocol
     assert clone.replan_every is None and clone.horizon is None and clone.learned_members is None
+
+
+@pytest.mark.parametrize("run, loader", [
+    ("toy", "bench.toy.load_policy"), ("sweep", "bench.sweep.load_policy"),
+    pytest.param("maniskill", "bench.maniskill.load_or_train", marks=pytest.mark.maniskill),
+    pytest.param("metaworld", "bench.metaworld.load_or_train", marks=pytest.mark.metaworld)])
+@pytest.mark.parametrize("resume, message", [(False, "already holds a run"), (True, "refusing to mix results")])
+def test_a_folder_it_must_not_use_is_refused_before_the_policy_is_loaded(run, loader, resume, message, tmp_path,
+                                                                         monkeypatch, capsys):
+    # the trained policy can take minutes to load or train (Meta-World: 15-20); the refusal came after it
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.json").write_text('{"world_model": "resampled"}')  # another run's folder
+    monkeypatch.setattr(loader, lambda *a, **k: pytest.fail("the policy was loaded before the folder was checked"))
+    assert cli.main([run, "--out", str(out), *(["--resume"] if resume else [])]) == 2
+    assert message in capsys.readouterr().err
