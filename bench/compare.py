@@ -204,7 +204,7 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("folders", nargs="+", metavar="DIR", help="run folders (each with a summary.json)")
-    parser.add_argument("--splits", nargs="+", default=None, metavar="S",
+    parser.add_argument("--splits", nargs="+", action="extend", default=None, metavar="S",
                         help="only these splits: axis names (training, vision, ...) and/or ood_average")
     parser.add_argument("--per-setting", default=None, choices=SPLIT_METRICS, metavar="METRIC",
                         help="also one table per run with a row per setting for METRIC "

@@ -87,7 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="metaworld", profiles=PROFILES, default_profile="quick", axes=axes_for(DEFAULT_TASKS))
     add_policy_options(parser, what="Meta-World multi-task policy",
                        trained_where="collected and trained there (~15-20 min on 2 cores)")
-    parser.add_argument("--tasks", nargs="+", metavar="T", default=None,
+    parser.add_argument("--tasks", nargs="+", action="extend", metavar="T", default=None,
                         help=f"Meta-World v3 tasks (default: {' '.join(DEFAULT_TASKS)}; the trained policy knows these). "
                              "--settings then takes setting names (training, unseen_position, ...), axis names or "
                              "task/setting keys.")

@@ -39,7 +39,7 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
     p_help = "; ".join(p.note for p in profiles.values())
     parser.add_argument("--profile", choices=list(profiles), default=default_profile,
                         help=f"scale of the run (default: {default_profile}). {p_help}.")
-    parser.add_argument("--methods", nargs="+", metavar="M", default=None,
+    parser.add_argument("--methods", nargs="+", action="extend", metavar="M", default=None,
                         help=f"methods to run, space or comma separated, in table order (default: all): "
                              f"{', '.join(methods)}. baseline/lt0.4/lt0.25 decode one chunk per boundary at "
                              "temperature 0.6/0.4/0.25; mh = suffix-regeneration MH (Algorithm A2); "
@@ -76,7 +76,7 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
 def add_settings_option(parser: argparse.ArgumentParser, axes: Mapping[str, Sequence[str]]) -> None:
     """--settings: setting names, axis names or 'all' (resolved by ``expand_names``)."""
     settings = [s for ss in axes.values() for s in ss]
-    parser.add_argument("--settings", nargs="+", metavar="S", default=None,
+    parser.add_argument("--settings", nargs="+", action="extend", metavar="S", default=None,
                         help="settings to run: setting names, axis names (" + ", ".join(axes) +
                              ") or 'all' (default: all " + str(len(settings)) + "): " + ", ".join(settings) + ".")
 

@@ -112,15 +112,16 @@ def _float_list(option: str, low: float, high: float, low_open: bool):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     axes = toy_axes()
     g = parser.add_argument_group("grid (any subset; a dimension not given holds Table A1's value)")
-    g.add_argument("--alpha", nargs="+", type=_float_list("--alpha", 0.0, 1e6, True), default=None, metavar="A",
-                   help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
-    g.add_argument("--particles", nargs="+", type=positive_int("--particles"), default=None, metavar="N",
-                   help=f"particle counts N >= 1 (default {PAPER_PSMC['num_particles']}).")
-    g.add_argument("--horizon", nargs="+", type=positive_int("--horizon"), default=None, metavar="P",
+    g.add_argument("--alpha", nargs="+", action="extend", type=_float_list("--alpha", 0.0, 1e6, True), default=None,
+                   metavar="A", help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
+    g.add_argument("--particles", nargs="+", action="extend", type=positive_int("--particles"), default=None,
+                   metavar="N", help=f"particle counts N >= 1 (default {PAPER_PSMC['num_particles']}).")
+    g.add_argument("--horizon", nargs="+", action="extend", type=positive_int("--horizon"), default=None, metavar="P",
                    help=f"planning horizons P in chunks (default {PAPER_PSMC['horizon']}).")
-    g.add_argument("--ess-threshold", nargs="+", type=_float_list("--ess-threshold", 0.0, 1.0, False), default=None,
-                   metavar="K", help=f"ESS thresholds kappa in [0, 1] (default {PAPER_PSMC['ess_threshold']}).")
-    g.add_argument("--schedule", nargs="+", choices=SCHEDULES, default=None, metavar="SCHEDULE",
+    g.add_argument("--ess-threshold", nargs="+", action="extend", type=_float_list("--ess-threshold", 0.0, 1.0, False),
+                   default=None, metavar="K",
+                   help=f"ESS thresholds kappa in [0, 1] (default {PAPER_PSMC['ess_threshold']}).")
+    g.add_argument("--schedule", nargs="+", action="extend", choices=SCHEDULES, default=None, metavar="SCHEDULE",
                    help="exponent schedules: ramp (Table A1's fixed ramp, default) and/or adaptive (the largest "
                         f"exponent keeping the conditional ESS >= {ADAPTIVE['adaptive_ess']} N).")
     add_settings_option(parser, axes)

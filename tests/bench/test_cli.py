@@ -141,3 +141,17 @@ def test_a_folder_it_must_not_use_is_refused_before_the_policy_is_loaded(run, lo
     monkeypatch.setattr(loader, lambda *a, **k: pytest.fail("the policy was loaded before the folder was checked"))
     assert cli.main([run, "--out", str(out), *(["--resume"] if resume else [])]) == 2
     assert message in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("run, argv, dest, expected", [
+    ("toy", ["--methods", "psmc", "--methods", "mh"], "methods", ["psmc", "mh"]),
+    ("toy", ["--settings", "training", "--settings", "vision"], "settings", ["training", "vision"]),
+    ("sweep", ["--alpha", "2", "--alpha", "3", "4"], "alpha", [2.0, 3.0, 4.0]),
+    ("sweep", ["--particles", "8", "--particles", "16"], "particles", [8, 16]),
+    ("compare", ["a", "b", "--splits", "training", "--splits", "vision"], "splits", ["training", "vision"]),
+    pytest.param("metaworld", ["--tasks", "push-v3", "--tasks", "drawer-open-v3"], "tasks",
+                 ["push-v3", "drawer-open-v3"], marks=pytest.mark.metaworld)])
+def test_a_list_option_given_twice_keeps_both_lists(run, argv, dest, expected):
+    # argparse's default keeps the last one only: `--alpha 2 --alpha 3` ran a sweep of alpha 3 alone, without a word
+    parser, _ = cli.build_parser([run])
+    assert getattr(parser.parse_args([run, *argv]), dest) == expected
