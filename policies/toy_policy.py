@@ -105,7 +105,7 @@ def main(argv=None):
     p.add_argument("--seed", type=seed_int("--seed"), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
     p.add_argument("--episodes", type=positive_int("--episodes"), default=128, help="closed-loop episodes per setting")
     p.add_argument("--temperature", type=float, default=0.6, help="decoding temperature (paper: 0.6)")
-    p.add_argument("--settings", nargs="*", default=None, help="settings to evaluate (default: all 16)")
+    p.add_argument("--settings", nargs="*", action="extend", default=None, help="settings to evaluate (default: all 16)")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     a = p.parse_args(argv)
     t0 = time.time()
