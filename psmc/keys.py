@@ -1,4 +1,4 @@
-"""The one check of a PRNG key argument, made at every psmc entry that takes a key.
+"""The one check of a PRNG key argument, made at every psmc entry that takes a key (and by the worlds' ``reset``).
 
 JAX's own error for a wrong key (``JAX encountered invalid PRNG key data ... Got 0``) does not say which
 argument was wrong. It also comes from inside the sampler. This check reads only the key's shape and

@@ -35,6 +35,7 @@ from typing import Any, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from psmc.keys import check_key
 from psmc.protocols import check_methods
 
 Array = jax.Array
@@ -74,6 +75,7 @@ class ClonableWorld(NamedTuple):
 
     def reset(self, key: Array) -> CloneState:
         """``world.reset`` with one half of ``key``; the other half seeds the carried stream."""
+        check_key(key)
         k_reset, k_stream = jax.random.split(key)
         return self.attach(self.world.reset(k_reset), k_stream)
 

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from psmc.keys import check_key
 from worldmodels.toy_settings import AXES, SETTINGS, SettingSpec, get_setting
 
 __all__ = ["ToyState", "ToyWorld", "make_world", "SETTINGS", "AXES", "OBS_DIM", "OBS_LAYOUT"]
@@ -232,6 +233,7 @@ class ToyWorld(NamedTuple):
     # ---- episodes ----
     def reset(self, key: jax.Array) -> ToyState:
         """A fresh episode of this setting (setting-specific randomisation). key: PRNG key."""
+        check_key(key)
         ks = jax.random.split(key, 10)
         two_obj = self.num_objects >= 2
         two_rec = self.num_receptacles >= 2

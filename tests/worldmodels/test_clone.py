@@ -131,6 +131,9 @@ def test_wrappers_forward_sizes_and_refuse_unknown_models():
         planner_world(env, "oracle")
     with pytest.raises(ValueError, match="learned"):
         planner_world(env, "learned")
+    for world in (env, planner_world(env, "resampled")):  # a gym-style reset(0): refused by name
+        with pytest.raises(ValueError, match="key must be one PRNG key"):
+            world.reset(0)
     state = env.reset(jax.random.PRNGKey(0))
     assert isinstance(state, CloneState) and state.rng.dtype == jnp.uint32
     typed = env.attach(state.inner, jax.random.key(3))

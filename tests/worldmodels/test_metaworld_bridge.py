@@ -71,8 +71,11 @@ def _drawer_reposition():
     _check_setting("mid_episode_reposition", shared_sim("drawer-open-v3").layout)
 
 
-def test_bad_actions_are_refused_by_name():
+def test_bad_actions_and_keys_are_refused_by_name():
     world = shared_world("pick-place-v3")
+    for key in (0, jax.random.split(jax.random.key(0), 2)):  # a gym-style seed; a batch of keys unvmapped
+        with pytest.raises(ValueError, match="key must be one PRNG key"):
+            world.reset(key)
     s = world.reset(jax.random.key(0))
     with pytest.raises(ValueError, match=r"actions: expected shape \(chunk_len, 4\)"):
         world.step(s, jnp.zeros((8, 3)), jax.random.key(1))

@@ -65,6 +65,9 @@ def test_settings_names_and_axes():
         make_world("no_such_setting")
     with pytest.raises(ValueError, match="physics"):
         make_world("training", gravity=9.8)
+    for key in (0, jax.random.split(jax.random.PRNGKey(0), 2)):  # a gym-style seed; a batch of keys unvmapped
+        with pytest.raises(ValueError, match="key must be one PRNG key"):
+            make_world("training").reset(key)
 
 
 def test_step_jit_vmap_shapes_and_chunk_equals_steps():

@@ -39,6 +39,7 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from psmc.keys import check_key
 from worldmodels.maniskill import task_state
 from worldmodels.maniskill.world import ManiSkillState, ManiSkillWorld, make_world
 
@@ -126,6 +127,7 @@ class SettingWorld:
     def reset(self, key) -> ManiSkillState:
         """Episode start for this setting (ManiSkill's randomisation, then the setting's shift and
         its script in ``task``)."""
+        check_key(key)
         k_base, k_shift = jax.random.split(key)
         state = self.base.reset(k_base)
         task = jnp.asarray(task_state.DEFAULTS)

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from psmc.keys import check_key
 from worldmodels.executors import OnRegisteredExecutor, flatten_batch, register_executor, registered
 from worldmodels.executors import release_executor  # noqa: F401  (re-exported: worldmodels.maniskill's API)
 from worldmodels.maniskill.env import BOUNDARY_FIELDS, EnvSpec, StateLayout
@@ -170,6 +171,7 @@ class ManiSkillWorld(OnRegisteredExecutor):
     def reset(self, key) -> ManiSkillState:
         """A new episode with ManiSkill's own randomisation, seeded from ``key``. Jittable/vmappable
         (one host call for a vmapped batch of keys); the same key gives the same episode."""
+        check_key(key)
         seed = jax.random.randint(key, (), 0, 2**31 - 1, dtype=jnp.int32)
         out = jax.pure_callback(functools.partial(_host_reset, self.handle), self._record_shapes(),
                                 seed, vmap_method="expand_dims")

@@ -26,6 +26,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from psmc.keys import check_key
 from worldmodels.executors import OnRegisteredExecutor, flatten_batch, register_executor, registered
 from worldmodels.metaworld.sim import ACT_DIM, OBS_DIM, REPOSITION_TRIES, SCRIPT_DIM, SETTINGS, SimLayout
 
@@ -132,6 +133,7 @@ class MetaWorldWorld(OnRegisteredExecutor):
 
     def reset(self, key) -> MetaWorldState:
         """A new episode of this setting, seeded from ``key`` (jittable, vmappable: one host call)."""
+        check_key(key)
         seed = jax.random.randint(key, (), 0, 2**31 - 1, dtype=jnp.int32)
         D2 = 2 * self.layout.size
         shapes = (jax.ShapeDtypeStruct((D2,), jnp.uint32), jax.ShapeDtypeStruct((SCRIPT_DIM,), jnp.float32),

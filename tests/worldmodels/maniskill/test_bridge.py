@@ -109,7 +109,10 @@ def test_controller_state_and_elapsed_steps_survive_restore():
         world.close()
 
 
-def test_bad_actions_shape_is_refused(pick_world):
+def test_bad_actions_shape_and_keys_are_refused(pick_world):
+    for key in (0, jax.random.split(jax.random.key(0), 2)):  # a gym-style seed; a batch of keys unvmapped
+        with pytest.raises(ValueError, match="key must be one PRNG key"):
+            pick_world.reset(key)
     s0 = pick_world.reset(jax.random.key(0))
     with pytest.raises(ValueError, match="actions must have shape"):
         pick_world.step(s0, jnp.zeros((8, 3)), jax.random.key(0))

@@ -66,6 +66,11 @@ def test_cube_is_moved_just_before_step_5(base):
     assert np.abs(_cube_xy(base, s9) - _cube_xy(base, s8)).max() < 1e-3
 
 
+def test_a_seed_for_a_key_is_refused_by_name(base):
+    with pytest.raises(ValueError, match="key must be one PRNG key"):  # a gym-style reset(0)
+        ms.SettingWorld(base, "unseen_position").reset(0)
+
+
 def test_unknown_setting_is_refused(base):
     with pytest.raises(ValueError, match="setting must be one of"):
         ms.SettingWorld(base, "unseen_table")
