@@ -28,7 +28,7 @@ import numpy as np
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS, episode_arrays
 from bench.names import folder_setting, method_label, setting_label
-from bench.store import RunFolderError, RunStore, writable_file, write_text_atomic
+from bench.store import CONFIG_NAME, RunFolderError, RunStore, writable_file, write_text_atomic
 from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import MISSING, format_difference, markdown_table, split_label
 
@@ -42,18 +42,23 @@ SPLIT_METRICS = ("success_once", "success_at_end", "actions")
 
 class Run(NamedTuple):
     """One run folder's report: its summary (read back from summary.json), a label naming its setting,
-    and the rest of summary.json (world_model, replan_every, profile, seed, diagnostics)."""
+    the rest of summary.json (world_model, replan_every, profile, diagnostics) and the folder's config.json
+    (run, seed, world, policy: what fixes its episodes)."""
 
     label: str
     summary: Summary
     meta: dict
+    config: dict
 
 
 def load_run(folder: str) -> Run:
-    """The summary.json of a run folder, with a readable label; a clear error if it is missing."""
+    """The summary.json of a run folder, with a readable label (a clear error if it is missing), and its
+    config.json ({} without one: a summary.json copied on its own still compares side by side)."""
     path = os.path.join(folder, "summary.json")
     if not os.path.isfile(path):
         raise RunFolderError(f"{path} not found: run the benchmark (or --report-only) there first")
+    has_config = os.path.isfile(os.path.join(folder, CONFIG_NAME))
+    config = RunStore.open_readonly(folder).config if has_config else {}
     with open(path) as f:
         meta = json.load(f)
     try:
@@ -64,7 +69,11 @@ def load_run(folder: str) -> Run:
     episodes = f"{min(cells)}-{max(cells)}" if cells and min(cells) != max(cells) else (str(cells[0]) if cells else "0")
     label = (f"`{meta['world_model']}`, replan every {meta.get('replan_every', '?')}"
              f" ({meta.get('profile', '?')}, {episodes} ep.)")
-    return Run(label, summary, meta)
+    return Run(label, summary, meta, config)
+
+
+def world_name(run: Run) -> str:
+    return str(run.config.get("world", {}).get("name", "?"))
 
 
 def _splits(summary: Summary) -> list[tuple[str, str]]:
@@ -138,6 +147,8 @@ def settings_table(run: Run, metric: str = "success_once") -> str:
 
 def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
                      per_setting: str | None = None) -> str:
+    if len({world_name(r) for r in runs}) > 1:  # runs of several worlds side by side: each label names its world
+        runs = [r._replace(label=f"{world_name(r)}: {r.label}") for r in runs]
     detail = "".join("\n" + settings_table(r, per_setting) for r in runs) if per_setting else ""
     return ("### Values: Success@once / Success@end / Actions (lower is better) per split\n\n"
             + values_table(runs, splits)
@@ -150,10 +161,10 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     """The table of ``--across``: ``method`` of each later run minus the first run's, paired by
     (setting, episode), per split (see the module docstring)."""
     runs = [load_run(f) for f in folders]
-    seeds = {r.meta.get("seed") for r in runs}
-    if len(seeds) > 1:
-        raise RunFolderError(f"--across: the runs' seeds differ ({sorted(map(str, seeds))}): their episodes are not "
-                             "the same ones")
+    for what, values in (("seeds", {r.config.get("seed") for r in runs}), ("worlds", {world_name(r) for r in runs})):
+        if len(values) > 1:
+            raise RunFolderError(f"--across: the runs' {what} differ ({', '.join(sorted(map(str, values)))}): their "
+                                 "episodes are not the same ones")
     labels = [f"run {i}" for i in range(len(runs))]
     axes = {a: list(ss) for a, ss in runs[0].summary.axis_settings.items()}
     cells = {}
@@ -181,7 +192,7 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     axes = {a: ss for a, ss in shared.items() if ss}
     if not axes:
         raise RunFolderError(f"--across: no setting has episodes of {method!r} in every run")
-    seed = runs[0].meta.get("seed") or 0
+    seed = runs[0].config.get("seed", 0)
     summary = summarize(cells, axes, labels, baseline=labels[0], num_resamples=num_resamples, seed=seed)
     lines = [f"{method_label(method)} across runs, paired by episode (run i - run 0; **bold**: excludes 0):", ""]
     lines += [f"- run {i}: {folder} ({r.label})" for i, (folder, r) in enumerate(zip(folders, runs))]

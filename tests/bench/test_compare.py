@@ -27,13 +27,13 @@ def noisy_world():
     return world, TabularPolicy(np.array([[[0.5, 0.0]], [[0.0, 0.0]], [[0.0, 2.0]]], np.float32))
 
 
-def run(out, world_model, profile=PROFILE, settings=("training", "shifted"), episodes=6):
+def run(out, world_model, profile=PROFILE, settings=("training", "shifted"), episodes=6, seed=0, world_name="noisy"):
     world, policy = noisy_world()
     axes = {a: [s] for a, s in (("training", "training"), ("shift", "shifted")) if s in settings}
     exp = Experiment(run="tabular", profile=profile, methods=("baseline", "psmc"), settings=settings,
-                     axes=axes, episodes=episodes, seed=0, replan_every=3,
+                     axes=axes, episodes=episodes, seed=seed, replan_every=3,
                      world_model=world_model, world_for_setting=lambda s: world, policy=policy,
-                     world_info={"name": "noisy"}, policy_info={"name": "tabular"}, episode_steps=6, chunk_len=1)
+                     world_info={"name": world_name}, policy_info={"name": "tabular"}, episode_steps=6, chunk_len=1)
     with RunStore.open(str(out), run_config(exp), resume=False) as store:
         run_experiment(exp, store, progress=False, log=lambda s: None)
         build_report(exp, store, num_resamples=50, make_plot=False)
@@ -210,20 +210,26 @@ def test_across_pairs_only_the_episodes_every_run_holds(tmp_path, capsys):
 
 
 def test_across_refuses_runs_it_cannot_pair_naming_why(tmp_path, capsys):
-    """--across needs two folders (a parser error), the same seed (else the episodes differ) and the method in
-    the first run: each refusal is an error line with exit 2 (RunFolderError for load_run's callers)."""
+    """--across needs two folders (a parser error), the same seed and world (else the episodes differ) and the
+    method in the first run: each refusal is an error line with exit 2 (RunFolderError for load_run's callers)."""
     import pytest
 
     run(tmp_path / "a", "clone")
     with pytest.raises(SystemExit) as exc:
         cli.main(["compare", str(tmp_path / "a"), "--across", "psmc"])
     assert exc.value.code == 2 and "argument --across: give at least two run folders" in capsys.readouterr().err
-    summary = json.load(open(tmp_path / "a" / "summary.json"))
-    (tmp_path / "b").mkdir()
-    json.dump({**summary, "seed": 1}, open(tmp_path / "b" / "summary.json", "w"))
+    # the seed and the world are read from config.json (summary.json has neither: the seed check never fired)
+    run(tmp_path / "b", "clone", seed=1)
+    run(tmp_path / "c", "clone", world_name="other")
     folders = [str(tmp_path / "a"), str(tmp_path / "b")]
     assert cli.main(["compare", *folders, "--across", "psmc"]) == 2
-    assert "--across: the runs' seeds differ" in capsys.readouterr().err
+    assert "--across: the runs' seeds differ (0, 1)" in capsys.readouterr().err
+    assert cli.main(["compare", folders[0], str(tmp_path / "c"), "--across", "psmc"]) == 2
+    assert "--across: the runs' worlds differ (noisy, other)" in capsys.readouterr().err
+    # side by side (no pairing), runs of two worlds are shown, each label naming its world
+    assert cli.main(["compare", folders[0], str(tmp_path / "c")]) == 0
+    md = capsys.readouterr().out
+    assert "| noisy: `clone`, replan every 3" in md and "| other: `clone`, replan every 3" in md
     assert cli.main(["compare", *folders[:1], *folders[:1], "--across", "mh"]) == 2
     assert f"--across: {folders[0]} has no episodes of method 'mh'" in capsys.readouterr().err
 
