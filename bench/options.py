@@ -189,7 +189,7 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
 def report_only_store(exp, out: str, profiles: Mapping[str, Profile], args: argparse.Namespace):
     """``--report-only``: the run folder ``out`` opened for reading, ``exp`` set to the profile recorded
     there and, unless --episodes was given, to every episode on disk (whatever the CLI's default)."""
-    store = RunStore.open_readonly(out)
+    store = RunStore.open_readonly(out, run=exp.run)
     exp.profile = profiles.get(store.config.get("profile"), exp.profile)
     if args.episodes is None:
         found = [max(store.finished(s, m), default=-1) + 1 for s in exp.settings for m in exp.methods]

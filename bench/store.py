@@ -188,8 +188,9 @@ class RunStore:
         return {**stored, "methods": {**stored.get("methods", {}), **config.get("methods", {})}}
 
     @classmethod
-    def open_readonly(cls, out_dir: str) -> "RunStore":
-        """Opens an existing run folder for reading (no lock, nothing written but the report)."""
+    def open_readonly(cls, out_dir: str, run: str | None = None) -> "RunStore":
+        """Opens an existing run folder for reading (no lock, nothing written but the report). With ``run``
+        (``--report-only``, which rewrites the folder's report), a folder of another run is refused."""
         path = os.path.join(out_dir, CONFIG_NAME)
         try:
             with open(path) as f:
@@ -198,6 +199,9 @@ class RunStore:
             raise RunFolderError(f"--out {out_dir!r} holds no run (no {CONFIG_NAME})") from None
         except (OSError, json.JSONDecodeError) as err:
             raise RunFolderError(f"cannot read {path}: {err}") from None
+        if run is not None and config.get("run") != run:
+            raise RunFolderError(f"--out {out_dir!r} holds a {config.get('run')!r} run, not a {run!r} one; rebuild its "
+                                 f"report with `python -m bench {config.get('run')} --out {out_dir} --report-only`")
         return cls(out_dir, config)
 
     def _acquire_lock(self) -> None:

@@ -42,7 +42,7 @@ from bench.options import (add_execution_options, add_output_options, add_policy
 from bench.plot import save_figure
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile, decoders
 from bench.report import episode_seconds, machine_line, run_report
-from bench.store import RunStore, write_json_atomic, write_text_atomic
+from bench.store import RunFolderError, RunStore, write_json_atomic, write_text_atomic
 from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, estimate_json, summarize
 from bench.tables import MISSING, format_or_missing, markdown_table
 from bench.toy import attach_toy_world, load_policy, toy_axes
@@ -348,7 +348,12 @@ def main(args: argparse.Namespace) -> int:
     report = lambda e, store: build_sweep_report(e, store, num_resamples=args.bootstrap,  # noqa: E731
                                                  make_plot=not args.no_plot)
     if args.report_only:
-        print(report(exp, RunStore.open_readonly(args.out)))
+        store = RunStore.open_readonly(args.out, run=exp.run)
+        missing = [m for m in exp.methods if m not in store.config["methods"]]
+        if missing:  # the grid options select the grid points to report (the run's own, as in the examples)
+            raise RunFolderError(f"--report-only: {args.out!r} holds no grid point {missing[0]} (it holds "
+                                 f"{', '.join(store.config['methods'])}); give the grid options it was run with")
+        print(report(exp, store))
         return 0
     RunStore.check_open(args.out, run_config(exp), args.resume, later=("world", "policy"))  # before the policy
     attach_toy_world(exp, load_policy(args), args)

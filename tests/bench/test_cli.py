@@ -155,3 +155,15 @@ def test_a_list_option_given_twice_keeps_both_lists(run, argv, dest, expected):
     # argparse's default keeps the last one only: `--alpha 2 --alpha 3` ran a sweep of alpha 3 alone, without a word
     parser, _ = cli.build_parser([run])
     assert getattr(parser.parse_args([run, *argv]), dest) == expected
+
+
+@pytest.mark.parametrize("run", ["toy", "sweep", pytest.param("metaworld", marks=pytest.mark.metaworld)])
+def test_report_only_refuses_another_runs_folder_and_leaves_it_untouched(run, tmp_path, capsys):
+    # `bench toy --report-only` on a Meta-World folder rewrote its results.md and summary.json with empty tables
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "config.json").write_text('{"run": "maniskill", "methods": {}}')
+    assert cli.main([run, "--out", str(out), "--report-only"]) == 2
+    assert (f"holds a 'maniskill' run, not a '{run}' one; rebuild its report with "
+            f"`python -m bench maniskill --out {out} --report-only`") in capsys.readouterr().err
+    assert sorted(p.name for p in out.iterdir()) == ["config.json"]

@@ -67,6 +67,10 @@ def test_small_grid_end_to_end_resume_and_one_trace(tmp_path, capsys, counted_pl
     # without --resume the folder is refused
     assert cli.main(argv) == 2
     assert "pass --resume" in capsys.readouterr().err
+    # --report-only reports the grid points of its options: one the folder lacks is named (it was a KeyError)
+    assert cli.main(BASE + ["--alpha", "2", "--episodes", "2", "--out", out, "--report-only"]) == 2
+    assert "--report-only: " + repr(out) + " holds no grid point psmc-a2-N4-P2-k0.5" in capsys.readouterr().err
+    assert cli.main(argv + ["--report-only", "--no-plot"]) == 0 and "| psmc-a4-N4-P2-k1 |" in capsys.readouterr().out
 
 
 def test_batched_sweep_compiles_once_per_shape_and_compares_the_two_schedules(tmp_path, capsys, monkeypatch):
