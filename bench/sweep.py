@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import argparse
 import datetime
-import math
 import os
 import sys
 from typing import Mapping, Sequence
@@ -46,7 +45,7 @@ from bench.store import RunFolderError, RunStore, write_json_atomic, write_text_
 from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, estimate_json, summarize
 from bench.tables import MISSING, format_or_missing, markdown_table
 from bench.toy import attach_toy_world, load_policy, toy_axes
-from policies.validate import positive_int
+from policies.validate import positive_int, real_in
 
 DESCRIPTION = __doc__ + """
 Examples:
@@ -96,29 +95,16 @@ def sweep_profile(methods: Sequence[MethodSpec], episodes: int, replan_every: in
 
 # -- options --------------------------------------------------------------------------------------
 
-def _float_list(option: str, low: float, high: float, low_open: bool):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        if not (math.isfinite(value) and (value > low if low_open else value >= low) and value <= high):
-            lo = "(" if low_open else "["
-            raise argparse.ArgumentTypeError(f"{option} must lie in {lo}{low:g}, {high:g}], got {text!r}")
-        return value
-    return parse
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     axes = toy_axes()
     g = parser.add_argument_group("grid (any subset; a dimension not given holds Table A1's value)")
-    g.add_argument("--alpha", nargs="+", action="extend", type=_float_list("--alpha", 0.0, 1e6, True), default=None,
-                   metavar="A", help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
+    g.add_argument("--alpha", nargs="+", action="extend", type=real_in("--alpha", 0.0, 1e6, low_open=True),
+                   default=None, metavar="A", help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
     g.add_argument("--particles", nargs="+", action="extend", type=positive_int("--particles"), default=None,
                    metavar="N", help=f"particle counts N >= 1 (default {PAPER_PSMC['num_particles']}).")
     g.add_argument("--horizon", nargs="+", action="extend", type=positive_int("--horizon"), default=None, metavar="P",
                    help=f"planning horizons P in chunks (default {PAPER_PSMC['horizon']}).")
-    g.add_argument("--ess-threshold", nargs="+", action="extend", type=_float_list("--ess-threshold", 0.0, 1.0, False),
+    g.add_argument("--ess-threshold", nargs="+", action="extend", type=real_in("--ess-threshold", 0.0, 1.0),
                    default=None, metavar="K",
                    help=f"ESS thresholds kappa in [0, 1] (default {PAPER_PSMC['ess_threshold']}).")
     g.add_argument("--schedule", nargs="+", action="extend", choices=SCHEDULES, default=None, metavar="SCHEDULE",

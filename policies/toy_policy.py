@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 import time
@@ -24,7 +25,7 @@ import psmc
 from policies.bc import TrainConfig, train
 from policies.binned import BinnedChunkPolicy
 from policies.cache import cached, ensure_cache_dir, load_policy, save_policy
-from policies.validate import positive_int, seed_int
+from policies.validate import positive_int, real_in, seed_int
 from worldmodels.rollout import unroll
 from worldmodels.toy import SETTINGS, make_world
 
@@ -104,8 +105,10 @@ def main(argv=None):
     p.add_argument("--cache-dir", default=DEFAULT_CACHE_DIR, help="where the .npz/.json policy cache lives")
     p.add_argument("--seed", type=seed_int("--seed"), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
     p.add_argument("--episodes", type=positive_int("--episodes"), default=128, help="closed-loop episodes per setting")
-    p.add_argument("--temperature", type=float, default=0.6, help="decoding temperature (paper: 0.6)")
-    p.add_argument("--settings", nargs="*", action="extend", default=None, help="settings to evaluate (default: all 16)")
+    p.add_argument("--temperature", type=real_in("--temperature", 0.0, math.inf), default=0.6,
+                   help="decoding temperature >= 0 (paper: 0.6; 0 is greedy)")
+    p.add_argument("--settings", nargs="*", action="extend", choices=list(SETTINGS), default=None, metavar="S",
+                   help="settings to evaluate (default: all 16)")
     p.add_argument("--json", default=None, help="also write the results to this JSON file")
     a = p.parse_args(argv)
     t0 = time.time()

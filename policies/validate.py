@@ -1,8 +1,8 @@
 """One validator for the training configurations (toy / ManiSkill / Meta-World policies, the learned
 world model): each field is checked by kind, and the first offending field is named in the
 ``ValueError`` before any work starts. ``CacheFolderError``: their cache folder cannot be made
-(``policies.cache.ensure_cache_dir``, also before any work). ``positive_int`` / ``seed_int``: the argparse
-types of bench's and policies' command lines. No JAX here: the command line imports it."""
+(``policies.cache.ensure_cache_dir``, also before any work). ``positive_int`` / ``seed_int`` / ``real_in``: the
+argparse types of bench's and policies' command lines. No JAX here: the command line imports it."""
 from __future__ import annotations
 
 import argparse
@@ -75,3 +75,17 @@ def seed_int(option: str):
     """An argparse type: a seed in [0, MAX_SEED] (a negative --seed failed only at the report,
     in numpy's seed sequence; 2**32 gave seed 0's episodes)."""
     return positive_int(option, 0, MAX_SEED)
+
+
+def real_in(option: str, low: float, high: float, low_open: bool = False):
+    """An argparse type: a finite number in [low, high] (``low_open``: (low, high]), else an error naming ``option``."""
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+        if not (math.isfinite(value) and (value > low if low_open else value >= low) and value <= high):
+            lo, hi = "(" if low_open else "[", "]" if math.isfinite(high) else ")"
+            raise argparse.ArgumentTypeError(f"{option} must lie in {lo}{low:g}, {high:g}{hi}, got {text!r}")
+        return value
+    return parse

@@ -53,3 +53,24 @@ def test_a_seed_outside_32_bits_is_refused_by_argparse_naming_the_option(argv, m
     with pytest.raises(SystemExit) as exc:
         toy_policy.main(argv)
     assert exc.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_the_toy_command_refuses_an_unknown_setting_before_it_trains(monkeypatch, capsys):
+    # it trained the policy (~80 s) and then failed on the setting
+    from policies import toy_policy
+
+    monkeypatch.setattr(toy_policy, "load_or_train_toy_policy", lambda *a, **k: pytest.fail("trained first"))
+    with pytest.raises(SystemExit) as exc:
+        toy_policy.main(["--settings", "training", "nope"])
+    assert exc.value.code == 2 and "argument --settings: invalid choice: 'nope'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", ["-1", "nan", "abc"])
+def test_the_toy_command_refuses_a_bad_temperature_before_it_trains(value, monkeypatch, capsys):
+    # a negative temperature trained the policy first, then failed in sample_chunk
+    from policies import toy_policy
+
+    monkeypatch.setattr(toy_policy, "load_or_train_toy_policy", lambda *a, **k: pytest.fail("trained first"))
+    with pytest.raises(SystemExit) as exc:
+        toy_policy.main([f"--temperature={value}"])
+    assert exc.value.code == 2 and "argument --temperature: --temperature must" in capsys.readouterr().err
