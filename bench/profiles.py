@@ -5,7 +5,7 @@ printed in every table header.
 alpha=2.5, kappa=0.5, 7 ramping chunks, ESS check every 2 chunks; mh P=B=10, M=64, alpha=2.5,
 T=0.6; planners replan every P=10 chunks (one plan per 80-step episode, as in the paper).
 ``quick``: what ``make bench`` runs: all settings and methods at Table A1 settings with a quarter of
-the episodes (32), sized to finish in about 10 minutes on a 2-core CPU (its note says so).
+the episodes (32); on the 2-core CPU it runs in about 90 s (docs/benchmark.md).
 Every profile also defines ``mh-alpha4`` (Appendix J's supplementary MH sweep: alpha = 4.0) and
 ``psmc-adaptive`` (Power-SMC with the adaptive exponent schedule, psmc.schedule, target conditional
 ESS 0.5; the other fields those of ``psmc``), run only when named in --methods.
