@@ -79,9 +79,10 @@ def test_batched_sweep_compiles_once_per_shape_and_compares_the_two_schedules(tm
     before = len(batched._COMPILED)
     out = str(tmp_path / "b")
     # no serial latency subset: the planner is traced only inside the batch programs
-    assert cli.main(BASE + ["--alpha", "1.5", "2.5", "--ess-threshold", "0", "0.7", "--episodes", "3", "--out", out,
-                            "--settings", "training", "--batch-episodes", "2", "--latency-episodes", "0",
-                            "--schedule", "ramp", "adaptive"]) == 0
+    one_setting = [a for a in BASE if a != "unseen_table"]  # --settings training (a second --settings would add to it)
+    assert cli.main(one_setting + ["--alpha", "1.5", "2.5", "--ess-threshold", "0", "0.7", "--episodes", "3", "--out",
+                                   out, "--batch-episodes", "2", "--latency-episodes", "0",
+                                   "--schedule", "ramp", "adaptive"]) == 0
     # baseline and one psmc program per schedule (N=4, P=2): three programs for 8 grid points x 2 batches each
     assert len(batched._COMPILED) - before == 3
     recs = [json.load(open(os.path.join(out, f))) for f in episode_files(out)]
