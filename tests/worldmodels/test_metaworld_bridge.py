@@ -76,6 +76,11 @@ def test_bad_actions_and_keys_are_refused_by_name():
     for key in (0, jax.random.split(jax.random.key(0), 2)):  # a gym-style seed; a batch of keys unvmapped
         with pytest.raises(ValueError, match="key must be one PRNG key"):
             world.reset(key)
+    for kwargs, message in (({"episode_steps": 0}, "episode_steps: expected an int >= 1"),
+                            ({"instruction": "abc"}, "instruction: expected finite numbers"),
+                            ({"instruction": (1.0, float("nan"))}, "instruction: expected finite numbers")):
+        with pytest.raises(ValueError, match=message):  # a string gave numpy's conversion error; 0 steps ran
+            world.with_setting("training", **kwargs)
     s = world.reset(jax.random.key(0))
     with pytest.raises(ValueError, match=r"actions: expected shape \(chunk_len, 4\)"):
         world.step(s, jnp.zeros((8, 3)), jax.random.key(1))

@@ -143,16 +143,31 @@ class MetaWorldWorld(OnRegisteredExecutor):
         return MetaWorldState(*out)
 
     def with_setting(self, setting: str, episode_steps: int | None = None, instruction=None) -> "MetaWorldWorld":
-        """The same executor under another setting (optionally another horizon and instruction)."""
+        """The same executor under another setting (optionally another horizon and instruction: finite numbers)."""
         _check_setting(setting, self.layout)
+        _check_episode_steps(episode_steps)
+        if instruction is not None:
+            try:
+                values = np.asarray(instruction, dtype=np.float64).reshape(-1)
+            except (TypeError, ValueError):
+                values = np.array([np.nan])
+            if not np.all(np.isfinite(values)):
+                raise ValueError(f"instruction: expected finite numbers (e.g. the task one-hot), got {instruction!r}")
+            instruction = tuple(float(x) for x in values)
         return dataclasses.replace(
             self, setting=setting, episode_steps=self.episode_steps if episode_steps is None else int(episode_steps),
-            instruction=self.instruction if instruction is None else tuple(float(x) for x in np.asarray(instruction).reshape(-1)))
+            instruction=self.instruction if instruction is None else instruction)
 
 
 # episodes long enough for each task's scripted expert (docs/metaworld.md: first successes measured)
 EPISODE_STEPS = {"pick-place-v3": 120, "push-v3": 120, "drawer-open-v3": 160, "button-press-topdown-v3": 120}
 DEFAULT_EPISODE_STEPS = 160
+
+
+def _check_episode_steps(episode_steps) -> None:
+    integer = isinstance(episode_steps, (int, np.integer)) and not isinstance(episode_steps, bool)
+    if episode_steps is not None and (not integer or episode_steps < 1):
+        raise ValueError(f"episode_steps: expected an int >= 1 or None, got {episode_steps!r}")
 
 
 def _check_setting(setting: str, layout: SimLayout) -> None:
@@ -189,9 +204,7 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
         raise ValueError(f"chunk_len: expected an int >= 1, got {chunk_len!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**32 - 1:
         raise ValueError(f"seed: expected an int in [0, 2**32 - 1], got {seed!r}")
-    if episode_steps is not None and (not isinstance(episode_steps, int) or isinstance(episode_steps, bool)
-                                      or episode_steps < 1):
-        raise ValueError(f"episode_steps: expected an int >= 1 or None, got {episode_steps!r}")
+    _check_episode_steps(episode_steps)
     factory = MetaWorldSims(task, warm_start=executor_kwargs.pop("warm_start", True),
                             restore_py=executor_kwargs.pop("restore_py", True), rewards=bool(rewards))
     if backend == "local":
