@@ -84,7 +84,8 @@ Examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_run_options(parser, run="metaworld", profiles=PROFILES, default_profile="quick", axes=axes_for(DEFAULT_TASKS))
+    shown = {a: [public_key(s, DEFAULT_TASKS) for s in ss] for a, ss in axes_for(DEFAULT_TASKS).items()}  # task/setting
+    add_run_options(parser, run="metaworld", profiles=PROFILES, default_profile="quick", axes=shown)
     add_policy_options(parser, what="Meta-World multi-task policy",
                        trained_where="collected and trained there (~15-20 min on 2 cores)")
     parser.add_argument("--tasks", nargs="+", action="extend", metavar="T", default=None,

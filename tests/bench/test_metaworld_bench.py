@@ -49,3 +49,11 @@ def test_bad_options_are_refused_by_name(tmp_path, capsys):
         with pytest.raises(SystemExit):  # an empty selection is refused, not read as "all"
             main(["metaworld", *argv, "--out", str(tmp_path / "z")])
         assert f"argument {what} selected" in capsys.readouterr().err
+
+
+def test_help_lists_the_settings_as_summary_json_keys_them(capsys):
+    # it listed the run folder's names ("push-v3.training"), not the task/setting keys of summary.json and the docs
+    with pytest.raises(SystemExit):
+        main(["metaworld", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "push-v3/training" in text.replace("- ", "-") and "push-v3.training" not in text.replace("- ", "-")
