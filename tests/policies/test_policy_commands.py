@@ -56,7 +56,7 @@ def test_a_seed_outside_32_bits_is_refused_by_argparse_naming_the_option(argv, m
 
 
 def test_the_toy_command_refuses_an_unknown_setting_before_it_trains(monkeypatch, capsys):
-    # it trained the policy (~80 s) and then failed on the setting
+    # it trained the policy (tens of seconds) and then failed on the setting
     from policies import toy_policy
 
     monkeypatch.setattr(toy_policy, "load_or_train_toy_policy", lambda *a, **k: pytest.fail("trained first"))

@@ -68,14 +68,16 @@ def _bad_step_world(how: str):
     return BadStepWorld(_world())
 
 
-@pytest.mark.parametrize("how, got", [("state_only", r"an array of shape \(\)"), ("triple", "a tuple of 3"), ("info_list", "a dict, got")])
+@pytest.mark.parametrize("how, got", [("state_only", r"an array of shape \(\)"), ("triple", "a tuple of 3"),
+                                      ("info_list", "a dict, got")])
 def test_a_world_step_that_breaks_the_protocol_is_refused_by_name_at_trace_time(how, got):
-    world = _bad_step_world(how)
+    world, policy = _bad_step_world(how), TabularPolicy(jnp.zeros((3, 1, 2)))
     message = rf"world.step\(state, actions, key\) must return \(next_state, info\) .*{got}"
     with pytest.raises(ValueError, match=message):
-        jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), TabularPolicy(jnp.zeros((3, 1, 2))), world, jnp.int32(0), CFG)
+        jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), policy, world, jnp.int32(0), CFG)
     with pytest.raises(ValueError, match=message):
-        psmc.mh_plan(jax.random.PRNGKey(0), TabularPolicy(jnp.zeros((3, 1, 2))), world, jnp.int32(0), psmc.MHConfig(horizon=2, block_size=2, num_steps=2))
+        psmc.mh_plan(jax.random.PRNGKey(0), policy, world, jnp.int32(0),
+                     psmc.MHConfig(horizon=2, block_size=2, num_steps=2))
 
 
 def test_the_full_target_without_info_log_prob_is_refused_by_name_and_the_policy_target_ignores_it():
