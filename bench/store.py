@@ -163,10 +163,10 @@ class RunStore:
         """The checks of ``open`` (the same errors), reading only, with the top-level keys in ``later`` left
         out: what a run can check before it loads (or trains) the policy and builds the world that
         ``later`` ("policy", "world") describe."""
-        cls._config_to_write(out_dir, config, resume, skip=tuple(later))
+        cls._config_to_write(out_dir, config, resume, later=tuple(later))
 
     @classmethod
-    def _config_to_write(cls, out_dir: str, config: dict, resume: bool, skip: tuple = ()) -> dict:
+    def _config_to_write(cls, out_dir: str, config: dict, resume: bool, later: tuple = ()) -> dict:
         """``config`` merged with the folder's (``open``'s rules), or RunFolderError / ConfigMismatchError."""
         config = normalise(config)
         path = os.path.join(out_dir, CONFIG_NAME)
@@ -176,7 +176,7 @@ class RunStore:
             raise RunFolderError(f"--out {out_dir!r} already holds a run ({path}); pass --resume to continue it, "
                                  "or choose another --out")
         stored = cls.open_readonly(out_dir).config
-        diffs = config_differences(_without(stored, ("methods", *skip)), _without(config, ("methods", *skip)))
+        diffs = config_differences(_without(stored, ("methods", *later)), _without(config, ("methods", *later)))
         shared = set(stored.get("methods", {})) & set(config.get("methods", {}))
         diffs += config_differences({m: stored["methods"][m] for m in shared},
                                     {m: config["methods"][m] for m in shared}, "methods")

@@ -230,6 +230,13 @@ class LocalExecutor(_OnOneSimulator, _Sharded):
         self.ops.close()
 
 
+def check_build_seed(seed: Any) -> None:
+    """ValueError naming ``seed`` unless it is an int in [0, 2**32 - 1]: the seed a simulator is built with
+    (``factory.build(seed)``), checked by the worlds' ``make_world`` before anything is built."""
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**32 - 1:
+        raise ValueError(f"seed: expected an int in [0, 2**32 - 1], got {seed!r}")
+
+
 def _check_timeouts(**timeouts: float) -> None:
     """ValueError naming the first of the executor's timeouts (seconds) that is not > 0."""
     for name, value in timeouts.items():

@@ -32,7 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from psmc.keys import check_key
-from worldmodels.executors import OnRegisteredExecutor, flatten_batch, register_executor, registered
+from worldmodels.executors import OnRegisteredExecutor, check_build_seed, flatten_batch, register_executor, registered
 from worldmodels.executors import release_executor  # noqa: F401  (re-exported: worldmodels.maniskill's API)
 from worldmodels.maniskill.env import BOUNDARY_FIELDS, EnvSpec, StateLayout
 
@@ -195,8 +195,7 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
     """
     if int(chunk_len) < 1:
         raise ValueError(f"chunk_len must be >= 1, got {chunk_len}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**32 - 1:
-        raise ValueError(f"seed: expected an int in [0, 2**32 - 1], got {seed!r}")
+    check_build_seed(seed)
     if not np.isfinite(action_noise) or action_noise < 0:
         raise ValueError(f"action_noise must be finite and >= 0, got {action_noise}")
     spec = EnvSpec(env_id=env_id, control_mode=control_mode, reward_mode=reward_mode,

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from psmc.keys import check_key
-from worldmodels.executors import OnRegisteredExecutor, flatten_batch, register_executor, registered
+from worldmodels.executors import OnRegisteredExecutor, check_build_seed, flatten_batch, register_executor, registered
 from worldmodels.metaworld.sim import ACT_DIM, OBS_DIM, REPOSITION_TRIES, SCRIPT_DIM, SETTINGS, SimLayout
 
 CHUNK_LEN = 8
@@ -148,12 +148,12 @@ class MetaWorldWorld(OnRegisteredExecutor):
         _check_episode_steps(episode_steps)
         if instruction is not None:
             try:
-                values = np.asarray(instruction, dtype=np.float64).reshape(-1)
+                values = tuple(float(x) for x in np.asarray(instruction, dtype=np.float64).reshape(-1))
             except (TypeError, ValueError):
-                values = np.array([np.nan])
-            if not np.all(np.isfinite(values)):
+                values = (float("nan"),)
+            if not all(map(np.isfinite, values)):
                 raise ValueError(f"instruction: expected finite numbers (e.g. the task one-hot), got {instruction!r}")
-            instruction = tuple(float(x) for x in values)
+            instruction = values
         return dataclasses.replace(
             self, setting=setting, episode_steps=self.episode_steps if episode_steps is None else int(episode_steps),
             instruction=self.instruction if instruction is None else instruction)
@@ -202,8 +202,7 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
         raise ValueError(f"setting: unknown setting {setting!r}; known: {SETTINGS}")
     if not isinstance(chunk_len, int) or isinstance(chunk_len, bool) or chunk_len < 1:
         raise ValueError(f"chunk_len: expected an int >= 1, got {chunk_len!r}")
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed <= 2**32 - 1:
-        raise ValueError(f"seed: expected an int in [0, 2**32 - 1], got {seed!r}")
+    check_build_seed(seed)
     _check_episode_steps(episode_steps)
     factory = MetaWorldSims(task, warm_start=executor_kwargs.pop("warm_start", True),
                             restore_py=executor_kwargs.pop("restore_py", True), rewards=bool(rewards))
