@@ -42,8 +42,9 @@ os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_ENTRY_SIZE_BYTES", "0")
 # XLA:CPU compiles faster without its fusion emitters and at backend optimisation level 1: the suite is mostly
 # compilation (a toy psmc plan, N = 64, P = 10: 13.1-13.6 s -> 5.4-5.9 s under load, the same run time), and the
-# plans compute the same bits (tests/suite/test_compiler_flags.py compares a plan with one compiled at XLA's defaults;
-# docs/testing.md; the toy expert's demonstrations differ in their last bits, so the suite's toy policy is its own).
+# plans make the same choices, their floats equal to float32 rounding (bit for bit on some CPUs, not on all:
+# tests/suite/test_compiler_flags.py compares a plan with one compiled at XLA's defaults; docs/testing.md; the toy
+# expert's demonstrations differ in their last bits, so the suite's toy policy is its own).
 # Appended to XLA_FLAGS, so subprocesses inherit them; a flag already set there is kept.
 FAST_COMPILE_XLA_FLAGS = ("--xla_cpu_use_fusion_emitters=false", "--xla_backend_optimization_level=1")
 _xla_flags = os.environ.get("XLA_FLAGS", "").split()

@@ -1,9 +1,12 @@
 """``psmc.smc.init`` / ``step`` / ``stage``: Power-SMC one chunk at a time (BlackJAX's init / step).
 
 Stepping by hand from ``init`` (a Python loop of jitted ``step`` calls, one compile for every chunk)
-gives what ``power_smc`` gives (its scan of the same ``step``): tokens, ancestors, weights, evidence
-and exponents bit for bit (the adaptive schedule goes through the same ``step``; its own tests are
-in test_adaptive_schedule.py).
+gives what ``power_smc`` gives (its scan of the same ``step``): the same tokens, ancestors and resampling
+decisions bit for bit, and the same weights, evidence and exponents to float32 rounding (1e-6, as the pinned
+outputs: XLA compiles a standalone ``step`` and the scan's body into differently fused programs, whose float32
+sums may round differently; seen on an AMD EPYC with AVX-512, 2026-12-24: one weight in five off by one ulp, at
+XLA's default flags and the suite's; a wrong exponent or weight formula moves them by far more). The adaptive
+schedule goes through the same ``step``; its own tests are in test_adaptive_schedule.py.
 """
 import chex
 import jax
@@ -36,7 +39,9 @@ def test_a_loop_of_steps_from_init_is_power_smc():
     stacked = jax.tree_util.tree_map(lambda *x: np.stack(x), *infos)
     np.testing.assert_array_equal(smc.backtrack_plans(stacked.tokens, stacked.ancestors), out.tokens)
     np.testing.assert_array_equal(stacked.ancestors, out.ancestors)
-    np.testing.assert_array_equal(smc.normalize(state.log_weights), out.log_weights)
-    np.testing.assert_array_equal(state.log_evidence, out.log_evidence)
-    np.testing.assert_array_equal(stacked.exponent, out.exponents)
+    np.testing.assert_array_equal(stacked.resampled, out.resampled)
+    float32_rounding = dict(rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(smc.normalize(state.log_weights), out.log_weights, **float32_rounding)
+    np.testing.assert_allclose(state.log_evidence, out.log_evidence, **float32_rounding)
+    np.testing.assert_allclose(stacked.exponent, out.exponents, **float32_rounding)
     assert stacked.resampled.any() and not stacked.resampled.all()  # the loop went through both branches
