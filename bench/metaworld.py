@@ -114,18 +114,23 @@ def _task_list(parser, given) -> tuple:
     return tuple(dict.fromkeys(tasks))
 
 
-def _expand_settings(args, tasks) -> None:
-    """Plain setting names and axis names apply to every task: rewrite them into task/setting keys (an empty
-    list, e.g. a setting none of the tasks has, is refused by ``expand_names``)."""
+def _expand_settings(parser, args, tasks) -> None:
+    """Plain setting names and axis names apply to every task: rewrite them into the run folder's task.setting keys.
+    Any other name is refused here, as typed, with the task/setting keys that the help lists (an empty list, e.g. a
+    setting none of the tasks has, is refused by ``expand_names``)."""
     if not args.settings:
         return
     out = []
     axes = axes_for(tasks)
+    keys = [k for ss in axes.values() for k in ss]
     for item in split_names(args.settings):
         if item in SETTINGS:
-            out += [k for ss in axes.values() for k in ss if k.endswith(TASK_SEP + item)]
-        else:
+            out += [k for k in keys if k.endswith(TASK_SEP + item)]
+        elif folder_setting(item) in keys or item in axes or item == "all":
             out.append(folder_setting(item))
+        else:
+            choices = dict.fromkeys([*(public_key(k, tasks) for k in keys), *SETTINGS, *axes, "all"])
+            parser.error(f"argument --settings: unknown name {item!r} (choose from {', '.join(choices)})")
     args.settings = out
 
 
@@ -200,7 +205,7 @@ def main(args: argparse.Namespace) -> int:
     parser = args._parser
     tasks = _task_list(parser, args.tasks)
     axes = axes_for(tasks)
-    _expand_settings(args, tasks)
+    _expand_settings(parser, args, tasks)
     report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
     prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report)
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs

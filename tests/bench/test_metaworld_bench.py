@@ -44,6 +44,10 @@ def test_bad_options_are_refused_by_name(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["metaworld", "--settings", "moon", "--out", str(tmp_path / "y")])
     assert "argument --settings: unknown name 'moon'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # named as typed, with the task/setting keys of the help (it said 'push-v3.nope')
+        main(["metaworld", "--settings", "push-v3/nope", "--out", str(tmp_path / "y")])
+    err = " ".join(capsys.readouterr().err.split())
+    assert "unknown name 'push-v3/nope' (choose from pick-place-v3/training," in err and "push-v3.training" not in err
     for argv, what in ((["--tasks", ","], "--tasks: no task"), (["--settings", ","], "--settings: no setting"),
                        (["--tasks", "drawer-open-v3", "--settings", "mid_episode_reposition"], "--settings: no setting")):
         with pytest.raises(SystemExit):  # an empty selection is refused, not read as "all"
