@@ -42,13 +42,14 @@ SPLIT_METRICS = ("success_once", "success_at_end", "actions")
 
 class Run(NamedTuple):
     """One run folder's report: its summary (read back from summary.json), a label naming its setting,
-    the rest of summary.json (world_model, replan_every, profile, diagnostics) and the folder's config.json
-    (run, seed, world, policy: what fixes its episodes)."""
+    the rest of summary.json (world_model, replan_every, profile, diagnostics), the folder's config.json
+    (run, seed, world, policy: what fixes its episodes) and the folder as given."""
 
     label: str
     summary: Summary
     meta: dict
     config: dict
+    folder: str
 
 
 def load_run(folder: str) -> Run:
@@ -69,7 +70,7 @@ def load_run(folder: str) -> Run:
     episodes = f"{min(cells)}-{max(cells)}" if cells and min(cells) != max(cells) else (str(cells[0]) if cells else "0")
     label = (f"`{meta['world_model']}`, replan every {meta.get('replan_every', '?')}"
              f" ({meta.get('profile', '?')}, {episodes} ep.)")
-    return Run(label, summary, meta, config)
+    return Run(label, summary, meta, config, folder)
 
 
 def world_name(run: Run) -> str:
@@ -149,6 +150,8 @@ def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
                      per_setting: str | None = None) -> str:
     if len({world_name(r) for r in runs}) > 1:  # runs of several worlds side by side: each label names its world
         runs = [r._replace(label=f"{world_name(r)}: {r.label}") for r in runs]
+    if len({r.label for r in runs}) < len(runs):  # runs the label cannot tell apart (another seed, alpha, policy, ...)
+        runs = [r._replace(label=f"{r.label}, {r.folder}") for r in runs]
     detail = "".join("\n" + settings_table(r, per_setting) for r in runs) if per_setting else ""
     return ("### Values: Success@once / Success@end / Actions (lower is better) per split\n\n"
             + values_table(runs, splits)

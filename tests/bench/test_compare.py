@@ -61,6 +61,11 @@ def test_compare_names_each_setting_and_reads_the_paired_differences(tmp_path, c
     assert f"{base['success_once']['value']:.3f} / {base['success_at_end']['value']:.3f}" in \
         [line for line in md.splitlines() if "| OOD average |" in line][1]
     assert values.count("/") == 4
+    # two runs of one label (here the same run twice; another seed or alpha reads alike): each names its folder
+    assert cli.main(["compare", str(tmp_path / "clone"), str(tmp_path / "clone") + "/"]) == 0
+    labels = [line.split(" | ")[0] for line in capsys.readouterr().out.splitlines() if "| Training (IND) |" in line]
+    assert labels[:2] == [f"| `clone`, replan every 3 (tiny, 6 ep.), {tmp_path / 'clone'}",
+                          f"| `clone`, replan every 3 (tiny, 6 ep.), {tmp_path / 'clone'}/"], labels
     assert cli.main(["compare", str(tmp_path / "clone"), "--per-setting", "actions"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| Shifted |")]
     d = clone["differences_to_baseline"]["settings"]["shifted"]["psmc"]["actions"]
