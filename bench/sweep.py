@@ -342,7 +342,7 @@ def main(args: argparse.Namespace) -> int:
         print(report(exp, store))
         return 0
     RunStore.check_open(args.out, run_config(exp), args.resume, later=("world", "policy"))  # before the policy
-    attach_toy_world(exp, load_policy(args), args)
+    attach_toy_world(exp, load_policy(args, command="bench sweep"), args)
     print(f"bench sweep: {len(exp.methods) - 1} grid points + baseline x {len(exp.settings)} settings x "
           f"{exp.episodes} episodes -> {args.out}", file=sys.stderr)
     run_and_report(exp, args.out, args, report, files=("sweep.md", "sweep.png", "results.md"))

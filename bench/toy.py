@@ -85,15 +85,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.set_defaults(_parser=parser)
 
 
-def load_policy(args: argparse.Namespace):
+def load_policy(args: argparse.Namespace, command: str = "bench toy"):
     """The toy policy the options name: the BC-trained one (cached in --policy-cache) or, with
-    ``--policy-init random``, the same head with untrained weights."""
+    ``--policy-init random``, the same head with untrained weights; the log lines start with ``command``."""
     if args.policy_init == "random":
-        print("bench toy: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
+        print(f"{command}: --policy-init random: untrained weights, a plumbing check only", file=sys.stderr)
         params = mlp.init(jax.random.PRNGKey(args.policy_seed), mlp.MLPConfig())
         return BinnedChunkPolicy(params, -jnp.ones(3, jnp.float32), jnp.ones(3, jnp.float32))
 
-    print(f"bench toy: loading (or training) the toy policy in {args.policy_cache} ...", file=sys.stderr)
+    print(f"{command}: loading (or training) the toy policy in {args.policy_cache} ...", file=sys.stderr)
     return load_or_train_toy_policy(cache_dir=args.policy_cache, seed=args.policy_seed, verbose=True)
 
 
