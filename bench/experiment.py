@@ -24,7 +24,7 @@ import numpy as np
 
 from bench.executors import run_units
 from bench.profiles import Profile
-from bench.report import build_report
+from bench.report import build_report, machine_line
 from bench.runner import check_replan_every
 from bench.store import RunStore, normalise
 from policies.validate import MAX_SEED
@@ -123,7 +123,7 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
                for s in exp.settings for m in exp.methods}
     total = sum(len(v) for v in pending.values())
     already = len(exp.settings) * len(exp.methods) * exp.episodes - total
-    session = {"session": uuid.uuid4().hex[:12], "pid": os.getpid(), "host": socket.gethostname(),
+    session = {"session": uuid.uuid4().hex[:12], "pid": os.getpid(), "host": socket.gethostname(), "machine": machine_line(),
                "started": datetime.datetime.now().isoformat(timespec="seconds"),
                "selection": {"methods": exp.methods, "settings": exp.settings, "episodes": exp.episodes},
                "warmup_s": {}, "written": 0}

@@ -5,7 +5,6 @@ built from a run folder's episodes (``run_report``: the markdown with the Summar
 the sweep's and Meta-World's reports reuse; ``build_report``: the markdown alone)."""
 from __future__ import annotations
 
-import datetime
 import os
 import platform
 from typing import Any, Mapping, NamedTuple, Sequence
@@ -36,8 +35,22 @@ def describe_method(name: str, spec: Mapping) -> str:
 
 
 def machine_line() -> str:
+    """This process's machine, as sessions.jsonl records it for the process that runs a run's episodes."""
     return (f"{os.cpu_count()}-core {platform.machine()} {platform.system()}, "
             f"jax {jax.__version__} on {jax.default_backend()}")
+
+
+def machines_line(store: RunStore, session_ids: set) -> str:
+    """The report's Machine line: the machines and days of the processes that ran the reported episodes (from
+    sessions.jsonl), not of the process that builds the report (a --report-only elsewhere, later)."""
+    ran = [s for s in store.sessions() if s.get("session") in session_ids]
+    machines = dict.fromkeys(s.get("machine", "not recorded")
+                             + (" (the Ray driver; the episodes ran on its cluster's workers)"
+                                if s.get("execution", {}).get("executor") == "ray" else "") for s in ran)
+    days = sorted({str(s.get("started", ""))[:10] for s in ran} - {""})
+    if not machines:
+        return "not recorded (no sessions.jsonl line for these episodes)"
+    return "; ".join(machines) + (f" ({days[0]}" + (f" to {days[-1]}" if len(days) > 1 else "") + ")" if days else "")
 
 
 WORLD_MODEL_TEXT = {
@@ -48,7 +61,7 @@ WORLD_MODEL_TEXT = {
 
 
 def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, sessions: int,
-                  horizon: int | None, chunk_len: int | None) -> str:
+                  horizon: int | None, chunk_len: int | None, machines: str) -> str:
     """The paragraph printed above every table: scale, protocol, intervals, conventions, machine."""
     methods = [m for m in methods if m in config.get("methods", {})]
     replan = config["replan_every"]
@@ -73,7 +86,7 @@ def report_header(config: Mapping, methods: Sequence[str], num_resamples: int, s
         "**Conventions**: " + CONVENTIONS.format(horizon=horizon or "T") + " Latency is measured in one "
         "process per run" + (f"; these results come from {sessions} processes (resumed)" if sessions > 1 else "")
         + ".",
-        f"**Machine**: {machine_line()}; {datetime.date.today().isoformat()}.",
+        f"**Machine** that ran the episodes: {machines}.",
     ]
     return "\n".join(lines)
 
@@ -86,6 +99,7 @@ class RunReport(NamedTuple):
     cells: dict  # (setting, method) -> bench.metrics.episode_arrays of its episodes
     records: dict  # method -> its episode records over the settings
     summary_json: dict  # what summary.json holds
+    machines: str  # the machines and days of the processes that ran these episodes (``machines_line``)
 
 
 def build_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool = True,
@@ -120,7 +134,8 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
                         level=level, seed=exp.seed)
 
     timing = timing_summary(by_method)  # serial latency subset vs batched episodes (below)
-    header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len)
+    machines = machines_line(store, sessions)
+    header = report_header(store.config, exp.methods, num_resamples, len(sessions), horizon, chunk_len, machines)
     if latency_note(timing):
         header += "\n" + latency_note(timing)
     world_model = store.config["world_model"]
@@ -140,7 +155,7 @@ def run_report(exp, store: RunStore, num_resamples: int = 2000, make_plot: bool 
     if make_plot and cells:
         plot_summary(summary, os.path.join(out, "summary.png"),
                      title=f"{exp.run} / {exp.profile.name}: 95% bootstrap intervals")
-    return RunReport(markdown, summary, cells, by_method, summary_json)
+    return RunReport(markdown, summary, cells, by_method, summary_json, machines)
 
 
 DIAGNOSTIC_LABELS = {

@@ -4,7 +4,7 @@ Layout of a run folder::
 
     DIR/config.json                          what fixes every episode's result (checked on --resume)
     DIR/episodes/<setting>/<method>/<i>.json one finished episode (i zero-padded)
-    DIR/sessions.jsonl                       one line per process that ran episodes (warm-up times)
+    DIR/sessions.jsonl                       one line per process that ran episodes (machine, warm-up times)
     DIR/.lock                                pid of the process writing into DIR (removed on exit)
 
 An episode file is written to a temporary name in the same folder, flushed to disk, then renamed
@@ -285,6 +285,18 @@ class RunStore:
         return out
 
     def log_session(self, entry: dict) -> None:
-        """Appends one JSON line describing this process (host, pid, warm-up seconds, ...)."""
+        """Appends one JSON line describing this process (host, machine, pid, warm-up seconds, ...)."""
         with open(os.path.join(self.out_dir, "sessions.jsonl"), "a") as f:
             f.write(json.dumps(normalise(entry), sort_keys=True) + "\n")
+
+    def sessions(self) -> list[dict]:
+        """The lines of sessions.jsonl, oldest first ([] without the file; a line cut short by a kill is skipped)."""
+        path = os.path.join(self.out_dir, "sessions.jsonl")
+        if not os.path.isfile(path):
+            return []
+        out = []
+        with open(path) as f:
+            for line in f:
+                with contextlib.suppress(json.JSONDecodeError):
+                    out.append(json.loads(line))
+        return out

@@ -27,7 +27,6 @@ shared among its episodes for batched episodes (throughput), else the episode's 
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
 import sys
 from typing import Mapping, Sequence
@@ -40,7 +39,7 @@ from bench.options import (add_execution_options, add_output_options, add_policy
                            execution_from_args, expand_names)
 from bench.plot import save_figure
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile, decoders
-from bench.report import episode_seconds, machine_line, run_report
+from bench.report import episode_seconds, run_report
 from bench.store import RunFolderError, RunStore, write_json_atomic, write_text_atomic
 from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, estimate_json, summarize
 from bench.tables import MISSING, format_or_missing, markdown_table
@@ -297,7 +296,7 @@ def build_sweep_report(exp, store, num_resamples: int = 2000, make_plot: bool = 
               "OOD avg. is axis-balanced. Propagations / ep = plans x N x P world-model chunk steps; s / ep = "
               "wall seconds per episode (a batch's wall clock shared among its episodes where batched, else "
               "the episode's own); latency s / ep = the serially run episodes only. "
-              f"Machine: {machine_line()}; {datetime.date.today().isoformat()}.")
+              f"Machine that ran the episodes: {report.machines}.")
     markdown = sweep_markdown(rows, splits, header)
     schedule_rows = []
     for ramp, adaptive in schedule_pairs(exp.methods):

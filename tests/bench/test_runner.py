@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bench.experiment import Experiment, run_config, run_experiment
-from bench.report import build_report
+from bench.report import build_report, machine_line
 from bench.methods import MethodSpec, make_planner
 from bench.metrics import episode_arrays
 from bench.profiles import Profile
@@ -236,13 +236,38 @@ def test_report_header_states_scale_methods_and_chunks_by_hand():
               "methods": {"baseline": {"kind": "decode", "temperature": 0.6},
                           "psmc": {"kind": "psmc", "num_particles": 64, "horizon": 10, "alpha": 2.5,
                                    "ess_threshold": 0.5, "ramp_chunks": 7, "resample_every": 2, "target": "policy"}}}
-    header = report_header(config, ["baseline", "psmc"], 2000, 3, 81, 8)
+    header = report_header(config, ["baseline", "psmc"], 2000, 3, 81, 8, "a 64-core box (2026-12-01)")
     assert "episode horizon 81 low-level steps (11 chunks of 8)" in header
     assert "baseline: T=0.6; psmc: N=64, P=10, alpha=2.5, kappa=0.5, 7 ramp chunks, ESS check every 2, " \
            "target=policy." in header
     assert "replan every 2 chunks" in header and "(2000 resamples" in header
     assert "these results come from 3 processes (resumed)" in header
-    assert "(10 chunks of 8)" in report_header(config, ["psmc"], 50, 1, 80, 8)
+    assert "**Machine** that ran the episodes: a 64-core box (2026-12-01)." in header
+    assert "(10 chunks of 8)" in report_header(config, ["psmc"], 50, 1, 80, 8, "")
+
+
+def test_the_report_names_the_machines_that_ran_the_episodes_not_the_one_that_builds_it(full_run, tmp_path):
+    """It named the machine and day of the process building the report: a --report-only elsewhere or later
+    said that machine. Now the lines of sessions.jsonl of the sessions whose episodes are reported."""
+    import shutil
+
+    exp, out, _ = full_run
+    copy = tmp_path / "run"
+    shutil.copytree(out, copy)
+    lines = [json.loads(line) for line in open(copy / "sessions.jsonl")]
+    assert [s["machine"] for s in lines] == [machine_line()]  # recorded by the process that ran them
+    lines[0].update(machine="a 64-core box", started="2026-12-01T10:00:00")
+    lines.append({**lines[0], "session": "ran-nothing", "machine": "a laptop", "started": "2026-12-02T10:00:00"})
+    (copy / "sessions.jsonl").write_text("".join(json.dumps(s) + "\n" for s in lines) + '{"cut short')
+    md = build_report(exp, RunStore.open_readonly(str(copy)), num_resamples=20, make_plot=False)
+    assert "**Machine** that ran the episodes: a 64-core box (2026-12-01)." in md, md
+    lines[0]["execution"] = {**lines[0]["execution"], "executor": "ray"}  # the session is the driver's
+    (copy / "sessions.jsonl").write_text("".join(json.dumps(s) + "\n" for s in lines))
+    md = build_report(exp, RunStore.open_readonly(str(copy)), num_resamples=20, make_plot=False)
+    assert "a 64-core box (the Ray driver; the episodes ran on its cluster's workers) (2026-12-01)." in md
+    (copy / "sessions.jsonl").unlink()
+    md = build_report(exp, RunStore.open_readonly(str(copy)), num_resamples=20, make_plot=False)
+    assert "**Machine** that ran the episodes: not recorded" in md
 
 
 def test_a_seed_outside_32_bits_is_refused_before_any_episode():
