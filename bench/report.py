@@ -5,6 +5,7 @@ built from a run folder's episodes (``run_report``: the markdown with the Summar
 the sweep's and Meta-World's reports reuse; ``build_report``: the markdown alone)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import platform
 from typing import Any, Mapping, NamedTuple, Sequence
@@ -34,9 +35,21 @@ def describe_method(name: str, spec: Mapping) -> str:
     return f"{name}: {dict(spec)}"
 
 
+def cpu_model() -> str:
+    """The CPU's model name (Linux: /proc/cpuinfo; else what ``platform`` knows; "" when neither says)."""
+    with contextlib.suppress(OSError):
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    return platform.processor()
+
+
 def machine_line() -> str:
-    """This process's machine, as sessions.jsonl records it for the process that runs a run's episodes."""
-    return (f"{os.cpu_count()}-core {platform.machine()} {platform.system()}, "
+    """This process's machine, as sessions.jsonl records it for the process that runs a run's episodes (the CPU
+    model too: XLA's float rounding can differ between CPUs, docs/testing.md)."""
+    model = cpu_model()
+    return (f"{os.cpu_count()}-core {platform.machine()} {platform.system()}{f' ({model})' if model else ''}, "
             f"jax {jax.__version__} on {jax.default_backend()}")
 
 

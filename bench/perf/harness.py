@@ -45,6 +45,7 @@ from bench.perf import limit as pl
 from bench.perf import report as perf_report
 from bench.perf import timing as pt
 from bench.perf import torch_bridge
+from bench.report import cpu_model
 from bench.profiles import decoders
 from bench.store import RunFolderError, writable_folder, write_text_atomic
 from policies import mlp
@@ -394,7 +395,8 @@ assert tuple(SECTION_FUNCTIONS) == SECTIONS  # one function per section, in the 
 
 def machine_info() -> dict:
     return {"date": datetime.date.today().isoformat(), "platform": platform.platform(),
-            "machine": platform.machine(), "cpu_count": os.cpu_count(), "python": platform.python_version(),
+            "machine": platform.machine(), "cpu_count": os.cpu_count(), "cpu_model": cpu_model(),
+            "python": platform.python_version(),
             "jax": jax.__version__, "devices": [str(d) for d in jax.devices()],
             "load_average_start": pt.load_average()}
 

@@ -231,7 +231,9 @@ def write_report(results: dict, out_dir: Path) -> Path:
     meta = results["meta"]
     shared = max(meta.get("load_average_start", 0.0), meta.get("load_average_end", 0.0)) > 1.5
     lines = ["# psmc performance report (`python -m bench perf`)", "",
-             f"- date: {meta['date']}; machine: {meta['cpu_count']}-core {meta['machine']} CPU, no GPU"
+             f"- date: {meta['date']}; machine: {meta['cpu_count']}-core {meta['machine']} CPU"
+             f"{' (' + meta['cpu_model'] + ')' if meta.get('cpu_model') else ''}"
+             f"{', no GPU' if all('cpu' in d.lower() for d in meta['devices']) else ''}"
              f"{', shared with other processes' if shared else ''} (1-min load average {meta.get('load_average_start', 0):.1f} "
              f"at start, {meta.get('load_average_end', 0):.1f} at end); jax {meta['jax']}, devices {meta['devices']}",
              f"- command: `{meta['command']}`; profile `{meta['profile']['name']}`; policy: {meta['policy_source']}",

@@ -10,6 +10,7 @@ import json
 import pytest
 
 from bench.__main__ import main
+from bench.perf.report import write_report
 
 
 def test_tiny_run_writes_report_json_and_plots(tmp_path):
@@ -29,6 +30,11 @@ def test_tiny_run_writes_report_json_and_plots(tmp_path):
     assert "BlackJAX" in report and "| 256 |" in report
     assert (out / "resampling.png").stat().st_size > 1000
     assert "![resampling.png](resampling.png)" in report
+    assert "CPU (" in report and ", no GPU" in report  # the CPU's model, and no accelerator on this machine
+    # a run on a GPU does not say "no GPU" (it did, whatever jax.devices() held)
+    on_gpu = {**results, "meta": {**results["meta"], "devices": ["cuda:0"]}}
+    (tmp_path / "gpu").mkdir()
+    assert "no GPU" not in write_report(on_gpu, tmp_path / "gpu").read_text()
     # --resume keeps the finished section instead of measuring it again
     before = (out / "perf.json").read_text()
     assert main(["perf", "--profile", "tiny", "--sections", "resampling", "--random-policy-only", "--resume",
