@@ -74,8 +74,12 @@ class ClonableWorld(NamedTuple):
         return CloneState(inner, key_data(key))
 
     def reset(self, key: Array) -> CloneState:
-        """``world.reset`` with one half of ``key``; the other half seeds the carried stream."""
+        """``world.reset`` with one half of ``key``; the other half seeds the carried stream (a world without
+        ``reset``: ``attach`` a state of it instead)."""
         check_key(key)
+        if not callable(getattr(self.world, "reset", None)):
+            raise ValueError(f"world.reset: {type(self.world).__name__} has no reset(key); attach a state of it "
+                             "instead: ClonableWorld(world).attach(state, key)")
         k_reset, k_stream = jax.random.split(key)
         return self.attach(self.world.reset(k_reset), k_stream)
 
@@ -117,9 +121,10 @@ class ResampledWorld(NamedTuple):
 
 
 def clonable(world: Any) -> ClonableWorld:
-    """``world`` as a clonable simulator (unchanged if it already is one); ``world`` must have
-    ``reset``, ``observe`` and ``step`` (a ValueError naming it otherwise)."""
-    check_methods("world", world, ("reset", "observe", "step"))
+    """``world`` as a clonable simulator (unchanged if it already is one); ``world`` must have ``observe`` and
+    ``step`` (the WorldModel protocol; a ValueError naming it otherwise), and ``reset(key)`` for the clone's
+    ``reset`` (without it, ``attach`` a state)."""
+    check_methods("world", world, ("observe", "step"))
     return world if isinstance(world, ClonableWorld) else ClonableWorld(world)
 
 

@@ -2,6 +2,7 @@
 imagined, bit for bit; in the resampled model it does not; the environment's noise does not depend
 on the actions (common random numbers); the benchmark records and checks the world model."""
 import json
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -119,8 +120,8 @@ def test_environment_noise_is_common_to_every_action_sequence():
 def test_wrappers_forward_sizes_and_refuse_unknown_models():
     env = clonable(toy.make_world("training"))
     assert clonable(env) is env
-    for not_a_world in (None, toy.make_world):  # refused by name, not an AttributeError at the first reset
-        with pytest.raises(ValueError, match="world must implement reset, observe and step"):
+    for not_a_world in (None, toy.make_world):  # refused by name, not an AttributeError at the first step
+        with pytest.raises(ValueError, match="world must implement observe and step"):
             clonable(not_a_world)
     assert (env.chunk_len, env.episode_steps, env.num_chunks) == (8, 80, 10)
     assert isinstance(planner_world(env, "resampled"), ResampledWorld)
@@ -138,6 +139,41 @@ def test_wrappers_forward_sizes_and_refuse_unknown_models():
     assert isinstance(state, CloneState) and state.rng.dtype == jnp.uint32
     typed = env.attach(state.inner, jax.random.key(3))
     assert typed.rng.shape == (2,)
+
+
+class PointWorld(NamedTuple):
+    """The README's user world: observe and step, no reset (the WorldModel protocol asks for no more)."""
+
+    def observe(self, state):
+        return jnp.concatenate([state, jnp.ones(1)])
+
+    def step(self, state, actions, key):
+        return state + jnp.sum(actions + 0.05 * jax.random.normal(key, actions.shape), 0), {}
+
+
+class LinearPolicy(NamedTuple):
+    w: jax.Array
+
+    def logits(self, obs):
+        return (obs @ self.w).reshape(4, 16)
+
+    def decode(self, tokens):
+        return (tokens / 7.5 - 1.0).reshape(2, 2)
+
+
+def test_a_world_without_reset_is_made_clonable_and_planned_from_an_attached_state():
+    # clonable() refused it ("world must implement reset, observe and step"), though attach needs no reset
+    env = clonable(PointWorld())
+    state0 = env.attach(jnp.array([0.5, -0.3]), jax.random.key(7))
+    policy = LinearPolicy(jax.random.normal(jax.random.PRNGKey(0), (3, 64)))
+    out = jax.jit(psmc.power_smc)(jax.random.key(1), policy, env, state0,
+                                  psmc.PowerSMCConfig(num_particles=8, horizon=3))
+    state = state0
+    for tokens in out.tokens[0]:  # the executed plan unfolds as imagined: the clone's noise is in its state
+        state, _ = env.step(state, policy.decode(tokens), jax.random.key(99))
+    np.testing.assert_allclose(state.inner, out.final_states.inner[0], rtol=1e-6, atol=1e-6)
+    with pytest.raises(ValueError, match=r"world.reset: PointWorld has no reset\(key\); attach"):
+        env.reset(jax.random.key(0))
 
 
 def test_cli_world_model_axis(tmp_path, capsys):
