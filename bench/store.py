@@ -217,12 +217,16 @@ class RunStore:
                         other = json.load(f)
                 except (OSError, json.JSONDecodeError):
                     other = {}
-                pid = int(other.get("pid", -1))
-                if other.get("host") == me["host"] and pid > 0 and pid != me["pid"] and _pid_alive(pid):
+                pid, host = int(other.get("pid", -1)), other.get("host", me["host"])
+                if host != me["host"]:  # a shared file system: that process cannot be checked from here
+                    raise RunFolderError(
+                        f"--out {self.out_dir!r} is locked by pid {pid} on host {host!r}; wait for that run or "
+                        f"remove {lock} if it is gone") from None
+                if pid > 0 and pid != me["pid"] and _pid_alive(pid):
                     raise RunFolderError(
                         f"--out {self.out_dir!r} is being written by another process (pid {pid}); "
                         f"wait for it or remove {lock} if that process is gone") from None
-                os.remove(lock)  # stale lock of a killed run (or our own pid)
+                os.remove(lock)  # stale lock of a killed run on this host (or our own pid)
                 continue
             with os.fdopen(fd, "w") as f:
                 json.dump(me, f)

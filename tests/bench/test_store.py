@@ -67,6 +67,11 @@ def test_lock_refuses_a_live_writer_and_takes_over_a_dead_one(tmp_path):
     # a killed run's lock (a pid that does not exist) is taken over
     json.dump({**info, "pid": 2**22 + 12345}, open(lock, "w"))
     RunStore.open(out, CONFIG, resume=True).close()
+    # a lock taken on another host (a shared file system) is not taken over: its process cannot be checked here
+    json.dump({"pid": 2**22 + 12345, "host": "another-host"}, open(lock, "w"))
+    with pytest.raises(RunFolderError, match="locked by pid 4206649 on host 'another-host'; wait for that run or remove"):
+        RunStore.open(out, CONFIG, resume=True)
+    os.remove(lock)
     first.close()
     assert not os.path.exists(lock)
 
