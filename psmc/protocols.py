@@ -67,13 +67,30 @@ def check_state(state0: Any) -> None:
 
 def step_world(world: Any, state: State, actions: Any, key: Array) -> tuple[State, dict]:
     """``world.step(state, actions, key)``, with a ValueError naming ``world.step`` (at trace time) unless it
-    returns the protocol's pair ``(next_state, info)`` with ``info`` a dict."""
+    returns the protocol's pair ``(next_state, info)`` with ``info`` a dict and ``next_state`` a boundary state
+    like ``state``: the same pytree structure, leaf shapes and dtypes (the planners carry, stack and resample
+    states; a changed shape was a scan's type error in power_smc and silently broadcast in mh_plan)."""
     out = world.step(state, actions, key)
     if not (isinstance(out, tuple) and len(out) == 2 and isinstance(out[1], Mapping)):
         got = (f"a tuple of {len(out)}" if isinstance(out, tuple) else
                f"an array of shape {tuple(out.shape)}" if hasattr(out, "shape") else type(out).__name__)
         raise ValueError(f"world.step(state, actions, key) must return (next_state, info) with info a dict, got {got}")
+    _check_like(state, out[0])
     return out
+
+
+def _check_like(state: State, next_state: State) -> None:
+    """ValueError naming world.step unless ``next_state`` has ``state``'s structure, leaf shapes and dtypes."""
+    leaves, tree = jax.tree_util.tree_flatten_with_path(state)
+    next_leaves, next_tree = jax.tree_util.tree_flatten(next_state)
+    if next_tree != tree:
+        raise ValueError(f"world.step must return a next state of the input state's pytree structure: {tree}, "
+                         f"got {next_tree}")
+    for (path, a), b in zip(leaves, next_leaves):
+        was, now = (f"{jnp.result_type(x).name}{list(jnp.shape(x))}" for x in (a, b))
+        if was != now:
+            raise ValueError(f"world.step must return a next state of the input state's shapes and dtypes: "
+                             f"state{jax.tree_util.keystr(path)} is {was}, the next state's {now}")
 
 
 def segment_log_prob(info: dict, target: str, shape: tuple[int, ...]) -> Array:

@@ -63,16 +63,25 @@ def _bad_step_world(how: str):
         def step(self, state, actions, key):
             next_state, info = self.world.step(state, actions, key)
             return {"state_only": next_state, "triple": (next_state, info, info), "info_list": (next_state, []),
-                    "no_log_prob": (next_state, {})}[how]
+                    "no_log_prob": (next_state, {}), "shape": (next_state[None], info),
+                    "dtype": (next_state.astype(jnp.float32), info), "structure": ((next_state,), info)}[how]
 
     return BadStepWorld(_world())
 
 
-@pytest.mark.parametrize("how, got", [("state_only", r"an array of shape \(\)"), ("triple", "a tuple of 3"),
-                                      ("info_list", "a dict, got")])
+@pytest.mark.parametrize("how, got", [
+    ("state_only", r"\(state, actions, key\) must return \(next_state, info\) .*an array of shape \(\)"),
+    ("triple", r"\(state, actions, key\) must return \(next_state, info\) .*a tuple of 3"),
+    ("info_list", r"\(state, actions, key\) must return \(next_state, info\) .*a dict, got"),
+    # a next state unlike the state: power_smc's scan raised a TypeError, mh_plan broadcast it silently
+    ("shape", r" must return a next state of the input state's shapes and dtypes: state is int32\[\], "
+              r"the next state's int32\[1\]"),
+    ("dtype", r" must return a next state .*state is int32\[\], the next state's float32\[\]"),
+    ("structure", r" must return a next state of the input state's pytree structure"),
+])
 def test_a_world_step_that_breaks_the_protocol_is_refused_by_name_at_trace_time(how, got):
     world, policy = _bad_step_world(how), TabularPolicy(jnp.zeros((3, 1, 2)))
-    message = rf"world.step\(state, actions, key\) must return \(next_state, info\) .*{got}"
+    message = "world.step" + got
     with pytest.raises(ValueError, match=message):
         jax.jit(psmc.power_smc)(jax.random.PRNGKey(0), policy, world, jnp.int32(0), CFG)
     with pytest.raises(ValueError, match=message):
