@@ -35,7 +35,8 @@ class WorldModel(Protocol):
         """The policy's input x_m at a replanning boundary."""
 
     def step(self, state: State, actions: Any, key: Array) -> tuple[State, dict]:
-        """Roll ONE chunk (K low-level steps) from a boundary state to the next one.
+        """Roll ONE chunk (K low-level steps) from a boundary state to the next one, a state of the same pytree
+        structure, leaf shapes and dtypes (the planners carry and stack states; ``step_world`` checks it).
 
         ``key`` is a fresh PRNG key for this particle and chunk (deterministic worlds ignore it).
         ``info`` is a dict pytree; reserved keys: ``"log_prob"`` float[] = log T(xi | s, A) of the
