@@ -123,8 +123,8 @@ def run_experiment(exp: Experiment, store: RunStore, progress: bool = True, stop
                for s in exp.settings for m in exp.methods}
     total = sum(len(v) for v in pending.values())
     already = len(exp.settings) * len(exp.methods) * exp.episodes - total
-    session = {"session": uuid.uuid4().hex[:12], "pid": os.getpid(), "host": socket.gethostname(), "machine": machine_line(),
-               "started": datetime.datetime.now().isoformat(timespec="seconds"),
+    session = {"session": uuid.uuid4().hex[:12], "pid": os.getpid(), "host": socket.gethostname(),
+               "machine": machine_line(), "started": datetime.datetime.now().isoformat(timespec="seconds"),
                "selection": {"methods": exp.methods, "settings": exp.settings, "episodes": exp.episodes},
                "warmup_s": {}, "written": 0}
     if already:
