@@ -146,8 +146,17 @@ def settings_table(run: Run, metric: str = "success_once") -> str:
     return "\n".join([f"{METRIC_LABELS[metric]} per setting, {run.label}", ""] + markdown_table(header, rows)) + "\n"
 
 
+def check_splits(runs: Sequence[Run], splits: Sequence[str] | None) -> None:
+    """RunFolderError naming a ``--splits`` name that is a split of none of ``runs`` (it printed empty tables)."""
+    known = dict.fromkeys(k for r in runs for k in r.summary.split_keys())
+    unknown = [s for s in splits or () if s not in known]
+    if unknown:
+        raise RunFolderError(f"--splits: {unknown[0]!r} is a split of none of the runs (they have {', '.join(known)})")
+
+
 def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
                      per_setting: str | None = None) -> str:
+    check_splits(runs, splits)
     if len({world_name(r) for r in runs}) > 1:  # runs of several worlds side by side: each label names its world
         runs = [r._replace(label=f"{world_name(r)}: {r.label}") for r in runs]
     if len({r.label for r in runs}) < len(runs):  # runs the label cannot tell apart (another seed, alpha, policy, ...)
@@ -164,6 +173,7 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     """The table of ``--across``: ``method`` of each later run minus the first run's, paired by
     (setting, episode), per split (see the module docstring)."""
     runs = [load_run(f) for f in folders]
+    check_splits(runs, splits)
     for what, values in (("seeds", {r.config.get("seed") for r in runs}), ("worlds", {world_name(r) for r in runs})):
         if len(values) > 1:
             raise RunFolderError(f"--across: the runs' {what} differ ({', '.join(sorted(map(str, values)))}): their "

@@ -238,3 +238,8 @@ def test_across_refuses_runs_it_cannot_pair_naming_why(tmp_path, capsys):
     assert cli.main(["compare", *folders[:1], *folders[:1], "--across", "mh"]) == 2
     assert f"--across: {folders[0]} has no episodes of method 'mh'" in capsys.readouterr().err
 
+    # a --splits name that is a split of none of the runs: it printed empty tables with exit 0
+    for argv in ([folders[0]], [folders[0], folders[0], "--across", "psmc"]):
+        assert cli.main(["compare", *argv, "--splits", "shift", "ood_averag"]) == 2
+        assert ("--splits: 'ood_averag' is a split of none of the runs (they have training, shift, ood_average)"
+                in capsys.readouterr().err)
