@@ -5,15 +5,18 @@ bad value with ``parser.error`` (exit 2, naming the option) before any work star
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Mapping, Sequence
 
 from bench.executors import Execution
 from bench.experiment import Experiment, run_config
 from bench.profiles import Profile
 from bench.report import build_report
-from bench.store import RunStore, writable_folder
+from bench.store import CONFIG_NAME, RunStore, config_mismatch, writable_folder
 from policies.validate import positive_int, seed_int
 from worldmodels.ray_cluster import host_port
+
+POLICY_INITS = ("trained", "random")  # --policy-init
 
 
 def split_names(given: Sequence[str]) -> list[str]:
@@ -183,7 +186,25 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     # the folder's checks (no run there without --resume; the same config with it) before the policy is loaded or
     # trained (minutes) and the simulators start: only what those two add to config.json is compared later
     RunStore.check_open(out, run_config(exp), args.resume, later=("world", "policy"))
+    check_policy_options(out, args)
     return exp, out
+
+
+def check_policy_options(out: str, args: argparse.Namespace) -> None:
+    """With --resume, the folder's policy against --policy-seed and --policy-init (config.json's policy "seed" and
+    the "(trained)" / "(random)" its name ends with), before the policy is loaded or trained: its fingerprint is
+    compared only once it exists, after minutes of training (Meta-World: 15-20)."""
+    if not (args.resume and os.path.exists(os.path.join(out, CONFIG_NAME))):
+        return
+    stored = RunStore.open_readonly(out).config.get("policy") or {}
+    diffs = []
+    if "seed" in stored and stored["seed"] != args.policy_seed:
+        diffs.append(f"policy.seed (--policy-seed): {stored['seed']!r} in the folder, {args.policy_seed!r} now")
+    init = str(stored.get("name", "")).rpartition("(")[2].rstrip(")")
+    if init in POLICY_INITS and init != args.policy_init:
+        diffs.append(f"policy.name (--policy-init): {stored['name']!r} in the folder, {args.policy_init!r} now")
+    if diffs:
+        raise config_mismatch(out, diffs)
 
 
 def report_only_store(exp, out: str, profiles: Mapping[str, Profile], args: argparse.Namespace):
@@ -242,7 +263,7 @@ def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_wh
                              "(default: .cache/policies).")
     parser.add_argument("--policy-seed", type=seed_int("--policy-seed"), default=0,
                         help=f"training seed of the {what}, 0 .. 2**32-1 (default 0).")
-    parser.add_argument("--policy-init", choices=("trained", "random"), default="trained",
+    parser.add_argument("--policy-init", choices=POLICY_INITS, default="trained",
                         help=f"trained: the BC-trained {what} (default). random: the same chunk head with "
                              "untrained random weights (seed --policy-seed), for plumbing checks only; its "
                              "results mean nothing and the run's config records it.")

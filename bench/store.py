@@ -96,6 +96,12 @@ def normalise(obj: Any) -> Any:
     return json.loads(json.dumps(obj, sort_keys=True))
 
 
+def config_mismatch(out_dir: str, diffs: Sequence[str]) -> ConfigMismatchError:
+    """The refusal of a --resume whose config differs from the folder's at ``diffs`` (``config_differences``)."""
+    return ConfigMismatchError(f"--resume: the run in {out_dir!r} was made with a different config, refusing to mix "
+                               "results; use another --out or the same options. Differences:\n  " + "\n  ".join(diffs))
+
+
 def config_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:
     """Human-readable paths where two JSON configs differ, e.g. "methods.psmc.num_particles: 64 != 16"."""
     if isinstance(stored, dict) and isinstance(new, dict):
@@ -181,9 +187,7 @@ class RunStore:
         diffs += config_differences({m: stored["methods"][m] for m in shared},
                                     {m: config["methods"][m] for m in shared}, "methods")
         if diffs:
-            raise ConfigMismatchError(
-                f"--resume: the run in {out_dir!r} was made with a different config, refusing to "
-                "mix results; use another --out or the same options. Differences:\n  " + "\n  ".join(diffs))
+            raise config_mismatch(out_dir, diffs)
         # methods new to this folder are added to its config (their episodes do not exist yet)
         return {**stored, "methods": {**stored.get("methods", {}), **config.get("methods", {})}}
 

@@ -143,6 +143,27 @@ def test_a_folder_it_must_not_use_is_refused_before_the_policy_is_loaded(run, lo
     assert message in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("run, loader", [("toy", "bench.toy.load_or_train_toy_policy"),
+                                         ("sweep", "bench.toy.load_or_train_toy_policy")])
+def test_a_resume_with_another_policy_seed_or_init_is_refused_before_the_policy_is_loaded(run, loader, tmp_path,
+                                                                                        monkeypatch, capsys):
+    # the policy's fingerprint is compared once it exists: --policy-seed 1 or a forgotten --policy-init random
+    # trained a policy (Meta-World: 15-20 min) before the refusal
+    out = str(tmp_path / "run")
+    grid = ["--alpha", "2", "--particles", "4", "--horizon", "2"] if run == "sweep" else ["--profile", "smoke",
+                                                                                          "--methods", "baseline"]
+    argv = [run, *grid, "--settings", "training", "--episodes", "1", "--out", out, "--no-progress", "--no-plot"]
+    assert cli.main([*argv, "--policy-init", "random"]) == 0
+    capsys.readouterr()
+    monkeypatch.setattr(loader, lambda *a, **k: pytest.fail("the policy was loaded before the folder was checked"))
+    for more, message in ((["--policy-init", "random", "--policy-seed", "1"], "policy.seed (--policy-seed): 0 in the "
+                           "folder, 1 now"),
+                          ([], "policy.name (--policy-init): 'toy_policy (random)' in the folder, 'trained' now")):
+        assert cli.main([*argv, "--resume", *more]) == 2
+        assert message in capsys.readouterr().err
+    assert cli.main([*argv, "--resume", "--policy-init", "random"]) == 0  # the same options resume
+
+
 @pytest.mark.parametrize("run, argv, dest, expected", [
     ("toy", ["--methods", "psmc", "--methods", "mh"], "methods", ["psmc", "mh"]),
     ("toy", ["--settings", "training", "--settings", "vision"], "settings", ["training", "vision"]),
