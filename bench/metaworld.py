@@ -20,12 +20,12 @@ import sys
 
 import numpy as np
 
-from bench.experiment import pytree_fingerprint, run_and_report
+from bench.experiment import pytree_fingerprint, run_and_report, run_config
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
 from bench.options import add_policy_options, add_run_options, experiment_from_args, split_names
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 from bench.report import run_report, summary_to_json
-from bench.store import normalise, write_json_atomic, write_text_atomic
+from bench.store import RunStore, normalise, write_json_atomic, write_text_atomic
 from bench.summary import summarize
 from bench.tables import report_markdown
 from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
@@ -211,6 +211,8 @@ def main(args: argparse.Namespace) -> int:
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs
         return 0
     exp, out = prepared
+    exp.world_info = world_info(tasks)  # a function of --tasks: checked before the policy is loaded or trained
+    RunStore.check_open(out, run_config(exp), args.resume, later=("policy",))
 
     print(f"bench metaworld: profile {exp.profile.name}: {exp.profile.note}", file=sys.stderr)
     if args.policy_init == "random":
@@ -228,7 +230,6 @@ def main(args: argparse.Namespace) -> int:
     try:
         exp.world_for_setting = WorldForSetting(policy_tasks, args.backend, args.workers)
         exp.policy = policy
-        exp.world_info = world_info(tasks)
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),
                            "data_hash": meta["train"]["data_hash"]}

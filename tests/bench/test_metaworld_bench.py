@@ -18,7 +18,7 @@ def _run(out, *extra):
                  "--out", str(out), "--no-plot", "--no-progress", "--bootstrap", "50", *extra])
 
 
-def test_smoke_run_writes_the_toy_layout_and_resumes(tmp_path, capsys):
+def test_smoke_run_writes_the_toy_layout_and_resumes(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     assert _run(out) == 0
     summary = json.loads((out / "summary.json").read_text())
@@ -31,6 +31,13 @@ def test_smoke_run_writes_the_toy_layout_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     assert _run(out, "--resume") == 0
     assert "0 episodes run, 2 kept from disk" in capsys.readouterr().err
+    # the same settings with another task list: its world differs; refused before the policy (it was after)
+    monkeypatch.setattr("bench.metaworld.random_chunk_policy", lambda *a: pytest.fail("the policy came first"))
+    assert main(["metaworld", "--profile", "smoke", "--policy-init", "random", "--tasks", "pick-place-v3", "push-v3",
+                 "--settings", "pick-place-v3/training", "--methods", "baseline", "lt0.25", "--episodes", "1",
+                 "--out", str(out), "--resume"]) == 2
+    assert "world.tasks" in capsys.readouterr().err
+    monkeypatch.undo()
     # compare --across finds the episodes of a "task/setting" key in the folder "task.setting"
     assert main(["compare", str(out), str(out), "--across", "lt0.25"]) == 0
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| Training (IND) |")]
