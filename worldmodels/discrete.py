@@ -34,6 +34,9 @@ class TabularWorld:
             raise ValueError("transition rows must be probability vectors over next states")
         if success_states is None:
             success_states = np.zeros(transition.shape[0], dtype=bool)
+        if np.shape(success_states) != transition.shape[:1]:  # JAX would clamp a state's index into a shorter one
+            raise ValueError(f"success_states must be bool[S] = bool[{transition.shape[0]}] (one flag per state), "
+                             f"got shape {np.shape(success_states)}")
         with np.errstate(divide="ignore"):
             log_t = jnp.asarray(np.log(transition), dtype=jnp.float32)
         return cls(log_t, jnp.asarray(success_states, dtype=bool), int(num_bins))
