@@ -191,8 +191,12 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
     seed: the seed of the local or GPU simulator's first reset when it is built; every episode's
     randomisation comes from ``reset(key)``, so no result depends on it (pool and Ray workers build
     theirs with their index).
-    Call ``world.close()`` when done (it stops worker processes).
+    ``pool_kwargs``: options of the pool and Ray executors (``slices_per_worker``, ``address``, ...); a TypeError
+    for the local and GPU backends. Call ``world.close()`` when done (it stops worker processes).
     """
+    if pool_kwargs and backend not in ("pool", "ray"):  # they were dropped without a word (a typo included)
+        raise TypeError(f"make_world() got {', '.join(map(repr, sorted(pool_kwargs)))}: keyword arguments of the "
+                        f"'pool' and 'ray' backends, not of backend {backend!r}")
     if int(chunk_len) < 1:
         raise ValueError(f"chunk_len must be >= 1, got {chunk_len}")
     check_build_seed(seed)

@@ -127,6 +127,13 @@ def test_bad_arguments_are_refused_by_name_before_a_simulator_is_built(kwargs, m
         make_world("PickCube-v1", backend="local", **kwargs)
 
 
+def test_pool_options_of_another_backend_are_refused_by_name():
+    # the local and GPU backends dropped them without a word: make_world(backend="local", setting="x") built a world
+    with pytest.raises(TypeError, match=r"make_world\(\) got 'setting': keyword arguments of the 'pool' and 'ray' "
+                                        r"backends, not of backend 'local'"):
+        make_world("PickCube-v1", backend="local", setting="x")
+
+
 def test_action_noise_changes_outcome_and_reports_log_prob():
     world = make_world("PickCube-v1", backend="local", action_noise=0.1)
     try:
