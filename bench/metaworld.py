@@ -20,12 +20,12 @@ import sys
 
 import numpy as np
 
-from bench.experiment import pytree_fingerprint, run_and_report, run_config
+from bench.experiment import pytree_fingerprint, run_and_report
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
 from bench.options import add_policy_options, add_run_options, experiment_from_args, split_names
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 from bench.report import run_report, summary_to_json
-from bench.store import RunStore, normalise, write_json_atomic, write_text_atomic
+from bench.store import normalise, write_json_atomic, write_text_atomic
 from bench.summary import summarize
 from bench.tables import report_markdown
 from policies.metaworld_policy import MetaWorldTrainConfig, load_or_train, random_chunk_policy
@@ -207,12 +207,11 @@ def main(args: argparse.Namespace) -> int:
     axes = axes_for(tasks)
     _expand_settings(parser, args, tasks)
     report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
-    prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report)
+    prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report,
+                                    world_info=world_info(tasks))  # a function of --tasks: checked with the folder
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs
         return 0
     exp, out = prepared
-    exp.world_info = world_info(tasks)  # a function of --tasks: checked before the policy is loaded or trained
-    RunStore.check_open(out, run_config(exp), args.resume, later=("policy",))
 
     print(f"bench metaworld: profile {exp.profile.name}: {exp.profile.note}", file=sys.stderr)
     if args.policy_init == "random":

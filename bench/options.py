@@ -5,14 +5,13 @@ bad value with ``parser.error`` (exit 2, naming the option) before any work star
 from __future__ import annotations
 
 import argparse
-import os
 from typing import Mapping, Sequence
 
 from bench.executors import Execution
 from bench.experiment import Experiment, run_config
 from bench.profiles import Profile
 from bench.report import build_report
-from bench.store import CONFIG_NAME, RunStore, config_mismatch, writable_folder
+from bench.store import RunStore, config_mismatch, writable_folder
 from policies.validate import positive_int, seed_int
 from worldmodels.ray_cluster import host_port
 
@@ -155,9 +154,11 @@ def expand_names(parser, option: str, given: Sequence[str] | None, known: Sequen
 
 
 def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace, *, run: str,
-                         profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]], report=None):
-    """The validated ``Experiment`` and output folder of a run (the folder checked as ``RunStore.open`` will, but
-    for the world and policy, not known yet); ``None`` after ``--report-only``.
+                         profiles: Mapping[str, Profile], axes: Mapping[str, Sequence[str]], report=None,
+                         world_info: Mapping | None = None):
+    """The validated ``Experiment`` and output folder of a run (the folder checked by ``check_run_folder``;
+    ``world_info``: config.json's world where the options alone fix it, checked then too); ``None`` after
+    ``--report-only``.
 
     With ``--report-only`` the report of the episodes already in ``--out`` is printed (under the
     profile recorded there: ``report(exp, store) -> markdown``, the run's own as in ``run_and_report``;
@@ -177,26 +178,25 @@ def experiment_from_args(parser: argparse.ArgumentParser, args: argparse.Namespa
     out = args.out or f"results/{run}-{profile.name}"
     exp = Experiment(run=run, profile=profile, methods=methods, settings=settings, axes=axes,
                      episodes=args.episodes if args.episodes is not None else profile.episodes, seed=args.seed,
-                     replan_every=replan, world_model=args.world_model, execution=execution_from_args(parser, args))
+                     replan_every=replan, world_model=args.world_model, execution=execution_from_args(parser, args),
+                     world_info=world_info)
     if args.report_only:
         store = report_only_store(exp, out, profiles, args)
         print(report(exp, store) if report is not None else
               build_report(exp, store, num_resamples=args.bootstrap, make_plot=not args.no_plot))
         return None
-    # the folder's checks (no run there without --resume; the same config with it) before the policy is loaded or
-    # trained (minutes) and the simulators start: only what those two add to config.json is compared later
-    RunStore.check_open(out, run_config(exp), args.resume, later=("world", "policy"))
-    check_policy_options(out, args)
+    check_run_folder(out, exp, args)
     return exp, out
 
 
-def check_policy_options(out: str, args: argparse.Namespace) -> None:
-    """With --resume, the folder's policy against --policy-seed and --policy-init (config.json's policy "seed" and
-    the "(trained)" / "(random)" its name ends with), before the policy is loaded or trained: its fingerprint is
-    compared only once it exists, after minutes of training (Meta-World: 15-20)."""
-    if not (args.resume and os.path.exists(os.path.join(out, CONFIG_NAME))):
-        return
-    stored = RunStore.open_readonly(out).config.get("policy") or {}
+def check_run_folder(out: str, exp: Experiment, args: argparse.Namespace) -> None:
+    """The folder's checks before the policy is loaded or trained (minutes; Meta-World: 15-20) and the simulators
+    start: ``RunStore.check_open``'s (no run there without --resume; the same config with it), the world left to
+    ``RunStore.open`` unless ``exp.world_info`` is set, the policy's fingerprint always (it does not exist yet); then
+    the folder's policy against --policy-seed and --policy-init (config.json's policy "seed" and the "(trained)" /
+    "(random)" its name ends with)."""
+    later = ("policy",) if exp.world_info else ("world", "policy")
+    stored = RunStore.check_open(out, run_config(exp), args.resume, later=later).get("policy") or {}
     diffs = []
     if "seed" in stored and stored["seed"] != args.policy_seed:
         diffs.append(f"policy.seed (--policy-seed): {stored['seed']!r} in the folder, {args.policy_seed!r} now")

@@ -165,11 +165,12 @@ class RunStore:
         return store
 
     @classmethod
-    def check_open(cls, out_dir: str, config: dict, resume: bool, later: Sequence[str] = ()) -> None:
+    def check_open(cls, out_dir: str, config: dict, resume: bool, later: Sequence[str] = ()) -> dict:
         """The checks of ``open`` (the same errors), reading only, with the top-level keys in ``later`` left
         out: what a run can check before it loads (or trains) the policy and builds the world that
-        ``later`` ("policy", "world") describe."""
-        cls._config_to_write(out_dir, config, resume, later=tuple(later))
+        ``later`` ("policy", "world") describe. Returns the config ``open`` would write (the folder's, with
+        ``config``'s new methods; ``config`` itself for a new folder)."""
+        return cls._config_to_write(out_dir, config, resume, later=tuple(later))
 
     @classmethod
     def _config_to_write(cls, out_dir: str, config: dict, resume: bool, later: tuple = ()) -> dict:

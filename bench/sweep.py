@@ -31,12 +31,12 @@ import os
 import sys
 from typing import Mapping, Sequence
 
-from bench.experiment import Experiment, run_and_report, run_config
+from bench.experiment import Experiment, run_and_report
 from bench.methods import MethodSpec
 from bench.metrics import METRIC_LABELS
 from bench.names import TRAINING_AXIS, axis_label
 from bench.options import (add_execution_options, add_output_options, add_policy_options, add_settings_option,
-                           check_policy_options, execution_from_args, expand_names)
+                           check_run_folder, execution_from_args, expand_names)
 from bench.plot import save_figure
 from bench.profiles import ADAPTIVE, PAPER_PSMC, Profile, decoders
 from bench.report import episode_seconds, run_report
@@ -340,8 +340,7 @@ def main(args: argparse.Namespace) -> int:
                                  f"{', '.join(store.config['methods'])}); give the grid options it was run with")
         print(report(exp, store))
         return 0
-    RunStore.check_open(args.out, run_config(exp), args.resume, later=("world", "policy"))  # before the policy
-    check_policy_options(args.out, args)
+    check_run_folder(args.out, exp, args)  # before the policy
     attach_toy_world(exp, load_policy(args, command="bench sweep"), args)
     print(f"bench sweep: {len(exp.methods) - 1} grid points + baseline x {len(exp.settings)} settings x "
           f"{exp.episodes} episodes -> {args.out}", file=sys.stderr)
