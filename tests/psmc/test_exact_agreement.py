@@ -123,6 +123,17 @@ def test_evidence_is_unbiased_with_and_without_resampling():
         assert abs(z_ratio.mean() - 1.0) < tol, (kappa, z_ratio.mean(), tol)
 
 
+def test_a_power_below_one_flattens_onto_the_exact_target():
+    # alpha in (0, 1) is in PowerSMCConfig's domain: the ramp then descends from 1 to alpha (proposals hotter
+    # than the policy) and the same reweighting ends on pi^alpha. In future_matters_problem flattening favours
+    # the diffuse state more than decoding at T = 1 / alpha does (TV 0.11 over P = 3 chunks), so the TV test,
+    # its power asserted by check_against_exact, tells the target from decoding and from alpha + 0.75.
+    problem = future_matters_problem()
+    for ramp in (2, 0):
+        config = psmc.PowerSMCConfig(num_particles=256, horizon=3, alpha=0.5, ramp_chunks=ramp, resample_every=1)
+        check_against_exact(problem, config, runs=128)
+
+
 def test_alpha_one_recovers_the_base_closed_loop_plan_law():
     problem, horizon = random_problem(4, 3, 2, 2), 2
     log_target, log_z = exact.power_target(problem.logits, problem.transition, 0, horizon, 1.0)
