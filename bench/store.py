@@ -97,9 +97,17 @@ def normalise(obj: Any) -> Any:
 
 
 def config_mismatch(out_dir: str, diffs: Sequence[str]) -> ConfigMismatchError:
-    """The refusal of a --resume whose config differs from the folder's at ``diffs`` (``config_differences``)."""
+    """The refusal of a --resume whose config differs from the folder's at ``diffs`` (``config_differences``); where
+    only fingerprints differ (of trained weights, of the world built), the same options cannot help: it says why."""
+    advice = "use another --out or the same options"
+    if all(d.partition(":")[0].endswith(".fingerprint") for d in diffs):
+        caches = [option for option, path in (("--policy-cache", "policy."), ("--learned-cache", "world.learned_model."))
+                  if any(d.startswith(path) for d in diffs)]
+        advice = ("the same options built other bits: weights trained on another CPU or core count (XLA rounds "
+                  "differently) or other code; resume with the code" + "".join(f" and the {c}" for c in caches)
+                  + " that made the folder, or use another --out")
     return ConfigMismatchError(f"--resume: the run in {out_dir!r} was made with a different config, refusing to mix "
-                               "results; use another --out or the same options. Differences:\n  " + "\n  ".join(diffs))
+                               f"results; {advice}. Differences:\n  " + "\n  ".join(diffs))
 
 
 def config_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:

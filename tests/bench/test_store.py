@@ -42,6 +42,31 @@ def test_resume_with_other_config_names_the_difference(tmp_path):
         RunStore.open(out, other, resume=True)
 
 
+def test_a_resume_whose_fingerprints_alone_differ_says_the_options_cannot_help_and_which_cache_can(tmp_path):
+    # The same options retrain a policy to other bits on another CPU or core count (docs/benchmark.md): "use the
+    # same options" would send the user in a circle, so the refusal names the caches that made the folder.
+    out = str(tmp_path / "run")
+    made = {**CONFIG, "policy": {"fingerprint": "aaaa", "seed": 0},
+            "world": {"fingerprint": "wwww", "learned_model": {"fingerprint": "llll"}}}
+    RunStore.open(out, made, resume=False).close()
+    policy = {**made, "policy": {"fingerprint": "bbbb", "seed": 0}}
+    with pytest.raises(ConfigMismatchError, match=r"another CPU or core count.*the code and the --policy-cache that "
+                                                  r"made the folder.*\n  policy\.fingerprint: 'aaaa'") as err:
+        RunStore.open(out, policy, resume=True)
+    assert "--learned-cache" not in str(err.value) and "or the same options" not in str(err.value)
+    both = {**policy, "world": {"fingerprint": "wwww", "learned_model": {"fingerprint": "mmmm"}}}
+    with pytest.raises(ConfigMismatchError, match="the code and the --policy-cache and the --learned-cache that made"):
+        RunStore.open(out, both, resume=True)
+    world = {**made, "world": {"fingerprint": "xxxx", "learned_model": {"fingerprint": "llll"}}}
+    with pytest.raises(ConfigMismatchError, match="resume with the code that made the folder"):
+        RunStore.open(out, world, resume=True)
+    # an option that differs as well: the ordinary advice
+    seed = {**policy, "seed": 1}
+    with pytest.raises(ConfigMismatchError, match="use another --out or the same options") as err:
+        RunStore.open(out, seed, resume=True)
+    assert "core count" not in str(err.value)
+
+
 def test_killed_writer_leaves_no_episode_and_temporaries_are_cleaned(tmp_path):
     out = str(tmp_path / "run")
     with RunStore.open(out, CONFIG, resume=False) as st:
