@@ -98,9 +98,10 @@ def normalise(obj: Any) -> Any:
 
 def config_mismatch(out_dir: str, diffs: Sequence[str]) -> ConfigMismatchError:
     """The refusal of a --resume whose config differs from the folder's at ``diffs`` (``config_differences``); where
-    only fingerprints differ (of trained weights, of the world built), the same options cannot help: it says why."""
+    only fingerprints differ (of trained weights, of the world built, of a policy's training data), the same options
+    cannot help: it says why."""
     advice = "use another --out or the same options"
-    if all(d.partition(":")[0].endswith(".fingerprint") for d in diffs):
+    if all(d.partition(":")[0].rpartition(".")[2] in ("fingerprint", "data_hash") for d in diffs):
         caches = [option for option, path in (("--policy-cache", "policy."), ("--learned-cache", "world.learned_model."))
                   if any(d.startswith(path) for d in diffs)]
         advice = ("the same options built other bits: weights trained on another CPU or core count (XLA rounds "

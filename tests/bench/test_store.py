@@ -46,12 +46,12 @@ def test_a_resume_whose_fingerprints_alone_differ_says_the_options_cannot_help_a
     # The same options retrain a policy to other bits on another CPU or core count (docs/benchmark.md): "use the
     # same options" would send the user in a circle, so the refusal names the caches that made the folder.
     out = str(tmp_path / "run")
-    made = {**CONFIG, "policy": {"fingerprint": "aaaa", "seed": 0},
+    made = {**CONFIG, "policy": {"fingerprint": "aaaa", "data_hash": "cccc", "seed": 0},
             "world": {"fingerprint": "wwww", "learned_model": {"fingerprint": "llll"}}}
     RunStore.open(out, made, resume=False).close()
-    policy = {**made, "policy": {"fingerprint": "bbbb", "seed": 0}}
+    policy = {**made, "policy": {"fingerprint": "bbbb", "data_hash": "dddd", "seed": 0}}  # Meta-World's: data too
     with pytest.raises(ConfigMismatchError, match=r"another CPU or core count.*the code and the --policy-cache that "
-                                                  r"made the folder.*\n  policy\.fingerprint: 'aaaa'") as err:
+                                                  r"made the folder.*\n  policy\.data_hash: 'cccc'.*\n  policy\.fingerprint: 'aaaa'") as err:
         RunStore.open(out, policy, resume=True)
     assert "--learned-cache" not in str(err.value) and "or the same options" not in str(err.value)
     both = {**policy, "world": {"fingerprint": "wwww", "learned_model": {"fingerprint": "mmmm"}}}
