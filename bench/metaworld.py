@@ -114,14 +114,14 @@ def _task_list(parser, given) -> tuple:
     return tuple(dict.fromkeys(tasks))
 
 
-def _expand_settings(parser, args, tasks) -> None:
-    """Plain setting names and axis names apply to every task: rewrite them into the run folder's task.setting keys.
+def _expand_settings(parser, args, tasks, axes) -> None:
+    """Plain setting names and axis names apply to every task (``axes``: ``axes_for(tasks)``): rewrite them into the
+    run folder's task.setting keys.
     Any other name is refused here, as typed, with the task/setting keys that the help lists (an empty list, e.g. a
     setting none of the tasks has, is refused by ``expand_names``)."""
     if not args.settings:
         return
     out = []
-    axes = axes_for(tasks)
     keys = [k for ss in axes.values() for k in ss]
     for item in split_names(args.settings):
         if item in SETTINGS:
@@ -205,7 +205,7 @@ def main(args: argparse.Namespace) -> int:
     parser = args._parser
     tasks = _task_list(parser, args.tasks)
     axes = axes_for(tasks)
-    _expand_settings(parser, args, tasks)
+    _expand_settings(parser, args, tasks, axes)
     report = lambda e, store: pooled_and_per_task_report(e, store, tasks, args)  # noqa: E731
     prepared = experiment_from_args(parser, args, run="metaworld", profiles=PROFILES, axes=axes, report=report,
                                     world_info=world_info(tasks))  # a function of --tasks: checked with the folder
