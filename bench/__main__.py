@@ -8,6 +8,8 @@ Plug-in convention for a run NAME (e.g. ``toy``, ``maniskill``, ``perf``):
       ``add_arguments(parser: argparse.ArgumentParser) -> None``  adds its options to its subparser
       ``main(args: argparse.Namespace) -> int | None``           runs it; returns the exit status
   and optionally ``DESCRIPTION: str`` (shown above the options by ``python -m bench NAME --help``);
+- its options are parsed with ``parse_intermixed_args`` (positionals may follow options, as in
+  ``bench compare A --across psmc B``; argparse then refuses ``nargs=argparse.REMAINDER``);
 - the module is imported only when NAME is selected, so ``python -m bench --help`` and every other
   run never import its dependencies (torch, ManiSkill, ...);
 - closed-loop runs reuse ``bench.options.add_run_options`` / ``experiment_from_args`` (the same
@@ -54,32 +56,45 @@ def _selected(argv: list[str]) -> str | None:
     return None
 
 
-def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict]:
+def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict, dict]:
+    """The top parser, the selected run's module and its subparser (by name; the others get a stub)."""
     parser = argparse.ArgumentParser(
         prog="python -m bench",
         description="psmc benchmark runs. `python -m bench RUN --help` explains each run's options.",
     )
     sub = parser.add_subparsers(dest="run", metavar="RUN", title="runs")
     selected = _selected(argv)
-    modules = {}
+    modules, subparsers = {}, {}
     for name, (module, help_text) in RUNS.items():
         if name == selected:
             mod = importlib.import_module(module)
             p = sub.add_parser(name, help=help_text, description=getattr(mod, "DESCRIPTION", help_text),
                                formatter_class=argparse.RawDescriptionHelpFormatter)
             mod.add_arguments(p)
-            modules[name] = mod
+            modules[name], subparsers[name] = mod, p
         else:
             sub.add_parser(name, help=help_text, add_help=False)
-    return parser, modules
+    return parser, modules, subparsers
+
+
+def parse(argv: list[str]) -> tuple[argparse.Namespace, dict]:
+    """The options of ``argv`` and the modules of build_parser. A run's own options are parsed intermixed,
+    so positionals may follow an option (``bench compare A --across psmc B``: plain argparse stops the
+    folders at ``--across`` and refuses B)."""
+    parser, modules, subparsers = build_parser(argv)
+    run = _selected(argv)
+    if run not in subparsers:  # no run, or an unknown one: the top parser prints help or the error
+        return parser.parse_args(argv), modules
+    at = argv.index(run)
+    parser.parse_args(argv[:at])  # the options before the run's name (-h)
+    return subparsers[run].parse_intermixed_args(argv[at + 1:], argparse.Namespace(run=run)), modules
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    parser, modules = build_parser(argv)
-    args = parser.parse_args(argv)
+    args, modules = parse(argv)
     if args.run is None:
-        parser.print_help()
+        build_parser([])[0].print_help()
         return 2
 
     try:

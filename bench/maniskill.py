@@ -57,9 +57,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "physx_cpu env in this process, ray = --workers Ray actors with one physx_cpu env "
                              "each (worldmodels.maniskill.ray_actors; a local Ray cluster, or the one RAY_ADDRESS names), "
                              "gpu = one physx_cuda env with --num-envs rows (needs a GPU and the PhysX GPU library).")
-    parser.add_argument("--workers", type=positive_int("--workers"), default=None, metavar="W",
+    parser.add_argument("--workers", type=positive_int(), default=None, metavar="W",
                         help="worker processes of the pool backend (default: the CPU cores available).")
-    parser.add_argument("--num-envs", type=positive_int("--num-envs"), default=64, metavar="N",
+    parser.add_argument("--num-envs", type=positive_int(), default=64, metavar="N",
                         help="rows of the GPU env (gpu backend; default 64).")
     parser.set_defaults(_parser=parser)
 

@@ -96,7 +96,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where the simulators step (make_world's backend, worldmodels.executors; where the episodes run is "
                              "--executor): pool = --workers processes per task "
                              "(default), local = one env per task in this process, ray = --workers Ray actors per task.")
-    parser.add_argument("--workers", type=positive_int("--workers"), default=2, metavar="W",
+    parser.add_argument("--workers", type=positive_int(), default=2, metavar="W",
                         help="simulators per task (default 2).")
     parser.set_defaults(_parser=parser)
 

@@ -49,14 +49,14 @@ def add_run_options(parser: argparse.ArgumentParser, *, run: str, profiles: Mapp
                              + (f" Also available when named: {', '.join(optional)} (mh-alpha4: MH with "
                                 "alpha=4.0, paper.md Appendix J)." if optional else ""))
     add_settings_option(parser, axes)
-    parser.add_argument("--episodes", type=positive_int("--episodes"), default=None, metavar="N",
+    parser.add_argument("--episodes", type=positive_int(), default=None, metavar="N",
                         help="episodes per setting and method, indices 0..N-1 (default: the profile's; "
                              "episode i has the same initial state for every method).")
-    parser.add_argument("--replan-every", type=positive_int("--replan-every"), default=None, metavar="R",
+    parser.add_argument("--replan-every", type=positive_int(), default=None, metavar="R",
                         help="planners (psmc, mh) execute R chunks of each plan before replanning "
                              "(default: the profile's, the planning horizon P=10: one plan per 80-step "
                              "episode as in the paper; 1 = receding horizon). Decoding always replans every chunk.")
-    parser.add_argument("--horizon", type=positive_int("--horizon"), default=None, metavar="P",
+    parser.add_argument("--horizon", type=positive_int(), default=None, metavar="P",
                         help="planning horizon of the planners in chunks (default: the profile's, P=10 as in "
                              "Table A1); psmc's ramp and mh's block scale with it (bench.profiles.Profile.with_horizon). "
                              "Recorded in config.json with the methods' parameters.")
@@ -89,12 +89,12 @@ def add_output_options(parser: argparse.ArgumentParser, *, default_out: str | No
     --seed, --bootstrap, --stop-after, --report-only, --no-plot, --no-progress."""
     parser.add_argument("--out", type=writable_folder, default=default_out, metavar="DIR", help=out_help)
     parser.add_argument("--resume", action="store_true", help=resume_help)
-    parser.add_argument("--seed", type=seed_int("--seed"), default=0,
+    parser.add_argument("--seed", type=seed_int(), default=0,
                         help="seed of the episode keys (initial states, environment and planner noise), 0 .. 2**32-1 "
                              "(default 0).")
-    parser.add_argument("--bootstrap", type=positive_int("--bootstrap"), default=2000, metavar="B",
+    parser.add_argument("--bootstrap", type=positive_int(), default=2000, metavar="B",
                         help="bootstrap resamples for the 95%% intervals (default 2000).")
-    parser.add_argument("--stop-after", type=positive_int("--stop-after"), default=None, metavar="K",
+    parser.add_argument("--stop-after", type=positive_int(), default=None, metavar="K",
                         help="stop cleanly after K new episodes (a time-boxed run; continue with --resume).")
     parser.add_argument("--report-only", action="store_true",
                         help="run nothing: rebuild the reports of the selection (--settings/--methods/--episodes) "
@@ -115,7 +115,7 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
                             "episode into --out as it arrives; a unit whose worker dies is retried.")
     group.add_argument("--ray-address", default=None, metavar="ADDR",
                        help="join an existing Ray cluster (e.g. 'auto' or 'HOST:6379'; needs --executor ray).")
-    group.add_argument("--batch-episodes", type=positive_int("--batch-episodes"), default=None, metavar="B",
+    group.add_argument("--batch-episodes", type=positive_int(), default=None, metavar="B",
                        help="run B episodes at a time as one jitted program (bench.batched: toy, tabular, learned; "
                             "ManiSkill too, where --batch-mode vmap makes each chunk one simulator call for the "
                             "whole batch). Episodes are the serial runner's; latency comes from the "
@@ -124,7 +124,7 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
                        help="with --batch-episodes: map = loop over the episodes inside the program, bit for bit "
                             "the serial runner's records (default); vmap = vectorised over episodes (for "
                             "accelerators; float diagnostics can differ in the last bits).")
-    group.add_argument("--latency-episodes", type=positive_int("--latency-episodes", 0), default=4, metavar="S",
+    group.add_argument("--latency-episodes", type=positive_int(0), default=4, metavar="S",
                        help="with --batch-episodes: episodes 0..S-1 of every setting run serially, methods "
                             "interleaved, for the latency column (default 4; 0: no latency).")
 
@@ -261,7 +261,7 @@ def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_wh
     parser.add_argument("--policy-cache", default=".cache/policies", metavar="DIR",
                         help=f"where the BC-trained {what} is cached (.npz + JSON); {trained_where} if absent "
                              "(default: .cache/policies).")
-    parser.add_argument("--policy-seed", type=seed_int("--policy-seed"), default=0,
+    parser.add_argument("--policy-seed", type=seed_int(), default=0,
                         help=f"training seed of the {what}, 0 .. 2**32-1 (default 0).")
     parser.add_argument("--policy-init", choices=POLICY_INITS, default="trained",
                         help=f"trained: the BC-trained {what} (default). random: the same chunk head with "

@@ -97,22 +97,22 @@ def sweep_profile(methods: Sequence[MethodSpec], episodes: int, replan_every: in
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     axes = toy_axes()
     g = parser.add_argument_group("grid (any subset; a dimension not given holds Table A1's value)")
-    g.add_argument("--alpha", nargs="+", action="extend", type=real_in("--alpha", 0.0, 1e6, low_open=True),
+    g.add_argument("--alpha", nargs="+", action="extend", type=real_in(0.0, 1e6, low_open=True),
                    default=None, metavar="A", help=f"power exponents alpha > 0 (default {PAPER_PSMC['alpha']}).")
-    g.add_argument("--particles", nargs="+", action="extend", type=positive_int("--particles"), default=None,
+    g.add_argument("--particles", nargs="+", action="extend", type=positive_int(), default=None,
                    metavar="N", help=f"particle counts N >= 1 (default {PAPER_PSMC['num_particles']}).")
-    g.add_argument("--horizon", nargs="+", action="extend", type=positive_int("--horizon"), default=None, metavar="P",
+    g.add_argument("--horizon", nargs="+", action="extend", type=positive_int(), default=None, metavar="P",
                    help=f"planning horizons P in chunks (default {PAPER_PSMC['horizon']}).")
-    g.add_argument("--ess-threshold", nargs="+", action="extend", type=real_in("--ess-threshold", 0.0, 1.0),
+    g.add_argument("--ess-threshold", nargs="+", action="extend", type=real_in(0.0, 1.0),
                    default=None, metavar="K",
                    help=f"ESS thresholds kappa in [0, 1] (default {PAPER_PSMC['ess_threshold']}).")
     g.add_argument("--schedule", nargs="+", action="extend", choices=SCHEDULES, default=None, metavar="SCHEDULE",
                    help="exponent schedules: ramp (Table A1's fixed ramp, default) and/or adaptive (the largest "
                         f"exponent keeping the conditional ESS >= {ADAPTIVE['adaptive_ess']} N).")
     add_settings_option(parser, axes)
-    parser.add_argument("--episodes", type=positive_int("--episodes"), default=DEFAULT_EPISODES, metavar="E",
+    parser.add_argument("--episodes", type=positive_int(), default=DEFAULT_EPISODES, metavar="E",
                         help=f"episodes per setting and grid point, indices 0..E-1 (default {DEFAULT_EPISODES}).")
-    parser.add_argument("--replan-every", type=positive_int("--replan-every"), default=None, metavar="R",
+    parser.add_argument("--replan-every", type=positive_int(), default=None, metavar="R",
                         help="chunks executed per plan (default: the smallest --horizon: one plan per P chunks).")
     parser.add_argument("--world-model", choices=("clone", "resampled"), default="clone",
                         help="the planners' world model (default clone: the environment itself, paper.md's setting).")

@@ -71,11 +71,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--learned-model", choices=("default", "tiny"), default="default",
                         help="with --world-model learned: the model's training preset (worldmodels/learned/train.py; "
                              "tiny = a plumbing check), trained on the training setting if not cached.")
-    parser.add_argument("--learned-members", type=positive_int("--learned-members"), default=None, metavar="K",
+    parser.add_argument("--learned-members", type=positive_int(), default=None, metavar="K",
                         help="with --world-model learned: an ensemble of K models (bootstrap resamples, own initial "
                              "weights; worldmodels/learned/ensemble.py), one member drawn per particle and chunk "
                              f"(default {LEARNED_DEFAULTS['learned_members']}).")
-    parser.add_argument("--learned-rounds", type=positive_int("--learned-rounds", 0), default=None, metavar="R",
+    parser.add_argument("--learned-rounds", type=positive_int(0), default=None, metavar="R",
                         help="with --world-model learned: R rounds of data aggregation: Power-SMC (N=64, P=3) plans "
                              "in the model and acts in the real training setting for 256 episodes, their transitions "
                              f"join the data, the model is refitted (default {LEARNED_DEFAULTS['learned_rounds']}; 0: "

@@ -116,7 +116,7 @@ def load_or_train_command(prog: str, what: str, load_or_train, config_type, defa
                                      "training record (JSON).")
     parser.add_argument("--cache-dir", default=default_cache_dir, metavar="DIR",
                         help=f"the policy cache (.npz + JSON; default {default_cache_dir})")
-    parser.add_argument("--seed", type=seed_int("--seed"), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
+    parser.add_argument("--seed", type=seed_int(), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
     args = parser.parse_args(argv)
     _, meta = load_or_train(args.cache_dir, config_type(seed=args.seed), verbose=True)
     print(json.dumps(meta, indent=1))

@@ -103,9 +103,9 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m policies.toy_policy",
                                 description="Train/load the toy BC policy and measure baseline decoding per setting.")
     p.add_argument("--cache-dir", default=DEFAULT_CACHE_DIR, help="where the .npz/.json policy cache lives")
-    p.add_argument("--seed", type=seed_int("--seed"), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
-    p.add_argument("--episodes", type=positive_int("--episodes"), default=128, help="closed-loop episodes per setting")
-    p.add_argument("--temperature", type=real_in("--temperature", 0.0, math.inf), default=0.6,
+    p.add_argument("--seed", type=seed_int(), default=0, help="training seed, 0 .. 2**32-1 (default 0)")
+    p.add_argument("--episodes", type=positive_int(), default=128, help="closed-loop episodes per setting")
+    p.add_argument("--temperature", type=real_in(0.0, math.inf), default=0.6,
                    help="decoding temperature >= 0 (paper: 0.6; 0 is greedy)")
     p.add_argument("--settings", nargs="*", action="extend", choices=list(SETTINGS), default=None, metavar="S",
                    help="settings to evaluate (default: all 16)")

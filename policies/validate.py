@@ -53,39 +53,39 @@ def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_
             raise ValueError(f"{f}: expected a bool, got {v!r}")
 
 
-# ---- the command lines' argparse types (bench's and policies'): an error names the option
+# ---- the command lines' argparse types (bench's and policies'): argparse names the option in the error
 
-def positive_int(option: str, minimum: int = 1, maximum: int | None = None):
-    """An argparse type: an int >= ``minimum`` (default 1) and <= ``maximum`` (if given), else an error
-    naming ``option``."""
+def positive_int(minimum: int = 1, maximum: int | None = None):
+    """An argparse type: an int >= ``minimum`` (default 1) and <= ``maximum`` (if given); argparse's error
+    names the option ("argument --episodes: must be >= 1, got 0")."""
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be an integer, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
         if value < minimum:
-            raise argparse.ArgumentTypeError(f"{option} must be >= {minimum}, got {value}")
+            raise argparse.ArgumentTypeError(f"must be >= {minimum}, got {value}")
         if maximum is not None and value > maximum:
-            raise argparse.ArgumentTypeError(f"{option} must be <= {maximum}, got {value}")
+            raise argparse.ArgumentTypeError(f"must be <= {maximum}, got {value}")
         return value
     return parse
 
 
-def seed_int(option: str):
+def seed_int():
     """An argparse type: a seed in [0, MAX_SEED] (a negative --seed failed only at the report,
     in numpy's seed sequence; 2**32 gave seed 0's episodes)."""
-    return positive_int(option, 0, MAX_SEED)
+    return positive_int(0, MAX_SEED)
 
 
-def real_in(option: str, low: float, high: float, low_open: bool = False):
-    """An argparse type: a finite number in [low, high] (``low_open``: (low, high]), else an error naming ``option``."""
+def real_in(low: float, high: float, low_open: bool = False):
+    """An argparse type: a finite number in [low, high] (``low_open``: (low, high])."""
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
         if not (math.isfinite(value) and (value > low if low_open else value >= low) and value <= high):
             lo, hi = "(" if low_open else "[", "]" if math.isfinite(high) else ")"
-            raise argparse.ArgumentTypeError(f"{option} must lie in {lo}{low:g}, {high:g}{hi}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must lie in {lo}{low:g}, {high:g}{hi}, got {text!r}")
         return value
     return parse

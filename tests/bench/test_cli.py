@@ -38,17 +38,17 @@ def test_toy_help_explains_each_option(capsys):
 @pytest.mark.parametrize("argv, message", [
     (["--methods", "baseline", "fancy"], "--methods: unknown name 'fancy'"),
     (["--settings", "vision,moon"], "--settings: unknown name 'moon'"),
-    (["--episodes", "0"], "--episodes must be >= 1"),
-    (["--episodes", "many"], "--episodes must be an integer"),
+    (["--episodes", "0"], "argument --episodes: must be >= 1"),
+    (["--episodes", "many"], "argument --episodes: must be an integer"),
     (["--replan-every", "11"], "--replan-every: 11 exceeds the planning horizon"),
     (["--profile", "huge"], "--profile: invalid choice: 'huge'"),
     (["--horizon", "3", "--replan-every", "4"], "--replan-every: 4 exceeds the planning horizon"),
-    (["--horizon", "0"], "--horizon must be >= 1"),
+    (["--horizon", "0"], "argument --horizon: must be >= 1"),
     (["--learned-members", "3"], "--learned-members: needs --world-model learned"),
-    (["--world-model", "learned", "--learned-rounds", "-1"], "--learned-rounds must be >= 0"),
-    (["--seed", "-1"], "--seed must be >= 0"),  # numpy's seed sequences take no negative seed: the report failed
-    (["--policy-seed", "-1"], "--policy-seed must be >= 0"),
-    (["--seed", str(2**32)], "--seed must be <= 4294967295"),  # PRNGKey(2**32) is PRNGKey(0)
+    (["--world-model", "learned", "--learned-rounds", "-1"], "argument --learned-rounds: must be >= 0"),
+    (["--seed", "-1"], "argument --seed: must be >= 0"),  # numpy's seed sequences take no negative seed: the report failed
+    (["--policy-seed", "-1"], "argument --policy-seed: must be >= 0"),
+    (["--seed", str(2**32)], "argument --seed: must be <= 4294967295"),  # PRNGKey(2**32) is PRNGKey(0)
     (["--executor", "ray", "--ray-address", "nohost"], "--ray-address: a Ray address is HOST:PORT"),
 ])
 def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path):
@@ -174,7 +174,7 @@ def test_a_resume_with_another_policy_seed_or_init_is_refused_before_the_policy_
                  ["push-v3", "drawer-open-v3"], marks=pytest.mark.metaworld)])
 def test_a_list_option_given_twice_keeps_both_lists(run, argv, dest, expected):
     # argparse's default keeps the last one only: `--alpha 2 --alpha 3` ran a sweep of alpha 3 alone, without a word
-    parser, _ = cli.build_parser([run])
+    parser, _, _ = cli.build_parser([run])
     assert getattr(parser.parse_args([run, *argv]), dest) == expected
 
 

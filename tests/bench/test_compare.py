@@ -173,6 +173,9 @@ def test_across_pairs_one_method_episode_by_episode_between_runs(tmp_path, capsy
     folders = [str(tmp_path / "a"), str(tmp_path / "b")]
     assert cli.main(["compare", *folders, "--across", "psmc"]) == 0
     md = capsys.readouterr().out
+    # a folder after the option (argparse alone stopped the folders at --across and refused the second)
+    assert cli.main(["compare", folders[0], "--across", "psmc", folders[1]]) == 0
+    assert capsys.readouterr().out == md
     expected = b["ood_average"]["psmc"]["actions"]["value"] - a["ood_average"]["psmc"]["actions"]["value"]
     lines = md.splitlines()
     ood = next(i for i, line in enumerate(lines) if line.startswith("| OOD average | Success@once"))

@@ -111,10 +111,10 @@ def test_grid_floats_share_one_trace():
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--alpha", "0"], "--alpha must lie in (0"),
-    (["--alpha", "nan"], "--alpha must lie in"),
-    (["--ess-threshold", "1.5"], "--ess-threshold must lie in [0, 1]"),
-    (["--particles", "0"], "--particles must be >= 1"),
+    (["--alpha", "0"], "argument --alpha: must lie in (0"),
+    (["--alpha", "nan"], "argument --alpha: must lie in"),
+    (["--ess-threshold", "1.5"], "argument --ess-threshold: must lie in [0, 1]"),
+    (["--particles", "0"], "argument --particles: must be >= 1"),
     (["--horizon", "4", "--replan-every", "5"], "--replan-every: 5 exceeds the smallest --horizon (4)"),
     (["--alpha", "2", "2"], "--alpha: repeated value"),
     (["--schedule", "linear"], "--schedule: invalid choice: 'linear'"),

@@ -39,8 +39,8 @@ def test_the_command_loads_its_seeds_config_from_its_cache_dir(tmp_path, capsys)
     assert exc.value.code == 2 and len(calls) == 1  # refused before the call
 
 
-@pytest.mark.parametrize("argv, message", [(["--seed", "-1"], "--seed must be >= 0, got -1"),
-                                           (["--seed", str(2**32)], f"--seed must be <= {2**32 - 1}")])
+@pytest.mark.parametrize("argv, message", [(["--seed", "-1"], "argument --seed: must be >= 0, got -1"),
+                                           (["--seed", str(2**32)], f"argument --seed: must be <= {2**32 - 1}")])
 def test_a_seed_outside_32_bits_is_refused_by_argparse_naming_the_option(argv, message, capsys):
     # before: the training config's ValueError traceback (toy) or numpy's bare error (simulators)
     from policies import toy_policy
@@ -73,4 +73,4 @@ def test_the_toy_command_refuses_a_bad_temperature_before_it_trains(value, monke
     monkeypatch.setattr(toy_policy, "load_or_train_toy_policy", lambda *a, **k: pytest.fail("trained first"))
     with pytest.raises(SystemExit) as exc:
         toy_policy.main([f"--temperature={value}"])
-    assert exc.value.code == 2 and "argument --temperature: --temperature must" in capsys.readouterr().err
+    assert exc.value.code == 2 and "argument --temperature: must" in capsys.readouterr().err
