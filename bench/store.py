@@ -5,7 +5,7 @@ Layout of a run folder::
     DIR/config.json                          what fixes every episode's result (checked on --resume)
     DIR/episodes/<setting>/<method>/<i>.json one finished episode (i zero-padded)
     DIR/sessions.jsonl                       one line per process that ran episodes (machine, warm-up times)
-    DIR/.lock                                pid of the process writing into DIR (removed on exit)
+    DIR/.lock                                held (flock) by the process writing into DIR; its pid and host
 
 An episode file is written to a temporary name in the same folder, flushed to disk, then renamed
 (``os.replace`` is atomic on POSIX), so a kill at any moment leaves either the whole episode or
@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import fcntl
 import json
 import os
 import re
@@ -137,23 +138,13 @@ def _check_name(kind: str, name: str) -> str:
     return name
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 class RunStore:
     """A run folder: config check, lock, atomic per-episode records. Use ``RunStore.open``."""
 
     def __init__(self, out_dir: str, config: dict):
         self.out_dir = out_dir
         self.config = config
-        self._locked = False
+        self._lock_fd: int | None = None
 
     # -- opening -----------------------------------------------------------------------------
     @classmethod
@@ -219,33 +210,33 @@ class RunStore:
         return cls(out_dir, config)
 
     def _acquire_lock(self) -> None:
+        """Takes DIR/.lock with ``flock``: the kernel releases it when its process ends, however it ends (a
+        killed run's lock file is taken over, whatever its pid, host or container), and it holds on a shared
+        file system that supports locks (NFSv4). The file names the writer for the refusal's message."""
         os.makedirs(self.out_dir, exist_ok=True)
         lock = os.path.join(self.out_dir, LOCK_NAME)
-        me = {"pid": os.getpid(), "host": socket.gethostname()}
-        for _ in range(2):
+        for _ in range(8):
+            fd = os.open(lock, os.O_CREAT | os.O_RDWR, 0o644)
             try:
-                fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-            except FileExistsError:
-                try:
-                    with open(lock) as f:
-                        other = json.load(f)
-                except (OSError, json.JSONDecodeError):
-                    other = {}
-                pid, host = int(other.get("pid", -1)), other.get("host", me["host"])
-                if host != me["host"]:  # a shared file system: that process cannot be checked from here
-                    raise RunFolderError(
-                        f"--out {self.out_dir!r} is locked by pid {pid} on host {host!r}; wait for that run or "
-                        f"remove {lock} if it is gone") from None
-                if pid > 0 and pid != me["pid"] and _pid_alive(pid):
-                    raise RunFolderError(
-                        f"--out {self.out_dir!r} is being written by another process (pid {pid}); "
-                        f"wait for it or remove {lock} if that process is gone") from None
-                os.remove(lock)  # stale lock of a killed run on this host (or our own pid)
-                continue
-            with os.fdopen(fd, "w") as f:
-                json.dump(me, f)
-            self._locked = True
-            return
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = "unnamed"
+                with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+                    named = json.loads(os.pread(fd, 4096, 0))
+                    holder = f"pid {named['pid']} on host {named['host']!r}"
+                os.close(fd)
+                raise RunFolderError(f"--out {self.out_dir!r} is being written by another process ({holder}, which "
+                                     f"holds {lock}); wait for that run") from None
+            except OSError as err:  # a file system without locks
+                os.close(fd)
+                raise RunFolderError(f"--out {self.out_dir!r}: cannot lock {lock} ({err})") from None
+            with contextlib.suppress(FileNotFoundError):
+                if os.stat(lock).st_ino == os.fstat(fd).st_ino:  # not a file its last holder removed meanwhile
+                    os.ftruncate(fd, 0)
+                    os.pwrite(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode(), 0)
+                    self._lock_fd = fd
+                    return
+            os.close(fd)
         raise RunFolderError(f"could not take the lock {lock}")
 
     def _remove_temporaries(self) -> None:
@@ -256,10 +247,11 @@ class RunStore:
                     os.remove(os.path.join(root, name))
 
     def close(self) -> None:
-        if self._locked:
+        if self._lock_fd is not None:  # removed while held: an opener of the old file sees it gone and retries
             with contextlib.suppress(FileNotFoundError):
                 os.remove(os.path.join(self.out_dir, LOCK_NAME))
-            self._locked = False
+            os.close(self._lock_fd)
+            self._lock_fd = None
 
     def __enter__(self):
         return self

@@ -1,6 +1,9 @@
 """The resumable run folder: atomic episode files, config check on --resume, lock, leftovers."""
 import json
 import os
+import socket
+import subprocess
+import sys
 
 import pytest
 
@@ -82,23 +85,33 @@ def test_killed_writer_leaves_no_episode_and_temporaries_are_cleaned(tmp_path):
 
 def test_lock_refuses_a_live_writer_and_takes_over_a_dead_one(tmp_path):
     out = str(tmp_path / "run")
-    first = RunStore.open(out, CONFIG, resume=False)
     lock = os.path.join(out, ".lock")
-    # pretend the lock belongs to another live process on this host: our parent
-    info = json.load(open(lock))
-    json.dump({**info, "pid": os.getppid()}, open(lock, "w"))
-    with pytest.raises(RunFolderError, match="another process"):
+    RunStore.open(out, CONFIG, resume=False).close()
+    # a writer in another process: refused, naming it, while it lives; taken over once it is killed
+    writer = subprocess.Popen([sys.executable, "-c", "import sys, time; from bench.store import RunStore; "
+                               f"s = RunStore.open({out!r}, {CONFIG!r}, resume=True); print('ready', flush=True); "
+                               "time.sleep(60)"], stdout=subprocess.PIPE, text=True, cwd=os.getcwd())
+    try:
+        assert writer.stdout.readline() == "ready\n"
+        with pytest.raises(RunFolderError, match=rf"being written by another process \(pid {writer.pid} on host "
+                                                 rf"'{socket.gethostname()}', which holds .*\.lock\); wait"):
+            RunStore.open(out, CONFIG, resume=True)
+    finally:
+        writer.kill()
+        writer.wait()
+    assert os.path.exists(lock)  # SIGKILL removed nothing, but the kernel released the lock
+    second = RunStore.open(out, CONFIG, resume=True)
+    with pytest.raises(RunFolderError, match=f"pid {os.getpid()} on host"):  # one process, two writers: refused
         RunStore.open(out, CONFIG, resume=True)
-    # a killed run's lock (a pid that does not exist) is taken over
-    json.dump({**info, "pid": 2**22 + 12345}, open(lock, "w"))
-    RunStore.open(out, CONFIG, resume=True).close()
-    # a lock taken on another host (a shared file system) is not taken over: its process cannot be checked here
-    json.dump({"pid": 2**22 + 12345, "host": "another-host"}, open(lock, "w"))
-    with pytest.raises(RunFolderError, match="locked by pid 4206649 on host 'another-host'; wait for that run or remove"):
-        RunStore.open(out, CONFIG, resume=True)
-    os.remove(lock)
-    first.close()
+    second.close()
     assert not os.path.exists(lock)
+    # a lock file nobody holds, written on another host or container (a pid that means nothing here, or a
+    # garbled file): taken over (a pid-file lock refused the first and left it to be removed by hand)
+    for left in ('{"pid": 1, "host": "another-host"}', "garbage"):
+        with open(lock, "w") as f:
+            f.write(left)
+        RunStore.open(out, CONFIG, resume=True).close()
+        assert not os.path.exists(lock)
 
 
 def test_unsafe_names_and_readonly_open(tmp_path):
