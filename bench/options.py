@@ -11,7 +11,7 @@ from bench.executors import Execution
 from bench.experiment import Experiment, run_config
 from bench.profiles import Profile
 from bench.report import build_report
-from bench.store import RunStore, config_mismatch, writable_folder
+from bench.store import Difference, RunStore, config_mismatch, writable_folder
 from policies.validate import positive_int, seed_int
 from worldmodels.ray_cluster import host_port
 
@@ -199,10 +199,12 @@ def check_run_folder(out: str, exp: Experiment, args: argparse.Namespace) -> Non
     stored = RunStore.check_open(out, run_config(exp), args.resume, later=later).get("policy") or {}
     diffs = []
     if "seed" in stored and stored["seed"] != args.policy_seed:
-        diffs.append(f"policy.seed (--policy-seed): {stored['seed']!r} in the folder, {args.policy_seed!r} now")
+        diffs.append(Difference("policy.seed", f"policy.seed (--policy-seed): {stored['seed']!r} in the folder, "
+                                               f"{args.policy_seed!r} now"))
     init = str(stored.get("name", "")).rpartition("(")[2].rstrip(")")
     if init in POLICY_INITS and init != args.policy_init:
-        diffs.append(f"policy.name (--policy-init): {stored['name']!r} in the folder, {args.policy_init!r} now")
+        diffs.append(Difference("policy.name", f"policy.name (--policy-init): {stored['name']!r} in the folder, "
+                                               f"{args.policy_init!r} now"))
     if diffs:
         raise config_mismatch(out, diffs)
 

@@ -23,7 +23,7 @@ import os
 import re
 import socket
 import tempfile
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, NamedTuple, Sequence
 
 CONFIG_NAME = "config.json"
 LOCK_NAME = ".lock"
@@ -97,35 +97,43 @@ def normalise(obj: Any) -> Any:
     return json.loads(json.dumps(obj, sort_keys=True))
 
 
-def config_mismatch(out_dir: str, diffs: Sequence[str]) -> ConfigMismatchError:
+class Difference(NamedTuple):
+    """Where a folder's config and a run's differ: the dotted ``path`` ("methods.psmc.num_particles") and the
+    line that says how ("methods.psmc.num_particles: 64 in the folder != 16 now")."""
+
+    path: str
+    text: str
+
+
+def config_mismatch(out_dir: str, diffs: Sequence[Difference]) -> ConfigMismatchError:
     """The refusal of a --resume whose config differs from the folder's at ``diffs`` (``config_differences``); where
     only fingerprints differ (of trained weights, of the world built, of a policy's training data), the same options
     cannot help: it says why."""
     advice = "use another --out or the same options"
-    if all(d.partition(":")[0].rpartition(".")[2] in ("fingerprint", "data_hash") for d in diffs):
+    if all(d.path.rpartition(".")[2] in ("fingerprint", "data_hash") for d in diffs):
         caches = [option for option, path in (("--policy-cache", "policy."), ("--learned-cache", "world.learned_model."))
-                  if any(d.startswith(path) for d in diffs)]
+                  if any(d.path.startswith(path) for d in diffs)]
         advice = ("the same options built other bits: weights trained on another CPU or core count (XLA rounds "
                   "differently) or other code; resume with the code" + "".join(f" and the {c}" for c in caches)
                   + " that made the folder, or use another --out")
     return ConfigMismatchError(f"--resume: the run in {out_dir!r} was made with a different config, refusing to mix "
-                               f"results; {advice}. Differences:\n  " + "\n  ".join(diffs))
+                               f"results; {advice}. Differences:\n  " + "\n  ".join(d.text for d in diffs))
 
 
-def config_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:
-    """Human-readable paths where two JSON configs differ, e.g. "methods.psmc.num_particles: 64 != 16"."""
+def config_differences(stored: Any, new: Any, prefix: str = "") -> list[Difference]:
+    """Where two JSON configs differ, path by path (e.g. "methods.psmc.num_particles: 64 in the folder != 16 now")."""
     if isinstance(stored, dict) and isinstance(new, dict):
         out = []
         for key in sorted(set(stored) | set(new)):
             path = f"{prefix}.{key}" if prefix else str(key)
             if key not in stored:
-                out.append(f"{path}: absent in the folder, {new[key]!r} now")
+                out.append(Difference(path, f"{path}: absent in the folder, {new[key]!r} now"))
             elif key not in new:
-                out.append(f"{path}: {stored[key]!r} in the folder, absent now")
+                out.append(Difference(path, f"{path}: {stored[key]!r} in the folder, absent now"))
             else:
                 out += config_differences(stored[key], new[key], path)
         return out
-    return [] if stored == new else [f"{prefix}: {stored!r} in the folder != {new!r} now"]
+    return [] if stored == new else [Difference(prefix, f"{prefix}: {stored!r} in the folder != {new!r} now")]
 
 
 def _without(config: Any, keys: Sequence[str]) -> Any:
