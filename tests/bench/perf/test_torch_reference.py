@@ -61,7 +61,7 @@ def test_toy_transition_matches_jax_for_the_same_noise():
             acts = acts.at[:, :, :2].multiply(0.05).at[:, :, 2].set(1.0)
         keys = jax.random.split(jax.random.key(20 + chunk), n)
         states, info = step(world, states, acts, keys)
-        ts, tinfo = tw.step(ts, torch.as_tensor(np.asarray(acts)), _stack_noise(keys))
+        ts, tinfo = tw.step(ts, torch.as_tensor(np.array(acts)), _stack_noise(keys))
         for field in tr.TorchToyWorld.FIELDS:
             a, b = np.asarray(getattr(states, field)), ts[field].numpy()
             # float32 ops in a different order: 1e-5 absolute on positions in [-1, 1]
@@ -76,7 +76,7 @@ def test_toy_transition_matches_jax_for_the_same_noise():
     keys = jax.random.split(jax.random.key(30), n)
     acts = jax.random.uniform(jax.random.key(31), (n, CHUNK_LEN, 3), minval=-1.0, maxval=1.0)
     got, _ = step(rep, start, acts, keys)
-    want, _ = tr.TorchToyWorld(rep).step(tr.TorchToyWorld.state_from_jax(start), torch.as_tensor(np.asarray(acts)),
+    want, _ = tr.TorchToyWorld(rep).step(tr.TorchToyWorld.state_from_jax(start), torch.as_tensor(np.array(acts)),
                                          _stack_noise(keys))
     for field in ("obj_pos", "held", "gripper"):
         np.testing.assert_allclose(np.asarray(getattr(got, field)).astype(np.float64),
@@ -92,8 +92,8 @@ def test_toy_transition_matches_jax_for_the_same_noise():
     for setting in ("dynamic_texture_strong", "dynamic_noise_strong"):
         shifted = make_world(setting)
         tobs = tr.TorchToyWorld(shifted).observe(tr.TorchToyWorld.state_from_jax(states),
-                                                 torch.as_tensor(np.asarray(tex)).long(),
-                                                 torch.as_tensor(np.asarray(nz)).long())
+                                                 torch.as_tensor(np.array(tex)).long(),
+                                                 torch.as_tensor(np.array(nz)).long())
         np.testing.assert_allclose(np.asarray(observe(shifted, states)), tobs.numpy(), atol=1e-5, err_msg=setting)
 
 
@@ -107,10 +107,10 @@ def test_chunk_head_and_decoding_match_jax():
     logits = jax.jit(jax.vmap(pol.logits))(obs)
     tp = TorchMLPHead(pol)
     # float32 matmuls of different libraries: 1e-4 relative to logits of size ~10
-    np.testing.assert_allclose(np.asarray(logits), tp(torch.as_tensor(np.asarray(obs))).numpy(), atol=1e-3, rtol=1e-4)
+    np.testing.assert_allclose(np.asarray(logits), tp(torch.as_tensor(np.array(obs))).numpy(), atol=1e-3, rtol=1e-4)
     tokens = jax.random.randint(jax.random.key(5), (16, 24), 0, 256)
     np.testing.assert_allclose(np.asarray(jax.jit(jax.vmap(pol.decode))(tokens)),
-                               tp.decode(torch.as_tensor(np.asarray(tokens)).long()).numpy(), atol=1e-6)
+                               tp.decode(torch.as_tensor(np.array(tokens)).long()).numpy(), atol=1e-6)
 
 
 def test_incremental_weight_and_resampling_match_psmc():
@@ -119,13 +119,13 @@ def test_incremental_weight_and_resampling_match_psmc():
     a = 1.75
     want = jax.jit(jax.vmap(lambda z, t: a * cd.chunk_log_prob_of_logits(z, t) - cd.chunk_log_prob_of_logits(a * z, t)))(
         logits, tokens)
-    got, _, _ = tr.incremental_log_weight(torch.as_tensor(np.asarray(logits)), torch.as_tensor(np.asarray(tokens)).long(), a)
+    got, _, _ = tr.incremental_log_weight(torch.as_tensor(np.array(logits)), torch.as_tensor(np.array(tokens)).long(), a)
     np.testing.assert_allclose(np.asarray(want), got.numpy(), rtol=1e-4, atol=1e-2)
     log_w = jax.random.normal(jax.random.key(8), (200,)) * 2.0
     key = jax.random.key(9)
     u = float(jax.random.uniform(key, ()))  # the one uniform psmc.systematic_resample draws
     idx = jax.jit(psmc.systematic_resample, static_argnums=2)(key, log_w, 200)
-    tidx = tr.systematic_resample(torch.softmax(torch.as_tensor(np.asarray(log_w)), 0), 200, torch.tensor(u))
+    tidx = tr.systematic_resample(torch.softmax(torch.as_tensor(np.array(log_w)), 0), 200, torch.tensor(u))
     # identical up to float32 cumsum rounding at a bin edge: allow 1% of positions to differ by one
     diff = np.abs(np.asarray(idx) - tidx.numpy())
     assert diff.max() <= 1 and (diff > 0).mean() <= 0.01
