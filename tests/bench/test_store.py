@@ -1,6 +1,7 @@
 """The resumable run folder: atomic episode files, config check on --resume, lock, leftovers."""
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -88,13 +89,13 @@ def test_lock_refuses_a_live_writer_and_takes_over_a_dead_one(tmp_path):
     lock = os.path.join(out, ".lock")
     RunStore.open(out, CONFIG, resume=False).close()
     # a writer in another process: refused, naming it, while it lives; taken over once it is killed
-    writer = subprocess.Popen([sys.executable, "-c", "import sys, time; from bench.store import RunStore; "
+    writer = subprocess.Popen([sys.executable, "-c", "import time; from bench.store import RunStore; "
                                f"s = RunStore.open({out!r}, {CONFIG!r}, resume=True); print('ready', flush=True); "
                                "time.sleep(60)"], stdout=subprocess.PIPE, text=True, cwd=os.getcwd())
     try:
         assert writer.stdout.readline() == "ready\n"
         with pytest.raises(RunFolderError, match=rf"being written by another process \(pid {writer.pid} on host "
-                                                 rf"'{socket.gethostname()}', which holds .*\.lock\); wait"):
+                                                 rf"'{re.escape(socket.gethostname())}', which holds .*\.lock\); wait"):
             RunStore.open(out, CONFIG, resume=True)
     finally:
         writer.kill()
