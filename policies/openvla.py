@@ -65,6 +65,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc
+from policies.validate import positive_int
 
 ACTION_DIM = 7          # openvla-oft constants.py (LIBERO, bridge); RLinf model/openvla_oft.yaml action_dim
 CHUNK_LEN = 8           # NUM_ACTIONS_CHUNK (LIBERO); RLinf num_action_chunks; paper.md Table A1 K
@@ -388,11 +389,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--unnorm-key", default="bridge_orig", help="norm_stats key (default bridge_orig, RLinf ManiSkill)")
     parser.add_argument("--instruction", default="put the carrot on the plate")
     parser.add_argument("--image", metavar="PNG", help="with openvla-oft: the observation image (default: mid-grey)")
-    parser.add_argument("--particles", type=int, default=64, help="batch of one forward (default 64 = Table A1 N)")
+    parser.add_argument("--particles", type=positive_int(), default=64, help="batch of one forward (default 64 = Table A1 N)")
     parser.add_argument("--device", default=None, help="torch device (default: cuda for openvla-oft, cpu for tiny)")
     args = parser.parse_args(argv)
-    if args.particles < 1:
-        parser.error(f"--particles must be >= 1, got {args.particles}")
     if args.policy == "tiny":  # the stand-in reads neither: say so rather than ignore them
         for option, value in (("--checkpoint", args.checkpoint), ("--image", args.image)):
             if value is not None:

@@ -200,7 +200,8 @@ def test_command_line_plugs_the_tiny_policy_in_and_refuses_a_missing_checkpoint(
     for argv, message in (([*oft, str(tmp_path / "missing")], "--checkpoint"),
                           ([*oft, str(tmp_path), "--image", png], "--image: no such file"),  # before the checkpoint loads
                           (["--policy", "tiny", "--image", png], "--image: only with --policy openvla-oft"),
-                          (["--policy", "tiny", "--checkpoint", str(tmp_path)], "--checkpoint: only with")):
+                          (["--policy", "tiny", "--checkpoint", str(tmp_path)], "--checkpoint: only with"),
+                          (["--policy", "tiny", "--particles", "0"], "argument --particles: must be >= 1, got 0")):
         with pytest.raises(SystemExit) as err:
             ov.main(argv)
         assert err.value.code == 2 and message in capsys.readouterr().err
