@@ -24,6 +24,7 @@ import numpy as np  # noqa: E402
 
 import psmc  # noqa: E402
 from policies.toy_policy import load_or_train_toy_policy  # noqa: E402
+from policies.validate import seed_int  # noqa: E402
 from worldmodels.clone import clonable  # noqa: E402
 from worldmodels.toy import make_world  # noqa: E402
 
@@ -83,7 +84,7 @@ def draw(out, config: psmc.PowerSMCConfig, path: str) -> None:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="docs/img/power_smc.png")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=seed_int(), default=0)
     parser.add_argument("--policy-cache", default=".cache/policies")
     args = parser.parse_args(argv)
     policy = load_or_train_toy_policy(args.policy_cache)

@@ -28,6 +28,7 @@ import jax
 import numpy as np
 
 from policies.maniskill_expert import PickCubeExpertConfig, collect_demonstrations
+from policies.validate import positive_int
 
 
 def first_difference(a: np.ndarray, b: np.ndarray) -> list[int]:
@@ -95,12 +96,12 @@ def replay(policy_stem: str, episodes: int = 8, particles: int = 16, backend: st
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--episodes", type=int, default=8)
-    p.add_argument("--steps", type=int, default=40)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--episodes", type=positive_int(), default=8)
+    p.add_argument("--steps", type=positive_int(), default=40)
+    p.add_argument("--workers", type=positive_int(), default=2)
     p.add_argument("--replay", metavar="POLICY", default=None,
                    help="also replay Power-SMC plans of this cached policy (.npz/.json stem) in the clone")
-    p.add_argument("--replay-episodes", type=int, default=8)
+    p.add_argument("--replay-episodes", type=positive_int(), default=8)
     a = p.parse_args(argv)
     for name, first in measure(a.episodes, a.steps, a.workers).items():
         print(f"{name:32s} first differing step per episode: {json.dumps(first)}", flush=True)

@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc
+from policies.validate import positive_int, seed_int
 
 
 class SuccessFlagged(NamedTuple):
@@ -74,8 +75,8 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--settings", nargs="+", default=["push-v3.slippery_object", "push-v3.training"])
-    ap.add_argument("--episodes", type=int, default=32)
-    ap.add_argument("--seed", type=int, default=0, help="the benchmark run's seed (episode keys)")
+    ap.add_argument("--episodes", type=positive_int(), default=32)
+    ap.add_argument("--seed", type=seed_int(), default=0, help="the benchmark run's seed (episode keys)")
     ap.add_argument("--run", default=None, help="a clone run folder with baseline and psmc episodes to compare")
     ap.add_argument("--policy-cache", default=".cache/policies")
     args = ap.parse_args()

@@ -138,11 +138,13 @@ def measure(num_particles: int = 16, chunks: int = 4, chunk_len: int = 8, repeat
 if __name__ == "__main__":
     import argparse
 
+    from policies.validate import positive_int
+
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--particles", type=int, default=16)
-    ap.add_argument("--chunks", type=int, default=4)
-    ap.add_argument("--repeats", type=int, default=3)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--particles", type=positive_int(), default=16)
+    ap.add_argument("--chunks", type=positive_int(), default=4)
+    ap.add_argument("--repeats", type=positive_int(), default=3)
+    ap.add_argument("--workers", type=positive_int(), default=2)
     args = ap.parse_args()
     res = measure(args.particles, args.chunks, repeats=args.repeats, num_workers=args.workers)
     res.pop("times_s")

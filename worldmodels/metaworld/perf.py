@@ -86,11 +86,13 @@ def measure(task: str = "pick-place-v3", num_particles: int = 64, horizon: int =
 if __name__ == "__main__":
     import argparse
 
+    from policies.validate import positive_int
+
     ap = argparse.ArgumentParser(prog="python -m worldmodels.metaworld.perf", description=__doc__.splitlines()[0])
     ap.add_argument("--task", default="pick-place-v3")
-    ap.add_argument("--particles", type=int, default=64)
-    ap.add_argument("--horizon", type=int, default=10)
-    ap.add_argument("--reps", type=int, default=3)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--particles", type=positive_int(), default=64)
+    ap.add_argument("--horizon", type=positive_int(), default=10)
+    ap.add_argument("--reps", type=positive_int(), default=3)
+    ap.add_argument("--workers", type=positive_int(), default=2)
     args = ap.parse_args()
     print(json.dumps(measure(args.task, args.particles, args.horizon, args.reps, args.workers), indent=1))
