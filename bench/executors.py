@@ -44,6 +44,7 @@ from bench.batched import BATCH_MODES, run_batch
 from bench.episodes import StopRun, environment_and_model, progress_bar, run_setting
 from bench.methods import make_planner
 from bench.runner import episode_keys, episode_shape
+from policies.validate import check_fields
 from worldmodels.ray_cluster import ClusterTooSmallError, check_cluster_holds, ensure_ray
 
 EXECUTORS = ("local", "ray")
@@ -76,16 +77,10 @@ class Execution:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
         if self.ray_address is not None and self.executor != "ray":
             raise ValueError("ray_address is only used with executor='ray'")
-        for name in ("batch_episodes", "shard_episodes", "ray_num_cpus"):
-            value = getattr(self, name)
-            if value is not None and (not isinstance(value, int) or isinstance(value, bool) or value < 1):
-                raise ValueError(f"{name} must be None or an int >= 1, got {value!r}")
         if self.batch_mode not in BATCH_MODES:
             raise ValueError(f"batch_mode must be one of {BATCH_MODES}, got {self.batch_mode!r}")
-        for name in ("latency_episodes", "max_retries"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 0:
-                raise ValueError(f"{name} must be an int >= 0, got {value!r}")
+        check_fields(self, optional_positive_ints=("batch_episodes", "shard_episodes", "ray_num_cpus"),
+                     nonnegative_ints=("latency_episodes", "max_retries"))
 
     def describe(self) -> dict:
         return dataclasses.asdict(self)

@@ -27,7 +27,7 @@ from bench.profiles import Profile
 from bench.report import build_report, machine_line
 from bench.runner import check_replan_every
 from bench.store import RunStore, normalise
-from policies.validate import MAX_SEED
+from policies.validate import check_fields
 
 FORMAT_VERSION = 1
 
@@ -53,10 +53,8 @@ class Experiment:
     execution: Any = None                     # how to run (bench.executors.Execution); None: serial, here
 
     def __post_init__(self):
-        if self.episodes < 1:
-            raise ValueError(f"episodes must be >= 1, got {self.episodes}")
-        if not 0 <= self.seed <= MAX_SEED:  # the report's numpy seed sequences refuse < 0; PRNGKey keeps 32 bits
-            raise ValueError(f"seed must be in [0, {MAX_SEED}], got {self.seed}")
+        # a seed: the report's numpy seed sequences refuse < 0, PRNGKey keeps 32 bits
+        check_fields(self, positive_ints=("episodes",), seeds=("seed",))
         known = self.profile.all_method_names
         unknown = [m for m in self.methods if m not in known]
         if unknown:

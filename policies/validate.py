@@ -23,10 +23,15 @@ def _is_int(v: Any) -> bool:
 
 def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_ints: Iterable[str] = (),
                  seeds: Iterable[str] = (), nonnegative_numbers: Iterable[str] = (),
-                 positive_numbers: Iterable[str] = (), bools: Iterable[str] = ()) -> None:
+                 positive_numbers: Iterable[str] = (), bools: Iterable[str] = (),
+                 optional_positive_ints: Iterable[str] = ()) -> None:
     """Checks the named fields of ``config`` (a dataclass instance): positive_ints >= 1,
     nonnegative_ints >= 0, seeds an int in [0, MAX_SEED], nonnegative_numbers finite >= 0,
-    positive_numbers finite > 0, bools a bool."""
+    positive_numbers finite > 0, bools a bool, optional_positive_ints None or an int >= 1."""
+    for f in optional_positive_ints:
+        v = getattr(config, f)
+        if v is not None and (not _is_int(v) or v < 1):
+            raise ValueError(f"{f}: expected None or a positive int, got {v!r}")
     for f in positive_ints:
         v = getattr(config, f)
         if not _is_int(v) or v < 1:

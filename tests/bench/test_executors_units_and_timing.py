@@ -117,3 +117,13 @@ def test_both_unit_executors_have_the_protocol_methods_with_its_parameters():
 
     for cls in (LocalUnitExecutor, RayUnitExecutor):
         assert not mismatched_methods(cls, UnitExecutor, ("run", "describe", "close"))
+
+
+@pytest.mark.parametrize("field, value", [("batch_episodes", 0), ("shard_episodes", 1.5), ("ray_num_cpus", True),
+                                          ("latency_episodes", -1), ("max_retries", None)])
+def test_an_execution_with_a_bad_count_is_refused_naming_the_field(field, value):
+    """Built in code (the command line's types refuse these first): the counts are checked by kind, None only
+    where it means "unset"."""
+    with pytest.raises(ValueError, match=f"^{field}: expected"):
+        Execution(**{field: value})
+    Execution(batch_episodes=None, shard_episodes=None, ray_num_cpus=None, latency_episodes=0, max_retries=0)

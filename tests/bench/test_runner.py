@@ -274,6 +274,6 @@ def test_a_seed_outside_32_bits_is_refused_before_any_episode():
     """The command line refuses it too (test_cli); an Experiment built in code ran every episode with seed -1
     and then failed in the report's numpy seed sequence."""
     for bad in (-1, 2**32):
-        with pytest.raises(ValueError, match=r"seed must be in \[0, 4294967295\]"):
+        with pytest.raises(ValueError, match=r"seed: expected an int in \[0, 2\*\*32 - 1\]"):
             make_experiment(seed=bad)
     make_experiment(seed=2**32 - 1)
