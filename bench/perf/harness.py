@@ -68,7 +68,7 @@ class PerfProfile:
     resampling_n: tuple[int, ...]
     ladder: bool  # the ladder's middle rungs (bench.perf.limit)
     others_rounds: int
-    maniskill: bool
+    simulators: bool  # the simulator bridges' sections (maniskill, metaworld)
     particles_n: int = 64  # N of the sections at one size (limit, compile, others, appendix_i, torch_bridge)
     horizon: int = 10
 
@@ -76,12 +76,12 @@ class PerfProfile:
 PROFILES = {
     "full": PerfProfile("full", rounds=15, section_budget_s=40.0, scaling_n=(16, 64, 256, 1024, 4096),
                         scaling_p=(2, 5, 10, 20, 40), resampling_n=(64, 1000, 10_000, 100_000, 1_000_000),
-                        ladder=True, others_rounds=7, maniskill=True),
+                        ladder=True, others_rounds=7, simulators=True),
     "quick": PerfProfile("quick", rounds=7, section_budget_s=12.0, scaling_n=(16, 64, 256), scaling_p=(2, 10),
-                         resampling_n=(64, 10_000, 1_000_000), ladder=False, others_rounds=3, maniskill=False),
+                         resampling_n=(64, 10_000, 1_000_000), ladder=False, others_rounds=3, simulators=False),
     # for tests: tiny sizes, every section exercised
     "tiny": PerfProfile("tiny", rounds=2, section_budget_s=2.0, scaling_n=(4, 8), scaling_p=(2, 3),
-                        resampling_n=(64, 256), ladder=False, others_rounds=1, maniskill=False,
+                        resampling_n=(64, 256), ladder=False, others_rounds=1, simulators=False,
                         particles_n=8, horizon=3),
 }
 
@@ -431,7 +431,7 @@ def run(out_dir: Path, profile: PerfProfile, sections: tuple[str, ...], random_o
         print(f"bench perf: {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
         try:
-            if name in ("maniskill", "metaworld") and not profile.maniskill:
+            if name in ("maniskill", "metaworld") and not profile.simulators:
                 results[name] = {"available": False, "reason": f"skipped in the {profile.name} profile"}
             else:
                 results[name] = SECTION_FUNCTIONS[name](env)
