@@ -2,7 +2,6 @@
 95% bootstrap intervals as error bars. Uses matplotlib's non-interactive Agg backend."""
 from __future__ import annotations
 
-import os
 
 import numpy as np
 
@@ -10,6 +9,7 @@ from bench.metrics import METRIC_LABELS, METRICS
 from bench.names import method_label
 from bench.summary import Summary
 from bench.tables import split_label
+from policies.atomic import atomic_open
 
 
 def plot_summary(summary: Summary, path: str, title: str = "") -> str:
@@ -48,8 +48,7 @@ def save_figure(fig, path: str, title: str, dpi: int) -> str:
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    tmp = f"{path}.tmp{os.getpid()}.png"
-    fig.savefig(tmp, dpi=dpi)
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, dpi=dpi, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
     return path

@@ -25,6 +25,8 @@ import socket
 import tempfile
 from typing import Any, Iterable, NamedTuple, Sequence
 
+from policies.atomic import atomic_open
+
 CONFIG_NAME = "config.json"
 LOCK_NAME = ".lock"
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")
@@ -64,21 +66,6 @@ def writable_file(text: str) -> str:
     except argparse.ArgumentTypeError as err:
         raise argparse.ArgumentTypeError(f"cannot write {text!r}: {err}") from None
     return text
-
-
-@contextlib.contextmanager
-def atomic_open(path: str):
-    """A text file to write ``path`` through: a temporary in the same folder, flushed to disk and renamed
-    to ``path`` when the block ends (``os.replace`` is atomic), so a reader or a kill never sees half a
-    file; a block that raises leaves ``path`` as it was."""
-    folder = os.path.dirname(path) or "."
-    os.makedirs(folder, exist_ok=True)
-    tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")
-    with open(tmp, "w") as f:
-        yield f
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
 
 
 def write_text_atomic(path: str, text: str) -> None:

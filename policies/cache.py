@@ -1,7 +1,7 @@
 """On-disk checkpoints: ``<stem>.npz`` (arrays) + ``<stem>.json`` (config, data hash, training info),
 the one format of every cache (trained chunk policies here, learned world models in
 ``worldmodels.learned.train``). No pickle: ``np.load(..., allow_pickle=False)``; writes are atomic
-(temporary file + ``os.replace``, the JSON last) so a killed run never leaves a half-written entry.
+(``policies.atomic.atomic_open``, the JSON last) so a killed run never leaves a half-written entry.
 ``load_or_train_command``: the command line of a policy module that loads its entry or trains it.
 """
 from __future__ import annotations
@@ -15,6 +15,7 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 
+from policies.atomic import atomic_open
 from policies.binned import BinnedChunkPolicy, make_policy
 from policies.validate import CacheFolderError, seed_int
 
@@ -59,15 +60,11 @@ def save_checkpoint(stem: str | os.PathLike, arrays: dict, meta: dict) -> tuple[
     """Write ``stem.npz`` (``arrays``: name -> array) and ``stem.json`` (``meta``, JSON-serialisable),
     each atomically, the JSON last: its presence marks a complete entry. Returns both paths."""
     stem = Path(stem)
-    stem.parent.mkdir(parents=True, exist_ok=True)
     npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
-    tmp = stem.with_name(stem.name + f".tmp{os.getpid()}")
-    with open(tmp, "wb") as f:
+    with atomic_open(npz, "wb") as f:
         np.savez(f, **{k: np.asarray(v) for k, v in arrays.items()})
-    os.replace(tmp, npz)
-    with open(tmp, "w") as f:
+    with atomic_open(js) as f:
         json.dump(meta, f, indent=2, sort_keys=True)
-    os.replace(tmp, js)
     return npz, js
 
 

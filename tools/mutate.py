@@ -357,7 +357,7 @@ PLANTED_BY_HAND = (
              (("- 0.5 * jnp.log(2 * jnp.pi) - jnp.log(self.sigma_motion))", "- 0.5 * jnp.log(2 * jnp.pi))"),),
              (f"{TOY}::test_motion_log_prob_is_gaussian_density_of_realised_noise",),
              "the Gaussian motion density forgets its -log sigma"),
-    Mutation("store: a plain write instead of the atomic one", "bench/store.py",
+    Mutation("store: a plain write instead of the atomic one", "policies/atomic.py",
              (('tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")', "tmp = path"),),
              ("tests/bench/test_crash.py::test_sigkilled_writer_leaves_a_whole_json_and_no_counted_temporary",),
              "a crash inside json.dump leaves a truncated episode or config file"),

@@ -32,6 +32,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import psmc
+from policies.atomic import atomic_open
 from worldmodels.rollout import unroll
 
 TEMPERATURE = 0.6  # the benchmark's baseline decoding temperature (paper.md 4.1)
@@ -232,8 +233,6 @@ def write_quality_report(out_dir, env_for_setting, models_for_setting, policy, s
                         + f"{episodes} real episodes per setting (baseline decoding), 8 imagined plans per initial "
                           "state; errors in table units; see worldmodels/learned/quality.py.\n\n"
                         + quality_markdown(report, axes))):
-        tmp = os.path.join(out_dir, f".{name}.tmp{os.getpid()}")
-        with open(tmp, "w") as f:
+        with atomic_open(os.path.join(out_dir, name)) as f:
             f.write(text)
-        os.replace(tmp, os.path.join(out_dir, name))
     return doc
