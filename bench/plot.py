@@ -2,7 +2,6 @@
 95% bootstrap intervals as error bars. Uses matplotlib's non-interactive Agg backend."""
 from __future__ import annotations
 
-
 import numpy as np
 
 from bench.metrics import METRIC_LABELS, METRICS
