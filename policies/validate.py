@@ -21,6 +21,10 @@ def _is_int(v: Any) -> bool:
     return isinstance(v, int) and not isinstance(v, bool)
 
 
+def _is_finite(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
 def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_ints: Iterable[str] = (),
                  seeds: Iterable[str] = (), nonnegative_numbers: Iterable[str] = (),
                  positive_numbers: Iterable[str] = (), bools: Iterable[str] = (),
@@ -28,34 +32,18 @@ def check_fields(config: Any, *, positive_ints: Iterable[str] = (), nonnegative_
     """Checks the named fields of ``config`` (a dataclass instance): positive_ints >= 1,
     nonnegative_ints >= 0, seeds an int in [0, MAX_SEED], nonnegative_numbers finite >= 0,
     positive_numbers finite > 0, bools a bool, optional_positive_ints None or an int >= 1."""
-    for f in optional_positive_ints:
-        v = getattr(config, f)
-        if v is not None and (not _is_int(v) or v < 1):
-            raise ValueError(f"{f}: expected None or a positive int, got {v!r}")
-    for f in positive_ints:
-        v = getattr(config, f)
-        if not _is_int(v) or v < 1:
-            raise ValueError(f"{f}: expected a positive int, got {v!r}")
-    for f in nonnegative_ints:
-        v = getattr(config, f)
-        if not _is_int(v) or v < 0:
-            raise ValueError(f"{f}: expected an int >= 0, got {v!r}")
-    for f in seeds:
-        v = getattr(config, f)
-        if not _is_int(v) or not 0 <= v <= MAX_SEED:
-            raise ValueError(f"{f}: expected an int in [0, 2**32 - 1], got {v!r}")
-    for f in nonnegative_numbers:
-        v = getattr(config, f)
-        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0):
-            raise ValueError(f"{f}: expected a finite number >= 0, got {v!r}")
-    for f in positive_numbers:
-        v = getattr(config, f)
-        if not (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0):
-            raise ValueError(f"{f}: expected a finite number > 0, got {v!r}")
-    for f in bools:
-        v = getattr(config, f)
-        if not isinstance(v, bool):
-            raise ValueError(f"{f}: expected a bool, got {v!r}")
+    rules = ((optional_positive_ints, "None or a positive int", lambda v: v is None or (_is_int(v) and v >= 1)),
+             (positive_ints, "a positive int", lambda v: _is_int(v) and v >= 1),
+             (nonnegative_ints, "an int >= 0", lambda v: _is_int(v) and v >= 0),
+             (seeds, "an int in [0, 2**32 - 1]", lambda v: _is_int(v) and 0 <= v <= MAX_SEED),
+             (nonnegative_numbers, "a finite number >= 0", lambda v: _is_finite(v) and v >= 0),
+             (positive_numbers, "a finite number > 0", lambda v: _is_finite(v) and v > 0),
+             (bools, "a bool", lambda v: isinstance(v, bool)))
+    for names, what, ok in rules:
+        for f in names:
+            v = getattr(config, f)
+            if not ok(v):
+                raise ValueError(f"{f}: expected {what}, got {v!r}")
 
 
 # ---- the command lines' argparse types (bench's and policies'): argparse names the option in the error

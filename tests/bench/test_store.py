@@ -91,7 +91,7 @@ def test_lock_refuses_a_live_writer_and_takes_over_a_dead_one(tmp_path):
     # a writer in another process: refused, naming it, while it lives; taken over once it is killed
     writer = subprocess.Popen([sys.executable, "-c", "import time; from bench.store import RunStore; "
                                f"s = RunStore.open({out!r}, {CONFIG!r}, resume=True); print('ready', flush=True); "
-                               "time.sleep(60)"], stdout=subprocess.PIPE, text=True, cwd=os.getcwd())
+                               "time.sleep(60)"], stdout=subprocess.PIPE, text=True)
     try:
         assert writer.stdout.readline() == "ready\n"
         with pytest.raises(RunFolderError, match=rf"being written by another process \(pid {writer.pid} on host "
