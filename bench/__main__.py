@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from types import ModuleType
 
 from bench.store import RunFolderError
 from policies.validate import CacheFolderError
@@ -56,53 +57,46 @@ def _selected(argv: list[str]) -> str | None:
     return None
 
 
-def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, dict, dict]:
-    """The top parser, the selected run's module and its subparser (by name; the others get a stub)."""
+def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, ModuleType | None, argparse.ArgumentParser | None]:
+    """The top parser, the module of the run selected in argv and its subparser (None, None without one; the
+    other runs get a stub, so their modules are not imported)."""
     parser = argparse.ArgumentParser(
         prog="python -m bench",
         description="psmc benchmark runs. `python -m bench RUN --help` explains each run's options.",
     )
     sub = parser.add_subparsers(dest="run", metavar="RUN", title="runs")
     selected = _selected(argv)
-    modules, subparsers = {}, {}
-    for name, (module, help_text) in RUNS.items():
+    module = subparser = None
+    for name, (module_name, help_text) in RUNS.items():
         if name == selected:
-            mod = importlib.import_module(module)
-            p = sub.add_parser(name, help=help_text, description=getattr(mod, "DESCRIPTION", help_text),
-                               formatter_class=argparse.RawDescriptionHelpFormatter)
-            mod.add_arguments(p)
-            modules[name], subparsers[name] = mod, p
+            module = importlib.import_module(module_name)
+            subparser = sub.add_parser(name, help=help_text, description=getattr(module, "DESCRIPTION", help_text),
+                                       formatter_class=argparse.RawDescriptionHelpFormatter)
+            module.add_arguments(subparser)
         else:
             sub.add_parser(name, help=help_text, add_help=False)
-    return parser, modules, subparsers
-
-
-def parse(argv: list[str]) -> tuple[argparse.Namespace, dict]:
-    """The options of ``argv`` and the modules of build_parser. A run's own options are parsed intermixed,
-    so positionals may follow an option (``bench compare A --across psmc B``: plain argparse stops the
-    folders at ``--across`` and refuses B)."""
-    parser, modules, subparsers = build_parser(argv)
-    run = _selected(argv)
-    if run not in subparsers:  # no run, or an unknown one: the top parser prints help or the error
-        return parser.parse_args(argv), modules
-    at = argv.index(run)
-    parser.parse_args(argv[:at])  # the options before the run's name (-h)
-    return subparsers[run].parse_intermixed_args(argv[at + 1:], argparse.Namespace(run=run)), modules
+    return parser, module, subparser
 
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args, modules = parse(argv)
-    if args.run is None:
-        build_parser([])[0].print_help()
+    parser, module, subparser = build_parser(argv)
+    if subparser is None:  # no run: -h prints the help, an unknown run is refused (both exit), else the help
+        parser.parse_args(argv)
+        parser.print_help()
         return 2
-
+    run = _selected(argv)
+    at = argv.index(run)
+    parser.parse_args(argv[:at])  # the options before the run's name (-h)
+    # a run's own options are parsed intermixed, so positionals may follow an option (``bench compare A --across
+    # psmc B``: plain argparse stops the folders at ``--across`` and refuses B)
+    args = subparser.parse_intermixed_args(argv[at + 1:], argparse.Namespace(run=run))
     try:
-        status = modules[args.run].main(args)
+        status = module.main(args)
     # a run folder it must not touch, a cache folder it cannot make (before any training), a cluster that is not
     # there or too small for what was asked
     except (RunFolderError, CacheFolderError, ConnectionError, ClusterTooSmallError) as err:
-        print(f"python -m bench {args.run}: error: {err}", file=sys.stderr)
+        print(f"python -m bench {run}: error: {err}", file=sys.stderr)
         return 2
     return int(status or 0)
 

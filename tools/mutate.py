@@ -198,7 +198,7 @@ MUTATIONS = (
              ("tests/bench/test_store.py::test_lock_refuses_a_live_writer_and_takes_over_a_dead_one",),
              "two processes write one run folder at once: each takes a shared lock"),
     Mutation("cli: a run's options parsed plainly", "bench/__main__.py",
-             (("return subparsers[run].parse_intermixed_args(", "return subparsers[run].parse_args("),),
+             (("args = subparser.parse_intermixed_args(", "args = subparser.parse_args("),),
              (f"{COMPARE}::test_across_pairs_one_method_episode_by_episode_between_runs",),
              "`bench compare A --across psmc B` is refused: argparse stops the folders at --across"),
     Mutation("store: a corrupt episode counted as finished", "bench/store.py",
