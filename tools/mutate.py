@@ -4,8 +4,9 @@ which tests catch it (``make mutate``; not part of ``make test``: it runs tests 
 Each mutant is one meaningful, realistic one-line bug (a wrong weight, a missing reweighting, a
 broken genealogy, a table that pairs the wrong episodes, a resume that drops a file, ...), written as
 exact source edits of the current psmc/, bench/, worldmodels/ or policies/. A mutant is applied to
-a fresh copy of the project in a scratch folder (the working tree is never touched; the scratch
-folder shadows the editable install through PYTHONPATH), then ``pytest -x`` runs the tests expected
+a fresh copy of the project in a scratch folder (the working tree is read once, when the copy is made, and
+never touched: edits made while the tool runs reach neither the mutants nor the tests; the scratch folder
+shadows the editable install through PYTHONPATH), then ``pytest -x`` runs the tests expected
 to catch it (files or node ids) followed by every other test of the mutated package (tests/psmc/
 for psmc/, tests/bench/ for bench/, ...), and stops at the first failure. A mutant counts as caught
 only if the failing test passes on the unmutated code (checked by rerunning that one test on a
@@ -422,22 +423,27 @@ def make_copy(scratch: str) -> str:
     return dst
 
 
-def apply(tree: str, m: Mutation) -> None:
+def apply(tree: str, m: Mutation) -> str:
+    """Plants ``m`` in the copy ``tree``; returns the file's unmutated text (for ``restore``). The copy, not the
+    working tree, is read: the working tree may change while the tool runs."""
     path = os.path.join(tree, m.path)
-    with open(os.path.join(ROOT, m.path)) as f:
-        text = f.read()
+    with open(path) as f:
+        pristine = f.read()
+    text = pristine
     for original, mutated in m.edits:
         count = text.count(original)
         if count != 1:
             raise SystemExit(f"mutation {m.name!r}: {original!r} occurs {count} times in {m.path} (expected once); "
-                             "psmc/ changed: update the mutation's edit in tools/mutate.py")
+                             "the code changed: update the mutation's edit in tools/mutate.py")
         text = text.replace(original, mutated)
     with open(path, "w") as f:
         f.write(text)
+    return pristine
 
 
-def restore(tree: str, m: Mutation) -> None:
-    shutil.copy2(os.path.join(ROOT, m.path), os.path.join(tree, m.path))
+def restore(tree: str, m: Mutation, pristine: str) -> None:
+    with open(os.path.join(tree, m.path), "w") as f:
+        f.write(pristine)
 
 
 def pytest(tree: str, targets: list[str], timeout: float, cache: str) -> tuple[int, str, float]:
@@ -476,8 +482,8 @@ def main(argv=None) -> int:
         return 0
     out = os.path.join(ROOT, args.out) if not os.path.isabs(args.out) else args.out
     results = {}
+    known = {m.name: digest(m) for m in MUTATIONS}  # of the code as it is now, which the copy below holds
     if args.resume and os.path.exists(out):
-        known = {m.name: digest(m) for m in MUTATIONS}
         with open(out) as f:
             results = {r["name"]: r for r in json.load(f)["mutants"] if known.get(r["name"]) == r.get("digest")}
     for m in mutants:  # every edit must still apply before any time is spent
@@ -495,9 +501,9 @@ def main(argv=None) -> int:
             if m.name in results:
                 print(f"[kept] {m.name}: {results[m.name]['status']}", flush=True)
                 continue
-            apply(tree, m)
+            pristine = apply(tree, m)
             rc, output, seconds = pytest(tree, targets(m, tree), args.timeout, cache)
-            restore(tree, m)
+            restore(tree, m, pristine)
             failed = first_failure(output)
             if rc == -1:
                 status = "timeout"
@@ -510,7 +516,7 @@ def main(argv=None) -> int:
             else:
                 status = f"error (pytest exit {rc})"
                 print(output[-3000:], file=sys.stderr, flush=True)  # why pytest could not run (a usage error, ...)
-            results[m.name] = {"name": m.name, "path": m.path, "why": m.why, "digest": digest(m), "status": status,
+            results[m.name] = {"name": m.name, "path": m.path, "why": m.why, "digest": known[m.name], "status": status,
                                "caught_by": failed, "seconds": round(seconds, 1)}
             print(f"[{status}] {m.name} ({seconds:.0f} s){': ' + failed if failed else ''}", flush=True)
             os.makedirs(os.path.dirname(out), exist_ok=True)
