@@ -81,7 +81,8 @@ def build_parser(argv: list[str]) -> tuple[argparse.ArgumentParser, ModuleType |
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     parser, module, subparser = build_parser(argv)
-    if subparser is None:  # no run: -h prints the help, an unknown run is refused (both exit), else the help
+    if subparser is None:  # no run selected: the top parser answers -h and refuses an unknown run (both exit);
+        # with neither, the help and exit status 2
         parser.parse_args(argv)
         parser.print_help()
         return 2
