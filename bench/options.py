@@ -13,7 +13,7 @@ from bench.profiles import Profile
 from bench.report import build_report
 from bench.store import Difference, RunStore, config_mismatch, writable_folder
 from policies.validate import positive_int, seed_int
-from worldmodels.ray_cluster import host_port, probe
+from worldmodels.ray_cluster import host_port, probe_cluster_to_join
 
 POLICY_INITS = ("trained", "random")  # --policy-init
 
@@ -231,9 +231,10 @@ RAY_SHARD_EPISODES = 8  # serial episodes per Ray task: what a dying worker can 
 
 
 def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace):
-    """The ``bench.executors.Execution`` of the options, or None for the default (serial, here). A --ray-address
-    where no cluster answers is refused here (ConnectionError naming it), before the policy is trained (minutes)
-    and the simulators start; ``--report-only`` needs no cluster and does not probe it."""
+    """The ``bench.executors.Execution`` of the options, or None for the default (serial, here). With --executor
+    ray, the cluster to join (--ray-address, else the RAY_ADDRESS variable) is probed here: where none answers, a
+    ConnectionError naming it comes before the policy is trained (minutes) and the simulators start;
+    ``--report-only`` needs no cluster and does not probe it."""
     if args.ray_address is not None:
         if args.executor != "ray":
             parser.error("argument --ray-address: needs --executor ray")
@@ -241,8 +242,11 @@ def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
             host_port(args.ray_address)
         except ValueError as err:
             parser.error(f"argument --ray-address: {err}")
-        if not args.report_only:
-            probe(args.ray_address)
+    if args.executor == "ray" and not args.report_only:
+        try:
+            probe_cluster_to_join(args.ray_address)
+        except ValueError as err:  # a RAY_ADDRESS of no form Ray reads (the option's form is checked above)
+            parser.error(str(err))
     if args.executor == "local" and args.batch_episodes is None:
         return None
     return Execution(executor=args.executor, ray_address=args.ray_address, batch_episodes=args.batch_episodes,

@@ -2,12 +2,13 @@
 ``--executor ray`` and the simulators' ``backend="ray"``).
 
 ``ray.init(address="host:port")`` keeps retrying an address where nothing listens (more than three
-minutes with ray 2.x); :func:`ensure_ray` first opens a TCP connection to the address and fails within
-``probe_timeout_s`` with an error that names it. Workers (tasks, actors) that ask for more than the
+minutes with ray 2.x); :func:`ensure_ray` first opens a TCP connection to the address (the argument, or the
+RAY_ADDRESS variable ``ray.init`` would read) and fails within ``probe_timeout_s`` with an error that names it. Workers (tasks, actors) that ask for more than the
 cluster has wait for ever too: :func:`check_cluster_holds` refuses them first.
 """
 from __future__ import annotations
 
+import os
 import socket
 
 PROBE_TIMEOUT_S = 10.0
@@ -29,17 +30,40 @@ def host_port(address: str) -> tuple[str, int] | None:
     return host.strip("[]") or "127.0.0.1", int(port)
 
 
-def probe(address: str, timeout_s: float = PROBE_TIMEOUT_S) -> None:
-    """Raise ConnectionError naming ``address`` unless a TCP connection to it opens within ``timeout_s``
-    (ValueError for an address that is none of ``host_port``'s forms)."""
-    target = host_port(address)
+def probe(address: str, timeout_s: float = PROBE_TIMEOUT_S, source: str = "ray_address") -> None:
+    """Raise ConnectionError naming ``address`` and where it came from (``source``: the ray_address argument or
+    the RAY_ADDRESS variable) unless a TCP connection to it opens within ``timeout_s`` (ValueError, naming the
+    source too, for an address that is none of ``host_port``'s forms)."""
+    try:
+        target = host_port(address)
+    except ValueError as err:
+        raise ValueError(f"{source}: {err}") from None
     if target is None:
         return
     try:
         socket.create_connection(target, timeout=timeout_s).close()
     except OSError as err:
-        raise ConnectionError(f"ray_address: no Ray cluster answers at {address!r} ({err}); start one with "
-                              "`ray start --head` or leave the address out to start a local cluster") from err
+        drop = "unset RAY_ADDRESS" if source == "RAY_ADDRESS" else "leave the address out"
+        raise ConnectionError(f"{source}: no Ray cluster answers at {address!r} ({err}); start one with "
+                              f"`ray start --head` or {drop} to start a local cluster") from err
+
+
+def cluster_to_join(address: str | None) -> tuple[str, str] | None:
+    """(the address ``ensure_ray(address)`` joins, where it came from): the RAY_ADDRESS variable when it is set
+    and ``address`` is None or "auto" (``ray.init`` reads it then), else ``address``; None when it starts a local
+    cluster."""
+    variable = os.environ.get("RAY_ADDRESS")
+    if variable and address in (None, "auto"):
+        return variable, "RAY_ADDRESS"
+    return None if address is None else (address, "ray_address")
+
+
+def probe_cluster_to_join(address: str | None, timeout_s: float = PROBE_TIMEOUT_S) -> None:
+    """``probe`` the cluster ``ensure_ray(address)`` would join, if any (for a command line to refuse a dead
+    address before its long work starts; ensure_ray probes it again)."""
+    target = cluster_to_join(address)
+    if target is not None:
+        probe(target[0], timeout_s, source=target[1])
 
 
 class ClusterTooSmallError(RuntimeError):
@@ -62,7 +86,8 @@ def check_cluster_holds(ray, options: dict, count: int, what: str) -> None:
 
 def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_timeout_s: float = PROBE_TIMEOUT_S):
     """(the ray module, whether this call started the cluster). Uses a cluster already initialised in
-    this process; else joins ``address`` (probed first) or starts a local one with ``num_cpus`` CPUs."""
+    this process; else joins ``address`` or, without one, the cluster the RAY_ADDRESS variable names (each probed
+    first: ``ray.init`` retries a dead address for minutes), or starts a local one with ``num_cpus`` CPUs."""
     try:
         import ray
     except ImportError as err:
@@ -70,9 +95,10 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     if ray.is_initialized():
         return ray, False
     kwargs = {"include_dashboard": False, "log_to_driver": False}
-    if address is not None:
-        probe(address, probe_timeout_s)
-        ray.init(address=address, **kwargs)
+    target = cluster_to_join(address)
+    if target is not None:
+        probe(target[0], probe_timeout_s, source=target[1])
+        ray.init(address=target[0], **kwargs)
         return ray, False
     ray.init(num_cpus=num_cpus, **kwargs)
     return ray, True

@@ -132,19 +132,22 @@ def test_an_exception_in_a_unit_is_not_retried(tmp_path):
     assert sum(s == "b" for s, _ in calls(str(logs))) == 1
 
 
-def test_an_address_where_no_cluster_listens_fails_fast_and_names_it(tmp_path):
-    """``ray.init(address=...)`` alone retries such an address for minutes; the probe refuses it at once
-    (4 s for the whole command on a quiet machine, most of it imports), before the policy is trained: here the
-    trained policy with an empty cache, which the refusal leaves empty (the probe in the executor alone refused it
-    only after a 35-s training, and after the Meta-World policy's 15 minutes). The subprocess's 60-s limit tells
-    the probe from none without timing the refusal itself (planted: no probe -> TimeoutExpired; the executor's
-    probe alone -> a trained policy in the cache, or TimeoutExpired under load)."""
+@pytest.mark.parametrize("option, env, named", [(["--ray-address", "127.0.0.1:1"], {}, "ray_address"),
+                                               ([], {"RAY_ADDRESS": "127.0.0.1:1"}, "RAY_ADDRESS")])
+def test_an_address_where_no_cluster_listens_fails_fast_and_names_it(option, env, named, tmp_path):
+    """``ray.init(address=...)`` alone retries such an address (given, or in RAY_ADDRESS, which ray.init reads) for
+    minutes; the probe refuses it at once (4 s for the whole command on a quiet machine, most of it imports), before
+    the policy is trained: here the trained policy with an empty cache, which the refusal leaves empty (the probe
+    in the executor alone refused it only after a 35-s training, and after the Meta-World policy's 15 minutes). The
+    subprocess's 60-s limit tells the probe from none without timing the refusal itself (planted: no probe ->
+    TimeoutExpired; the executor's probe alone -> a trained policy in the cache, or TimeoutExpired under load)."""
     cache = tmp_path / "policies"
     argv = [sys.executable, "-m", "bench", "toy", "--profile", "smoke", "--settings", "training", "--episodes", "1",
-            "--methods", "baseline", "--policy-cache", str(cache), "--executor", "ray", "--ray-address",
-            "127.0.0.1:1", "--out", str(tmp_path / "run"), "--no-progress", "--no-plot"]
-    res = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60)
-    assert res.returncode == 2 and "no Ray cluster answers at '127.0.0.1:1'" in res.stderr, res.stderr[-2000:]
+            "--methods", "baseline", "--policy-cache", str(cache), "--executor", "ray", *option,
+            "--out", str(tmp_path / "run"), "--no-progress", "--no-plot"]
+    res = subprocess.run(argv, cwd=ROOT, capture_output=True, text=True, timeout=60, env={**os.environ, **env})
+    assert res.returncode == 2, res.stderr[-2000:]
+    assert f"{named}: no Ray cluster answers at '127.0.0.1:1'" in res.stderr, res.stderr[-2000:]
     assert not cache.exists() or not any(cache.iterdir())
     assert not (tmp_path / "run" / "episodes").exists() or not any((tmp_path / "run" / "episodes").iterdir())
 

@@ -1,10 +1,14 @@
 """worldmodels.ray_cluster: the address probe that makes a missing cluster an immediate, named error
 (the benchmark's --executor ray and the simulators' backend="ray" both join clusters through it)."""
+import os
 import socket
+import subprocess
+import sys
 
 import pytest
 
-from worldmodels.ray_cluster import host_port, probe
+from tests.helpers.paths import ROOT
+from worldmodels.ray_cluster import cluster_to_join, host_port, probe
 
 
 def test_addresses_are_split_into_host_and_port():
@@ -25,3 +29,27 @@ def test_a_closed_port_is_refused_naming_the_address_and_an_open_one_passes():
         probe(f"127.0.0.1:{port}", timeout_s=5)
     with pytest.raises(ConnectionError, match=f"no Ray cluster answers at '127.0.0.1:{port}'"):
         probe(f"127.0.0.1:{port}", timeout_s=5)  # closed now
+
+
+def test_the_cluster_to_join_is_the_address_else_the_ray_address_variable(monkeypatch):
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    assert cluster_to_join(None) is None  # a new local cluster
+    assert cluster_to_join("auto") == ("auto", "ray_address")
+    monkeypatch.setenv("RAY_ADDRESS", "head:6379")  # ray.init reads it when the address is None or "auto"
+    assert cluster_to_join(None) == cluster_to_join("auto") == ("head:6379", "RAY_ADDRESS")
+    assert cluster_to_join("other:6379") == ("other:6379", "ray_address")
+
+
+def test_ensure_ray_refuses_a_dead_ray_address_variable_at_once_naming_it():
+    """Without an address ``ray.init()`` joins the cluster RAY_ADDRESS names and retries a dead one for minutes (a
+    closed port: still waiting after 80 s); ensure_ray probes it first. A subprocess (this worker may hold Ray
+    already); its 60-s limit tells the probe from none (planted: the variable not probed -> TimeoutExpired)."""
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        port = server.getsockname()[1]  # bound, never listening: refused
+        res = subprocess.run([sys.executable, "-c", "from worldmodels.ray_cluster import ensure_ray; ensure_ray()"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=60,
+                             env={**os.environ, "RAY_ADDRESS": f"127.0.0.1:{port}"})
+    assert res.returncode != 0
+    assert f"RAY_ADDRESS: no Ray cluster answers at '127.0.0.1:{port}'" in res.stderr, res.stderr[-2000:]
+    assert "unset RAY_ADDRESS" in res.stderr
