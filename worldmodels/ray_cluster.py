@@ -3,8 +3,9 @@
 
 ``ray.init(address="host:port")`` keeps retrying an address where nothing listens (more than three
 minutes with ray 2.x); :func:`ensure_ray` first opens a TCP connection to the address (the argument, or the
-RAY_ADDRESS variable ``ray.init`` would read) and fails within ``probe_timeout_s`` with an error that names it. Workers (tasks, actors) that ask for more than the
-cluster has wait for ever too: :func:`check_cluster_holds` refuses them first.
+RAY_ADDRESS variable ``ray.init`` would read) and fails within ``probe_timeout_s`` with an error that names it.
+Workers (tasks, actors) that ask for more than the cluster has wait for ever too: :func:`check_cluster_holds`
+refuses them first.
 """
 from __future__ import annotations
 
