@@ -22,7 +22,7 @@ import numpy as np
 
 from bench.experiment import pytree_fingerprint, run_and_report
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
-from bench.options import add_policy_options, add_run_options, experiment_from_args, split_names
+from bench.options import add_policy_options, add_run_options, experiment_from_args, probe_ray_cluster, split_names
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 from bench.report import run_report, summary_to_json
 from bench.store import normalise, write_json_atomic, write_text_atomic
@@ -212,6 +212,8 @@ def main(args: argparse.Namespace) -> int:
     if prepared is None:  # --report-only: the report of the episodes on disk was printed; nothing runs
         return 0
     exp, out = prepared
+    if args.backend == "ray":  # the actors join RAY_ADDRESS's cluster only after the policy (15-20 minutes to train)
+        probe_ray_cluster(parser, None)
 
     print(f"bench metaworld: profile {exp.profile.name}: {exp.profile.note}", file=sys.stderr)
     if args.policy_init == "random":

@@ -230,6 +230,16 @@ POLICY_BACKEND_HELP = {
 RAY_SHARD_EPISODES = 8  # serial episodes per Ray task: what a dying worker can lose
 
 
+def probe_ray_cluster(parser: argparse.ArgumentParser, address: str | None) -> None:
+    """Refuses the Ray cluster a run would join (``address``, else the RAY_ADDRESS variable) where none answers, with
+    a ConnectionError naming it, for a run to call before its long work (the policy's training, the simulators);
+    a RAY_ADDRESS of no form Ray reads is a parser error."""
+    try:
+        probe_cluster_to_join(address)
+    except ValueError as err:
+        parser.error(str(err))
+
+
 def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace):
     """The ``bench.executors.Execution`` of the options, or None for the default (serial, here). With --executor
     ray, the cluster to join (--ray-address, else the RAY_ADDRESS variable) is probed here: where none answers, a
@@ -243,10 +253,7 @@ def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
         except ValueError as err:
             parser.error(f"argument --ray-address: {err}")
     if args.executor == "ray" and not args.report_only:
-        try:
-            probe_cluster_to_join(args.ray_address)
-        except ValueError as err:  # a RAY_ADDRESS of no form Ray reads (the option's form is checked above)
-            parser.error(str(err))
+        probe_ray_cluster(parser, args.ray_address)
     if args.executor == "local" and args.batch_episodes is None:
         return None
     return Execution(executor=args.executor, ray_address=args.ray_address, batch_episodes=args.batch_episodes,

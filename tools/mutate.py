@@ -199,7 +199,7 @@ MUTATIONS = (
              ("tests/bench/test_store.py::test_lock_refuses_a_live_writer_and_takes_over_a_dead_one",),
              "two processes write one run folder at once: each takes a shared lock"),
     Mutation("cli: a dead --ray-address probed only by the executor", "bench/options.py",
-             (("            probe_cluster_to_join(args.ray_address)\n", "            pass\n"),),
+             (("        probe_ray_cluster(parser, args.ray_address)\n", "        pass\n"),),
              ("tests/bench/test_ray.py::test_an_address_where_no_cluster_listens_fails_fast_and_names_it",),
              "a --ray-address where no cluster answers is refused only after the policy is trained (minutes)"),
     Mutation("cli: a run's options parsed plainly", "bench/__main__.py",

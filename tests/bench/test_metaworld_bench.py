@@ -44,6 +44,17 @@ def test_smoke_run_writes_the_toy_layout_and_resumes(tmp_path, capsys, monkeypat
     assert rows == ["| Training (IND) | Success@once ↑ | +0.000 [+0.000, +0.000] |"], rows
 
 
+def test_a_dead_ray_address_variable_is_refused_before_the_policy(tmp_path, capsys, monkeypatch):
+    """--backend ray: the actors join the cluster RAY_ADDRESS names, after the policy (15-20 minutes to train); a
+    dead one is refused first, naming the variable (planted: no early probe -> the policy came first)."""
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
+    monkeypatch.setattr("bench.metaworld.load_or_train", lambda *a, **k: pytest.fail("the policy came first"))
+    assert main(["metaworld", "--profile", "smoke", "--tasks", "pick-place-v3", "--settings", "training",
+                 "--methods", "baseline", "--episodes", "1", "--backend", "ray", "--out", str(tmp_path / "run"),
+                 "--policy-cache", str(tmp_path / "policies"), "--no-plot", "--no-progress"]) == 2
+    assert "RAY_ADDRESS: no Ray cluster answers at '127.0.0.1:1'" in capsys.readouterr().err
+
+
 def test_bad_options_are_refused_by_name(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["metaworld", "--tasks", "pick-place-v2", "--out", str(tmp_path / "x")])
