@@ -25,6 +25,7 @@ mutant survived.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import glob
 import hashlib
 import json
@@ -202,6 +203,10 @@ MUTATIONS = (
              (("        probe_ray_cluster(parser, args.ray_address)\n", "        pass\n"),),
              ("tests/bench/test_ray.py::test_an_address_where_no_cluster_listens_fails_fast_and_names_it",),
              "a --ray-address where no cluster answers is refused only after the policy is trained (minutes)"),
+    Mutation("ray cluster: the RAY_ADDRESS variable not probed", "worldmodels/ray_cluster.py",
+             (('    if variable and address in (None, "auto"):', '    if False and address in (None, "auto"):'),),
+             ("tests/worldmodels/test_ray_cluster.py::test_the_cluster_to_join_is_the_address_else_the_ray_address_variable",),
+             "ray.init() joins a dead RAY_ADDRESS and retries it for minutes"),
     Mutation("cli: a run's options parsed plainly", "bench/__main__.py",
              (("args = subparser.parse_intermixed_args(", "args = subparser.parse_args("),),
              (f"{COMPARE}::test_across_pairs_one_method_episode_by_episode_between_runs",),
@@ -362,10 +367,6 @@ PLANTED_BY_HAND = (
              (("- 0.5 * jnp.log(2 * jnp.pi) - jnp.log(self.sigma_motion))", "- 0.5 * jnp.log(2 * jnp.pi))"),),
              (f"{TOY}::test_motion_log_prob_is_gaussian_density_of_realised_noise",),
              "the Gaussian motion density forgets its -log sigma"),
-    Mutation("ray cluster: the RAY_ADDRESS variable not probed", "worldmodels/ray_cluster.py",
-             (('    if variable and address in (None, "auto"):', '    if False and address in (None, "auto"):'),),
-             ("tests/worldmodels/test_ray_cluster.py::test_the_cluster_to_join_is_the_address_else_the_ray_address_variable",),
-             "ray.init() joins a dead RAY_ADDRESS and retries it for minutes"),
     Mutation("store: a plain write instead of the atomic one", "policies/atomic.py",
              (('tmp = os.path.join(folder, f".{os.path.basename(path)}.tmp{os.getpid()}")', "tmp = path"),),
              ("tests/bench/test_crash.py::test_sigkilled_writer_leaves_a_whole_json_and_no_counted_temporary",),
@@ -431,8 +432,9 @@ def make_copy(scratch: str) -> str:
     return dst
 
 
-def apply(tree: str, m: Mutation) -> str:
-    """Plants ``m`` in the copy ``tree``; returns the file's unmutated text (for ``restore``). The copy, not the
+@contextlib.contextmanager
+def planted(tree: str, m: Mutation):
+    """``m`` planted in the copy ``tree`` for the block, the file's own text back after it. The copy, not the
     working tree, is read: the working tree may change while the tool runs."""
     path = os.path.join(tree, m.path)
     with open(path) as f:
@@ -446,12 +448,11 @@ def apply(tree: str, m: Mutation) -> str:
         text = text.replace(original, mutated)
     with open(path, "w") as f:
         f.write(text)
-    return pristine
-
-
-def restore(tree: str, m: Mutation, pristine: str) -> None:
-    with open(os.path.join(tree, m.path), "w") as f:
-        f.write(pristine)
+    try:
+        yield
+    finally:
+        with open(path, "w") as f:
+            f.write(pristine)
 
 
 def pytest(tree: str, targets: list[str], timeout: float, cache: str) -> tuple[int, str, float]:
@@ -509,9 +510,8 @@ def main(argv=None) -> int:
             if m.name in results:
                 print(f"[kept] {m.name}: {results[m.name]['status']}", flush=True)
                 continue
-            pristine = apply(tree, m)
-            rc, output, seconds = pytest(tree, targets(m, tree), args.timeout, cache)
-            restore(tree, m, pristine)
+            with planted(tree, m):
+                rc, output, seconds = pytest(tree, targets(m, tree), args.timeout, cache)
             failed = first_failure(output)
             if rc == -1:
                 status = "timeout"
