@@ -55,7 +55,7 @@ UNIT_KINDS = ("serial", "batch")
 class Execution:
     """How a run's episodes are executed (never part of a run's config: results do not depend on it).
 
-    executor: "local" or "ray"; ray_address: an existing cluster to join (None: start a local one,
+    executor: "local" or "ray"; ray_address: an existing cluster to join (None or "local": start a local one,
     ``ray_num_cpus`` CPUs, default all); batch_episodes B: run episodes B at a time as one program
     (None: the serial runner); batch_mode: ``bench.batched.BATCH_MODES``; latency_episodes S: with
     batching, episodes 0..S-1 of each setting run serially for the latency columns; shard_episodes:
@@ -75,12 +75,16 @@ class Execution:
     def __post_init__(self):
         if self.executor not in EXECUTORS:
             raise ValueError(f"executor must be one of {EXECUTORS}, got {self.executor!r}")
-        if self.ray_address is not None and self.executor != "ray":
-            raise ValueError("ray_address is only used with executor='ray'")
         if self.batch_mode not in BATCH_MODES:
             raise ValueError(f"batch_mode must be one of {BATCH_MODES}, got {self.batch_mode!r}")
         check_fields(self, optional_positive_ints=("batch_episodes", "shard_episodes", "ray_num_cpus"),
                      nonnegative_ints=("latency_episodes", "max_retries"))
+        for field in ("ray_address", "ray_num_cpus"):
+            if getattr(self, field) is not None and self.executor != "ray":
+                raise ValueError(f"{field} is only used with executor='ray'")
+        if self.ray_num_cpus is not None and self.ray_address not in (None, "local"):
+            raise ValueError(f"ray_num_cpus is only for a local cluster the run starts, not for the one it joins "
+                             f"at ray_address={self.ray_address!r}")
 
     def describe(self) -> dict:
         return dataclasses.asdict(self)
@@ -224,7 +228,7 @@ class LocalUnitExecutor:
 class RayUnitExecutor:
     """Runs each unit as a Ray task; yields a unit's records when the unit is done (see the module doc).
 
-    ``address=None`` starts a local cluster (``num_cpus`` CPUs, default all) unless Ray is already
+    ``address=None`` or ``"local"`` starts a local cluster (``num_cpus`` CPUs, default all) unless Ray is already
     initialised in this process (then that cluster is used and left running); ``close`` shuts down only
     a cluster this executor started.
     """

@@ -173,7 +173,7 @@ def ray_cluster():
     processes cost ~4% of a core (2.2 s of CPU a minute, measured) for the rest of the run."""
     from worldmodels.ray_cluster import ensure_ray
 
-    ray, _ = ensure_ray(num_cpus=2)  # the project's one way to start Ray (the same options as the executors)
+    ray, _ = ensure_ray("local", num_cpus=2)  # the project's one way to start Ray; "local": new, whatever RAY_ADDRESS says
     yield ray
 
 

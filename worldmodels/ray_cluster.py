@@ -88,7 +88,14 @@ def check_cluster_holds(ray, options: dict, count: int, what: str) -> None:
 def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_timeout_s: float = PROBE_TIMEOUT_S):
     """(the ray module, whether this call started the cluster). Uses a cluster already initialised in
     this process; else joins ``address`` or, without one, the cluster the RAY_ADDRESS variable names (each probed
-    first: ``ray.init`` retries a dead address for minutes), or starts a local one with ``num_cpus`` CPUs."""
+    first: ``ray.init`` retries a dead address for minutes), or starts a local one with ``num_cpus`` CPUs (also
+    for ``address="local"``, a new local cluster). ``num_cpus`` with a cluster to join is a ValueError naming
+    both: that cluster has its own CPUs and Ray would drop the argument without a word."""
+    target = cluster_to_join(address)
+    joins = target is not None and target[0] != "local"
+    if joins and num_cpus is not None:
+        raise ValueError(f"num_cpus={num_cpus}: only for a local cluster this call starts, but it joins "
+                         f"{target[0]!r} ({target[1]}), whose CPUs are its own")
     try:
         import ray
     except ImportError as err:
@@ -96,10 +103,9 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     if ray.is_initialized():
         return ray, False
     kwargs = {"include_dashboard": False, "log_to_driver": False}
-    target = cluster_to_join(address)
-    if target is not None:
+    if joins:
         probe(target[0], probe_timeout_s, source=target[1])
         ray.init(address=target[0], **kwargs)
         return ray, False
-    ray.init(num_cpus=num_cpus, **kwargs)
+    ray.init(address=target and target[0], num_cpus=num_cpus, **kwargs)
     return ray, True

@@ -127,3 +127,14 @@ def test_an_execution_with_a_bad_count_is_refused_naming_the_field(field, value)
     with pytest.raises(ValueError, match=f"^{field}: expected"):
         Execution(**{field: value})
     Execution(batch_episodes=None, shard_episodes=None, ray_num_cpus=None, latency_episodes=0, max_retries=0)
+
+
+@pytest.mark.parametrize("fields, message", [({"ray_num_cpus": 2}, "ray_num_cpus is only used with executor='ray'"),
+                                             ({"ray_address": "head:6379"}, "ray_address is only used with"),
+                                             ({"executor": "ray", "ray_address": "head:6379", "ray_num_cpus": 2},
+                                              "ray_num_cpus is only for a local cluster .* ray_address='head:6379'")])
+def test_ray_fields_that_would_be_ignored_are_refused_naming_them(fields, message):
+    """Each was dropped without a word (num_cpus means nothing to a cluster joined); "local" starts a cluster."""
+    with pytest.raises(ValueError, match=message):
+        Execution(**fields)
+    Execution(executor="ray", ray_address="local", ray_num_cpus=2)

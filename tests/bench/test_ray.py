@@ -152,11 +152,17 @@ def test_an_address_where_no_cluster_listens_fails_fast_and_names_it(option, env
     assert not (tmp_path / "run" / "episodes").exists() or not any((tmp_path / "run" / "episodes").iterdir())
 
 
-def test_a_cluster_without_a_cpu_is_refused_at_once_naming_it():
+@pytest.mark.parametrize("address", [None, "local"])
+def test_a_cluster_without_a_cpu_is_refused_at_once_naming_it(address):
     """Units are tasks of 1 CPU: on a cluster with none (a head started with --num-cpus=0, no node joined)
     they waited for ever; the executor refuses it when it starts, naming the shortfall, and shuts down the
-    cluster it started (a subprocess: its own local cluster of 0 CPUs beside the run's)."""
-    code = "from bench.executors import RayUnitExecutor\nRayUnitExecutor(num_cpus=0)"
+    cluster it started (a subprocess: its own local cluster of 0 CPUs beside the run's). ``address="local"`` starts
+    one too, with ``num_cpus`` (planted: num_cpus dropped for it -> the cluster has this machine's CPUs and no
+    error; counted as joined -> left running)."""
+    code = ("import ray\nfrom bench.executors import RayUnitExecutor, ClusterTooSmallError\n"
+            f"try:\n    RayUnitExecutor({address!r}, num_cpus=0)\n"
+            "except ClusterTooSmallError as err:\n    print(err)\n    print('still initialised:', ray.is_initialized())")
     res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
-    assert res.returncode == 1, res.stderr[-2000:]
-    assert "ClusterTooSmallError: the Ray cluster cannot hold 1 unit tasks: 1 x 1 CPU > the cluster's 0" in res.stderr
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "the Ray cluster cannot hold 1 unit tasks: 1 x 1 CPU > the cluster's 0" in res.stdout, res.stderr[-2000:]
+    assert "still initialised: False" in res.stdout

@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from tests.helpers.paths import ROOT
-from worldmodels.ray_cluster import cluster_to_join, host_port, probe
+from worldmodels.ray_cluster import cluster_to_join, ensure_ray, host_port, probe
 
 
 def test_addresses_are_split_into_host_and_port():
@@ -38,6 +38,17 @@ def test_the_cluster_to_join_is_the_address_else_the_ray_address_variable(monkey
     monkeypatch.setenv("RAY_ADDRESS", "head:6379")  # ray.init reads it when the address is None or "auto"
     assert cluster_to_join(None) == cluster_to_join("auto") == ("head:6379", "RAY_ADDRESS")
     assert cluster_to_join("other:6379") == ("other:6379", "ray_address")
+
+
+def test_num_cpus_for_a_cluster_to_join_is_refused_naming_both(monkeypatch):
+    """A joined cluster has its own CPUs: ``num_cpus`` was dropped there without a word (Ray itself refuses the
+    pair); refused before Ray is imported or probed (a port nothing listens on would be probed for 10 s)."""
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    with pytest.raises(ValueError, match=r"num_cpus=2: .* joins '127.0.0.1:1' \(ray_address\)"):
+        ensure_ray("127.0.0.1:1", num_cpus=2)
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")
+    with pytest.raises(ValueError, match=r"num_cpus=2: .* joins '127.0.0.1:1' \(RAY_ADDRESS\)"):
+        ensure_ray(num_cpus=2)
 
 
 def test_ensure_ray_refuses_a_dead_ray_address_variable_at_once_naming_it():
