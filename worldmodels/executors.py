@@ -237,6 +237,15 @@ def check_build_seed(seed: Any) -> None:
         raise ValueError(f"seed: expected an int in [0, 2**32 - 1], got {seed!r}")
 
 
+def check_pool_kwargs(kwargs: dict, backend: str) -> None:
+    """TypeError naming them when keyword arguments of the pool and Ray executors (``slices_per_worker``,
+    ``address``, ...) come with another ``backend``: they would be dropped without a word (a typo included).
+    Checked by the worlds' ``make_world`` before anything is built."""
+    if kwargs and backend not in ("pool", "ray"):
+        raise TypeError(f"make_world() got {', '.join(map(repr, sorted(kwargs)))}: keyword arguments of the "
+                        f"'pool' and 'ray' backends, not of backend {backend!r}")
+
+
 def _check_timeouts(**timeouts: float) -> None:
     """ValueError naming the first of the executor's timeouts (seconds) that is not > 0."""
     for name, value in timeouts.items():

@@ -55,6 +55,9 @@ def test_unknown_task_and_setting_are_refused_by_name():
         make_world("pick-place-v3", backend="gpu")
     with pytest.raises(ValueError, match="chunk_len"):
         make_world("pick-place-v3", chunk_len=0)
+    with pytest.raises(TypeError, match=r"make_world\(\) got 'step_timout': keyword arguments of the 'pool' and 'ray' "
+                                        r"backends, not of backend 'local'"):  # dropped without a word before
+        make_world("pick-place-v3", step_timout=5.0)
     for steps in (0, 2.5):  # before any simulator is built (a pool would start its workers first)
         with pytest.raises(ValueError, match="episode_steps: expected an int >= 1"):
             make_world("pick-place-v3", backend="pool", episode_steps=steps)

@@ -32,7 +32,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from psmc.keys import check_key
-from worldmodels.executors import OnRegisteredExecutor, check_build_seed, flatten_batch, register_executor, registered
+from worldmodels.executors import (OnRegisteredExecutor, check_build_seed, check_pool_kwargs, flatten_batch,
+                                   register_executor, registered)
 from worldmodels.executors import release_executor  # noqa: F401  (re-exported: worldmodels.maniskill's API)
 from worldmodels.maniskill.env import BOUNDARY_FIELDS, EnvSpec, StateLayout
 
@@ -194,9 +195,7 @@ def make_world(env_id: str = "PickCube-v1", control_mode: str = "pd_ee_delta_pos
     ``pool_kwargs``: options of the pool and Ray executors (``slices_per_worker``, ``address``, ...); a TypeError
     for the local and GPU backends. Call ``world.close()`` when done (it stops worker processes).
     """
-    if pool_kwargs and backend not in ("pool", "ray"):  # they were dropped without a word (a typo included)
-        raise TypeError(f"make_world() got {', '.join(map(repr, sorted(pool_kwargs)))}: keyword arguments of the "
-                        f"'pool' and 'ray' backends, not of backend {backend!r}")
+    check_pool_kwargs(pool_kwargs, backend)
     if int(chunk_len) < 1:
         raise ValueError(f"chunk_len must be >= 1, got {chunk_len}")
     check_build_seed(seed)

@@ -27,7 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from psmc.keys import check_key
-from worldmodels.executors import OnRegisteredExecutor, check_build_seed, flatten_batch, register_executor, registered
+from worldmodels.executors import (OnRegisteredExecutor, check_build_seed, check_pool_kwargs, flatten_batch,
+                                   register_executor, registered)
 from worldmodels.metaworld.sim import ACT_DIM, OBS_DIM, REPOSITION_TRIES, SCRIPT_DIM, SETTINGS, SimLayout
 
 CHUNK_LEN = 8
@@ -186,8 +187,9 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
     the CPU cores), "ray" (``num_workers`` Ray actors, default 1; ``address=`` joins a cluster).
     seed: the seed of the local simulator's first reset when it is built; every episode's randomisation
     comes from ``reset(key)``, so no result depends on it (pool and Ray workers build theirs with their index).
-    ``executor_kwargs`` go to the executor (e.g. ``slices_per_worker``, ``step_timeout``) and to the
-    simulator factory (``warm_start``, ``restore_py``: the planted bugs of the exactness tests).
+    ``executor_kwargs`` go to the executor (e.g. ``slices_per_worker``, ``step_timeout``: a TypeError for the
+    local backend) and to the simulator factory (``warm_start``, ``restore_py``: the planted bugs of the exactness
+    tests).
     rewards: False (default, what planners need): info["reward"] is 0 and, for the tasks of
     ``worldmodels.metaworld.sim.SUCCESS_ONLY``, only Meta-World's success criterion is evaluated per
     step (not its shaped reward); True: Meta-World's full ``evaluate_state`` and its reward.
@@ -206,6 +208,7 @@ def make_world(task: str = "pick-place-v3", setting: str = "training", *, backen
     _check_episode_steps(episode_steps)
     factory = MetaWorldSims(task, warm_start=executor_kwargs.pop("warm_start", True),
                             restore_py=executor_kwargs.pop("restore_py", True), rewards=bool(rewards))
+    check_pool_kwargs(executor_kwargs, backend)
     if backend == "local":
         executor = executors.LocalExecutor(factory, seed=seed)
     elif backend == "pool":
