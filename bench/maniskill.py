@@ -17,7 +17,7 @@ import sys
 
 from bench.experiment import pytree_fingerprint, run_and_report
 from bench.methods import MethodSpec
-from bench.options import add_policy_options, add_run_options, experiment_from_args
+from bench.options import add_policy_options, add_run_options, check_backend_options, experiment_from_args
 from bench.profiles import PAPER_PSMC, SIMULATOR_SMOKE, Profile, decoders, table_a1
 from policies.maniskill_policy import ManiSkillTrainConfig, load_or_train, random_chunk_policy
 from policies.validate import positive_int
@@ -58,8 +58,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "each (worldmodels.maniskill.ray_actors; a local Ray cluster, or the one RAY_ADDRESS names), "
                              "gpu = one physx_cuda env with --num-envs rows (needs a GPU and the PhysX GPU library).")
     parser.add_argument("--workers", type=positive_int(), default=None, metavar="W",
-                        help="worker processes of the pool backend (default: the CPU cores available).")
-    parser.add_argument("--num-envs", type=positive_int(), default=64, metavar="N",
+                        help="worker processes of the pool backend (default: the CPU cores available), Ray actors of "
+                             "the ray backend (default 1).")
+    parser.add_argument("--num-envs", type=positive_int(), default=None, metavar="N",
                         help="rows of the GPU env (gpu backend; default 64).")
     parser.set_defaults(_parser=parser)
 
@@ -74,14 +75,15 @@ def world_info() -> dict:
 
 def main(args: argparse.Namespace) -> int:
     parser = args._parser
+    check_backend_options(parser, args, {"workers": ("pool", "ray"), "num_envs": ("gpu",)})
     prepared = experiment_from_args(parser, args, run="maniskill", profiles=PROFILES, axes=AXES)
     if prepared is None:
         return 0
     exp, out = prepared
 
     print(f"bench maniskill: profile {exp.profile.name}: {exp.profile.note}", file=sys.stderr)
-    base = make_base_world(backend=args.backend, num_workers=args.workers, num_envs=args.num_envs,
-                           chunk_len=CHUNK_LEN)
+    sizes = {k: v for k, v in (("num_workers", args.workers), ("num_envs", args.num_envs)) if v is not None}
+    base = make_base_world(backend=args.backend, chunk_len=CHUNK_LEN, **sizes)  # else make_world's defaults
     try:
         print(f"bench maniskill: loading (or training) the PickCube policy in {args.policy_cache} ...",
               file=sys.stderr)

@@ -22,7 +22,8 @@ import numpy as np
 
 from bench.experiment import pytree_fingerprint, run_and_report
 from bench.names import TASK_SEP, folder_setting  # "task.setting" in run folders, "task/setting" in summary.json
-from bench.options import add_policy_options, add_run_options, experiment_from_args, probe_ray_cluster, split_names
+from bench.options import (add_policy_options, add_run_options, check_backend_options, experiment_from_args,
+                           probe_ray_cluster, split_names)
 from bench.profiles import PAPER_MH, PAPER_PSMC, SIMULATOR_SMOKE, table_a1
 from bench.report import run_report, summary_to_json
 from bench.store import normalise, write_json_atomic, write_text_atomic
@@ -40,6 +41,7 @@ AXES_OF = {"training": ["training"],
            "dynamics": ["heavy_object", "slippery_object"]}
 SETTINGS = tuple(s for ss in AXES_OF.values() for s in ss)
 NO_FREE_OBJECT = ("drawer-open-v3", "button-press-topdown-v3")  # no mid-episode reposition (nothing to move)
+DEFAULT_WORKERS = 2  # --workers: simulators per task of the pool and ray backends
 QUICK_EPISODES = 8
 
 
@@ -96,8 +98,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="where the simulators step (make_world's backend, worldmodels.executors; where the episodes run is "
                              "--executor): pool = --workers processes per task "
                              "(default), local = one env per task in this process, ray = --workers Ray actors per task.")
-    parser.add_argument("--workers", type=positive_int(), default=2, metavar="W",
-                        help="simulators per task (default 2).")
+    parser.add_argument("--workers", type=positive_int(), default=None, metavar="W",
+                        help=f"simulators per task of the pool and ray backends (default {DEFAULT_WORKERS}).")
     parser.set_defaults(_parser=parser)
 
 
@@ -203,6 +205,7 @@ def pooled_and_per_task_report(exp, store, tasks, args) -> str:
 
 def main(args: argparse.Namespace) -> int:
     parser = args._parser
+    check_backend_options(parser, args, {"workers": ("pool", "ray")})
     tasks = _task_list(parser, args.tasks)
     axes = axes_for(tasks)
     _expand_settings(parser, args, tasks, axes)
@@ -229,7 +232,8 @@ def main(args: argparse.Namespace) -> int:
         print(f"bench metaworld: loading (or training) the policy in {args.policy_cache} ...", file=sys.stderr)
         policy, meta = load_or_train(args.policy_cache, config, verbose=True)
     try:
-        exp.world_for_setting = WorldForSetting(policy_tasks, args.backend, args.workers)
+        workers = DEFAULT_WORKERS if args.workers is None else args.workers
+        exp.world_for_setting = WorldForSetting(policy_tasks, args.backend, workers)
         exp.policy = policy
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),

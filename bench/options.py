@@ -261,6 +261,17 @@ def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
                      shard_episodes=RAY_SHARD_EPISODES if args.executor == "ray" else None)
 
 
+def check_backend_options(parser: argparse.ArgumentParser, args: argparse.Namespace,
+                          read_by: Mapping[str, Sequence[str]]) -> None:
+    """A parser error naming an option given with a --backend that never reads it (the simulators' runs: it was
+    dropped without a word). ``read_by``: an option's dest -> the backends that read it; such options default to
+    None, so that a given one is seen (the run fills in its default)."""
+    for dest, backends in read_by.items():
+        if getattr(args, dest) is not None and args.backend not in backends:
+            parser.error(f"argument --{dest.replace('_', '-')}: read by --backend {' or '.join(backends)} only, "
+                         f"not by --backend {args.backend}")
+
+
 def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_where: str,
                        backends: Sequence[str] = ()) -> None:
     """``--policy-cache``, ``--policy-seed``, ``--policy-init`` (and ``--policy`` when ``backends`` are

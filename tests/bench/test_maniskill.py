@@ -42,3 +42,15 @@ def test_bad_workers_option_is_refused(tmp_path):
     with pytest.raises(SystemExit) as exc:
         bench_main(["maniskill", "--workers", "0", "--out", str(tmp_path / "x")])
     assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("argv, message", [(["--backend", "local", "--workers", "2"],
+                                            "argument --workers: read by --backend pool or ray only, not by --backend local"),
+                                           (["--num-envs", "8"], "argument --num-envs: read by --backend gpu only, not by "
+                                                                 "--backend pool")])
+def test_an_option_of_another_backend_is_refused_by_name(argv, message, tmp_path, capsys, monkeypatch):
+    """Each was dropped without a word (planted: no check -> the simulators built without it)."""
+    monkeypatch.setattr("bench.maniskill.make_base_world", lambda *a, **k: pytest.fail("the run went on"))
+    with pytest.raises(SystemExit) as exc:
+        bench_main(["maniskill", *argv, "--out", str(tmp_path / "x")])
+    assert exc.value.code == 2 and message in capsys.readouterr().err

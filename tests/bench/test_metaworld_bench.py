@@ -73,6 +73,14 @@ def test_bad_options_are_refused_by_name(tmp_path, capsys):
         assert f"argument {what} selected" in capsys.readouterr().err
 
 
+def test_workers_with_the_local_backend_is_refused_by_name(tmp_path, capsys, monkeypatch):
+    """One env per task in this process: --workers was dropped without a word (planted: no check -> the policy)."""
+    monkeypatch.setattr("bench.metaworld.load_or_train", lambda *a, **k: pytest.fail("the run went on"))
+    with pytest.raises(SystemExit):
+        main(["metaworld", "--backend", "local", "--workers", "3", "--out", str(tmp_path / "x")])
+    assert "argument --workers: read by --backend pool or ray only, not by --backend local" in capsys.readouterr().err
+
+
 def test_help_lists_the_settings_as_summary_json_keys_them(capsys):
     # it listed the run folder's names ("push-v3.training"), not the task/setting keys of summary.json and the docs
     with pytest.raises(SystemExit):
