@@ -120,11 +120,11 @@ def add_execution_options(parser: argparse.ArgumentParser) -> None:
                             "ManiSkill too, where --batch-mode vmap makes each chunk one simulator call for the "
                             "whole batch). Episodes are the serial runner's; latency comes from the "
                             "serially run --latency-episodes subset, throughput from the batches.")
-    group.add_argument("--batch-mode", choices=("map", "vmap"), default="map",
+    group.add_argument("--batch-mode", choices=("map", "vmap"), default=None,
                        help="with --batch-episodes: map = loop over the episodes inside the program, bit for bit "
                             "the serial runner's records (default); vmap = vectorised over episodes (for "
                             "accelerators; float diagnostics can differ in the last bits).")
-    group.add_argument("--latency-episodes", type=positive_int(0), default=4, metavar="S",
+    group.add_argument("--latency-episodes", type=positive_int(0), default=None, metavar="S",
                        help="with --batch-episodes: episodes 0..S-1 of every setting run serially, methods "
                             "interleaved, for the latency column (default 4; 0: no latency).")
 
@@ -252,13 +252,15 @@ def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
             host_port(args.ray_address)
         except ValueError as err:
             parser.error(f"argument --ray-address: {err}")
+    batching = {k: getattr(args, k) for k in ("batch_mode", "latency_episodes") if getattr(args, k) is not None}
+    if batching and args.batch_episodes is None:  # it was dropped without a word; else Execution's defaults
+        parser.error(f"argument --{next(iter(batching)).replace('_', '-')}: needs --batch-episodes")
     if args.executor == "ray" and not args.report_only:
         probe_ray_cluster(parser, args.ray_address)
     if args.executor == "local" and args.batch_episodes is None:
         return None
     return Execution(executor=args.executor, ray_address=args.ray_address, batch_episodes=args.batch_episodes,
-                     batch_mode=args.batch_mode, latency_episodes=args.latency_episodes,
-                     shard_episodes=RAY_SHARD_EPISODES if args.executor == "ray" else None)
+                     shard_episodes=RAY_SHARD_EPISODES if args.executor == "ray" else None, **batching)
 
 
 def check_backend_options(parser: argparse.ArgumentParser, args: argparse.Namespace,

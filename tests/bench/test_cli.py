@@ -50,6 +50,9 @@ def test_toy_help_explains_each_option(capsys):
     (["--policy-seed", "-1"], "argument --policy-seed: must be >= 0"),
     (["--seed", str(2**32)], "argument --seed: must be <= 4294967295"),  # PRNGKey(2**32) is PRNGKey(0)
     (["--executor", "ray", "--ray-address", "nohost"], "--ray-address: a Ray address is HOST:PORT"),
+    (["--ray-address", "auto"], "--ray-address: needs --executor ray"),
+    (["--batch-mode", "vmap"], "--batch-mode: needs --batch-episodes"),  # it was dropped without a word
+    (["--latency-episodes", "0"], "--latency-episodes: needs --batch-episodes"),
 ])
 def test_bad_arguments_exit_2_naming_the_option(argv, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exc:
