@@ -49,17 +49,19 @@ def toy_axes() -> dict:
 # (docs/learned_world_model.md, "Levers"). The paper's protocol in the model (one plan per episode, one
 # model, exploration data only) is `--replan-every 10 --horizon 10 --learned-members 1 --learned-rounds 0`.
 LEARNED_DEFAULTS = {"replan_every": 1, "horizon": 3, "learned_members": 5, "learned_rounds": 0}
+LEARNED_MODEL_DEFAULTS = {"learned_model": "default", "learned_cache": ".cache/worldmodels"}  # no lever: plain defaults
 
 
 def apply_learned_defaults(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
-    """Fills the options of LEARNED_DEFAULTS that were not given when --world-model is learned;
-    refuses the learned model's own options with another world model (exit 2, naming the option)."""
+    """Fills the options of LEARNED_DEFAULTS and LEARNED_MODEL_DEFAULTS that were not given when --world-model is
+    learned; refuses the learned model's own options with another world model (exit 2, naming the option: each was
+    dropped without a word)."""
     if args.world_model != "learned":
-        for name in ("learned_members", "learned_rounds"):
+        for name in ("learned_model", "learned_members", "learned_rounds", "learned_cache"):
             if getattr(args, name) is not None:
                 parser.error(f"argument --{name.replace('_', '-')}: needs --world-model learned")
         return
-    for name, value in LEARNED_DEFAULTS.items():
+    for name, value in {**LEARNED_DEFAULTS, **LEARNED_MODEL_DEFAULTS}.items():
         if getattr(args, name) is None:
             setattr(args, name, value)
 
@@ -68,7 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_run_options(parser, run="toy", profiles=PROFILES, default_profile="quick", axes=toy_axes(),
                     world_models=("clone", "resampled", "learned"))
     add_policy_options(parser, what="toy policy", trained_where="trained there", backends=("jax-mlp", "torch-mlp"))
-    parser.add_argument("--learned-model", choices=("default", "tiny"), default="default",
+    parser.add_argument("--learned-model", choices=("default", "tiny"), default=None,
                         help="with --world-model learned: the model's training preset (worldmodels/learned/train.py; "
                              "tiny = a plumbing check), trained on the training setting if not cached.")
     parser.add_argument("--learned-members", type=positive_int(), default=None, metavar="K",
@@ -80,8 +82,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "in the model and acts in the real training setting for 256 episodes, their transitions "
                              f"join the data, the model is refitted (default {LEARNED_DEFAULTS['learned_rounds']}; 0: "
                              "exploration data only).")
-    parser.add_argument("--learned-cache", default=".cache/worldmodels", metavar="DIR",
-                        help="where the learned world model is cached (.npz + JSON; default .cache/worldmodels).")
+    parser.add_argument("--learned-cache", default=None, metavar="DIR",
+                        help="with --world-model learned: where the model is cached (.npz + JSON; default "
+                             f"{LEARNED_MODEL_DEFAULTS['learned_cache']}).")
     parser.set_defaults(_parser=parser)
 
 

@@ -45,6 +45,8 @@ def test_toy_help_explains_each_option(capsys):
     (["--horizon", "3", "--replan-every", "4"], "--replan-every: 4 exceeds the planning horizon"),
     (["--horizon", "0"], "argument --horizon: must be >= 1"),
     (["--learned-members", "3"], "--learned-members: needs --world-model learned"),
+    (["--learned-model", "tiny"], "--learned-model: needs --world-model learned"),  # dropped without a word
+    (["--learned-cache", "c"], "--learned-cache: needs --world-model learned"),
     (["--world-model", "learned", "--learned-rounds", "-1"], "argument --learned-rounds: must be >= 0"),
     (["--seed", "-1"], "argument --seed: must be >= 0"),  # numpy's seed sequences take no negative seed: the report failed
     (["--policy-seed", "-1"], "argument --policy-seed: must be >= 0"),
