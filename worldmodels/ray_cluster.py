@@ -90,7 +90,7 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     this process; else joins ``address`` or, without one, the cluster the RAY_ADDRESS variable names (each probed
     first: ``ray.init`` retries a dead address for minutes), or starts a local one with ``num_cpus`` CPUs (also
     for ``address="local"``, a new local cluster). ``num_cpus`` with a cluster to join is a ValueError naming
-    both: that cluster has its own CPUs and Ray would drop the argument without a word."""
+    both, before anything starts (that cluster has its own CPUs; ray.init refuses the pair too)."""
     target = cluster_to_join(address)
     joins = target is not None and target[0] != "local"
     if joins and num_cpus is not None:
