@@ -88,8 +88,8 @@ def check_cluster_holds(ray, options: dict, count: int, what: str) -> None:
 def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_timeout_s: float = PROBE_TIMEOUT_S):
     """(the ray module, whether this call started the cluster). Uses a cluster already initialised in
     this process; else joins ``address`` or, without one, the cluster the RAY_ADDRESS variable names (each probed
-    first: ``ray.init`` retries a dead address for minutes), or starts a local one with ``num_cpus`` CPUs (also
-    for ``address="local"``, a new local cluster). ``num_cpus`` with a cluster to join is a ValueError naming
+    first: ``ray.init`` retries a dead address for minutes), or starts a new local one with ``num_cpus`` CPUs (for
+    ``address="local"`` too; never the one a ``ray start`` left its address for: ``address="auto"`` joins that). ``num_cpus`` with a cluster to join is a ValueError naming
     both, before anything starts (that cluster has its own CPUs; ray.init refuses the pair too)."""
     target = cluster_to_join(address)
     joins = target is not None and target[0] != "local"
@@ -107,5 +107,7 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
         probe(target[0], probe_timeout_s, source=target[1])
         ray.init(address=target[0], **kwargs)
         return ray, False
-    ray.init(address=target and target[0], num_cpus=num_cpus, **kwargs)
+    # "local" without an address too: ray.init() alone joins the cluster whose address a `ray start` on this machine
+    # left in RAY_TMPDIR/ray/ray_current_cluster, and retries it for minutes when that head has died
+    ray.init(address=target[0] if target else "local", num_cpus=num_cpus, **kwargs)
     return ray, True

@@ -5,9 +5,11 @@ a local run's, a worker killed with SIGKILL loses only its unfinished unit (whic
 an exception inside a unit is not retried and names the unit, batched units run on the workers too, and
 an address where no cluster listens is refused within seconds, named."""
 import os
+import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 
 import jax.numpy as jnp
 import numpy as np
@@ -158,11 +160,21 @@ def test_a_cluster_without_a_cpu_is_refused_at_once_naming_it(address):
     they waited for ever; the executor refuses it when it starts, naming the shortfall, and shuts down the
     cluster it started (a subprocess: its own local cluster of 0 CPUs beside the run's). ``address="local"`` starts
     one too, with ``num_cpus`` (planted: num_cpus dropped for it -> the cluster has this machine's CPUs and no
-    error; counted as joined -> left running)."""
+    error; counted as joined -> left running). Beside the address file of a dead ``ray start`` head, which
+    ``ray.init()`` alone joins and retries for minutes (planted: address None passed on -> Ray joins it, and refuses
+    num_cpus there)."""
     code = ("import ray\nfrom bench.executors import RayUnitExecutor, ClusterTooSmallError\n"
             f"try:\n    RayUnitExecutor({address!r}, num_cpus=0)\n"
             "except ClusterTooSmallError as err:\n    print(err)\n    print('still initialised:', ray.is_initialized())")
-    res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120)
+    ray_tmp = tempfile.mkdtemp(prefix="ray")  # short: Ray's unix socket paths live below it
+    try:
+        os.makedirs(os.path.join(ray_tmp, "ray"))
+        with open(os.path.join(ray_tmp, "ray", "ray_current_cluster"), "w") as f:
+            f.write("127.0.0.1:1")  # what a `ray start` head killed without `ray stop` leaves
+        res = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120,
+                             env={**os.environ, "RAY_TMPDIR": ray_tmp})
+    finally:
+        shutil.rmtree(ray_tmp, ignore_errors=True)
     assert res.returncode == 0, res.stderr[-2000:]
     assert "the Ray cluster cannot hold 1 unit tasks: 1 x 1 CPU > the cluster's 0" in res.stdout, res.stderr[-2000:]
     assert "still initialised: False" in res.stdout
