@@ -89,8 +89,9 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     """(the ray module, whether this call started the cluster). Uses a cluster already initialised in
     this process; else joins ``address`` or, without one, the cluster the RAY_ADDRESS variable names (each probed
     first: ``ray.init`` retries a dead address for minutes), or starts a new local one with ``num_cpus`` CPUs (for
-    ``address="local"`` too; never the one a ``ray start`` left its address for: ``address="auto"`` joins that). ``num_cpus`` with a cluster to join is a ValueError naming
-    both, before anything starts (that cluster has its own CPUs; ray.init refuses the pair too)."""
+    ``address="local"`` too; never the one a ``ray start`` left its address for: ``address="auto"`` joins that).
+    ``num_cpus`` with a cluster to join is a ValueError naming both, before anything starts (that cluster has its
+    own CPUs; ray.init refuses the pair too)."""
     target = cluster_to_join(address)
     joins = target is not None and target[0] != "local"
     if joins and num_cpus is not None:
