@@ -232,8 +232,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"bench metaworld: loading (or training) the policy in {args.policy_cache} ...", file=sys.stderr)
         policy, meta = load_or_train(args.policy_cache, config, verbose=True)
     try:
-        workers = DEFAULT_WORKERS if args.workers is None else args.workers
-        exp.world_for_setting = WorldForSetting(policy_tasks, args.backend, workers)
+        exp.world_for_setting = WorldForSetting(policy_tasks, args.backend, args.workers or DEFAULT_WORKERS)
         exp.policy = policy
         exp.policy_info = {"name": f"metaworld_policy ({args.policy_init})", "seed": args.policy_seed,
                            "tasks": list(policy_tasks), "fingerprint": pytree_fingerprint(policy),

@@ -245,16 +245,16 @@ def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
     ray, the cluster to join (--ray-address, else the RAY_ADDRESS variable) is probed here: where none answers, a
     ConnectionError naming it comes before the policy is trained (minutes) and the simulators start;
     ``--report-only`` needs no cluster and does not probe it."""
+    if args.executor != "ray":
+        refuse_given(parser, args, ("ray_address",), "needs --executor ray")
     if args.ray_address is not None:
-        if args.executor != "ray":
-            parser.error("argument --ray-address: needs --executor ray")
         try:
             host_port(args.ray_address)
         except ValueError as err:
             parser.error(f"argument --ray-address: {err}")
+    if args.batch_episodes is None:  # they were dropped without a word
+        refuse_given(parser, args, ("batch_mode", "latency_episodes"), "needs --batch-episodes")
     batching = {k: getattr(args, k) for k in ("batch_mode", "latency_episodes") if getattr(args, k) is not None}
-    if batching and args.batch_episodes is None:  # it was dropped without a word; else Execution's defaults
-        parser.error(f"argument --{next(iter(batching)).replace('_', '-')}: needs --batch-episodes")
     if args.executor == "ray" and not args.report_only:
         probe_ray_cluster(parser, args.ray_address)
     if args.executor == "local" and args.batch_episodes is None:
@@ -263,15 +263,23 @@ def execution_from_args(parser: argparse.ArgumentParser, args: argparse.Namespac
                      shard_episodes=RAY_SHARD_EPISODES if args.executor == "ray" else None, **batching)
 
 
+def refuse_given(parser: argparse.ArgumentParser, args: argparse.Namespace, dests: Sequence[str], why: str) -> None:
+    """A parser error "argument --NAME: why" for the first option of ``dests`` that was given, for the caller to call
+    where the run would not read them (they were dropped without a word). Such options default to None, so that a
+    given one is seen; the run fills in the default."""
+    given = [d for d in dests if getattr(args, d) is not None]
+    if given:
+        parser.error(f"argument --{given[0].replace('_', '-')}: {why}")
+
+
 def check_backend_options(parser: argparse.ArgumentParser, args: argparse.Namespace,
                           read_by: Mapping[str, Sequence[str]]) -> None:
-    """A parser error naming an option given with a --backend that never reads it (the simulators' runs: it was
-    dropped without a word). ``read_by``: an option's dest -> the backends that read it; such options default to
-    None, so that a given one is seen (the run fills in its default)."""
+    """``refuse_given`` for an option given with a --backend that never reads it (the simulators' runs);
+    ``read_by``: an option's dest -> the backends that read it."""
     for dest, backends in read_by.items():
-        if getattr(args, dest) is not None and args.backend not in backends:
-            parser.error(f"argument --{dest.replace('_', '-')}: read by --backend {' or '.join(backends)} only, "
-                         f"not by --backend {args.backend}")
+        if args.backend not in backends:
+            refuse_given(parser, args, (dest,), f"read by --backend {' or '.join(backends)} only, "
+                                                f"not by --backend {args.backend}")
 
 
 def add_policy_options(parser: argparse.ArgumentParser, *, what: str, trained_where: str,

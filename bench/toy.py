@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from bench.experiment import pytree_fingerprint, run_and_report
-from bench.options import add_policy_options, add_run_options, experiment_from_args
+from bench.options import add_policy_options, add_run_options, experiment_from_args, refuse_given
 from bench.profiles import PROFILES
 from bench.report import build_report
 from policies import mlp
@@ -57,9 +57,8 @@ def apply_learned_defaults(parser: argparse.ArgumentParser, args: argparse.Names
     learned; refuses the learned model's own options with another world model (exit 2, naming the option: each was
     dropped without a word)."""
     if args.world_model != "learned":
-        for name in ("learned_model", "learned_members", "learned_rounds", "learned_cache"):
-            if getattr(args, name) is not None:
-                parser.error(f"argument --{name.replace('_', '-')}: needs --world-model learned")
+        refuse_given(parser, args, ("learned_model", "learned_members", "learned_rounds", "learned_cache"),
+                     "needs --world-model learned")
         return
     for name, value in {**LEARNED_DEFAULTS, **LEARNED_MODEL_DEFAULTS}.items():
         if getattr(args, name) is None:

@@ -51,8 +51,10 @@ def probe(address: str, timeout_s: float = PROBE_TIMEOUT_S, source: str = "ray_a
 
 def cluster_to_join(address: str | None) -> tuple[str, str] | None:
     """(the address ``ensure_ray(address)`` joins, where it came from): the RAY_ADDRESS variable when it is set
-    and ``address`` is None or "auto" (``ray.init`` reads it then), else ``address``; None when it starts a local
-    cluster."""
+    and ``address`` is None or "auto" (``ray.init`` reads it then), else ``address``; None when it starts a new
+    local cluster (``address`` "local", or None without the variable)."""
+    if address == "local":
+        return None
     variable = os.environ.get("RAY_ADDRESS")
     if variable and address in (None, "auto"):
         return variable, "RAY_ADDRESS"
@@ -93,8 +95,7 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     ``num_cpus`` with a cluster to join is a ValueError naming both, before anything starts (that cluster has its
     own CPUs; ray.init refuses the pair too)."""
     target = cluster_to_join(address)
-    joins = target is not None and target[0] != "local"
-    if joins and num_cpus is not None:
+    if target is not None and num_cpus is not None:
         raise ValueError(f"num_cpus={num_cpus}: only for a local cluster this call starts, but it joins "
                          f"{target[0]!r} ({target[1]}), whose CPUs are its own")
     try:
@@ -104,11 +105,11 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     if ray.is_initialized():
         return ray, False
     kwargs = {"include_dashboard": False, "log_to_driver": False}
-    if joins:
+    if target is not None:
         probe(target[0], probe_timeout_s, source=target[1])
         ray.init(address=target[0], **kwargs)
         return ray, False
     # "local" without an address too: ray.init() alone joins the cluster whose address a `ray start` on this machine
     # left in RAY_TMPDIR/ray/ray_current_cluster, and retries it for minutes when that head has died
-    ray.init(address=target[0] if target else "local", num_cpus=num_cpus, **kwargs)
+    ray.init(address="local", num_cpus=num_cpus, **kwargs)
     return ray, True
