@@ -217,6 +217,11 @@ MUTATIONS = (
                "    ray.init(num_cpus=num_cpus, **kwargs)"),),
              ("tests/bench/test_ray.py::test_a_cluster_without_a_cpu_is_refused_at_once_naming_it",),
              "without an address ray.init() joins the address file of a dead `ray start` head and retries it for minutes"),
+    Mutation("ray cluster: 'auto' left to Ray unprobed", "worldmodels/ray_cluster.py",
+             (('    return found_by_ray(chosen[1]) if chosen[0] == "auto" else chosen', "    return chosen"),),
+             ("tests/worldmodels/test_ray_cluster.py::"
+              "test_auto_is_the_cluster_ray_finds_and_a_dead_heads_address_is_refused_at_once_naming_it",),
+             "--ray-address auto joins the address file of a dead `ray start` head and retries it for minutes"),
     Mutation("cli: a run's options parsed plainly", "bench/__main__.py",
              (("args = subparser.parse_intermixed_args(", "args = subparser.parse_args("),),
              (f"{COMPARE}::test_across_pairs_one_method_episode_by_episode_between_runs",),

@@ -3,7 +3,9 @@
 
 ``ray.init(address="host:port")`` keeps retrying an address where nothing listens (more than three
 minutes with ray 2.x); :func:`ensure_ray` first opens a TCP connection to the address (the argument, or the
-RAY_ADDRESS variable ``ray.init`` would read) and fails within ``probe_timeout_s`` with an error that names it.
+RAY_ADDRESS variable ``ray.init`` would read, or for "auto" the address Ray's own lookup finds: the last ``ray start``'s
+address file, which a head killed without ``ray stop`` leaves behind) and fails within ``probe_timeout_s`` with an
+error that names it.
 Workers (tasks, actors) that ask for more than the cluster has wait for ever too: :func:`check_cluster_holds`
 refuses them first.
 """
@@ -44,21 +46,46 @@ def probe(address: str, timeout_s: float = PROBE_TIMEOUT_S, source: str = "ray_a
     try:
         socket.create_connection(target, timeout=timeout_s).close()
     except OSError as err:
-        drop = "unset RAY_ADDRESS" if source == "RAY_ADDRESS" else "leave the address out"
-        raise ConnectionError(f"{source}: no Ray cluster answers at {address!r} ({err}); start one with "
+        drop = "unset RAY_ADDRESS" if source.startswith("RAY_ADDRESS") else "leave the address out"
+        stale = (" (the address a `ray start` left in its address file, whose head is gone: `ray stop` forgets it)"
+                 if source.endswith(AUTO_SOURCE) else "")
+        raise ConnectionError(f"{source}: no Ray cluster answers at {address!r}{stale} ({err}); start one with "
                               f"`ray start --head` or {drop} to start a local cluster") from err
 
 
 def cluster_to_join(address: str | None) -> tuple[str, str] | None:
     """(the address ``ensure_ray(address)`` joins, where it came from): the RAY_ADDRESS variable when it is set
-    and ``address`` is None or "auto" (``ray.init`` reads it then), else ``address``; None when it starts a new
-    local cluster (``address`` "local", or None without the variable)."""
+    and ``address`` is None or "auto" (``ray.init`` reads it then), else ``address``; "auto" (either of them) is
+    replaced by the address Ray's lookup finds (``found_by_ray``). None when it starts a new local cluster
+    (``address`` "local", or None without the variable)."""
     if address == "local":
         return None
     variable = os.environ.get("RAY_ADDRESS")
     if variable and address in (None, "auto"):
-        return variable, "RAY_ADDRESS"
-    return None if address is None else (address, "ray_address")
+        chosen = variable, "RAY_ADDRESS"
+    elif address is None:
+        return None
+    else:
+        chosen = address, "ray_address"
+    return found_by_ray(chosen[1]) if chosen[0] == "auto" else chosen
+
+
+AUTO_SOURCE = "'auto', as Ray resolves it"  # the end of found_by_ray's source
+
+
+def found_by_ray(source: str) -> tuple[str, str]:
+    """(the cluster ``ray.init(address="auto")`` joins, ``source`` + AUTO_SOURCE): the one whose address the last
+    ``ray start`` on this machine wrote into RAY_TMPDIR/ray/ray_current_cluster (a dead head's too: a head killed
+    without ``ray stop`` leaves it, and ray.init retries it for minutes), or a running one, found as Ray finds it
+    (``canonicalize_bootstrap_address``, private to Ray but in it since 1.x). ConnectionError naming ``source``
+    where Ray finds none."""
+    import_ray()
+    from ray._private.services import canonicalize_bootstrap_address
+
+    try:
+        return canonicalize_bootstrap_address("auto"), f"{source} {AUTO_SOURCE}"
+    except ConnectionError as err:
+        raise ConnectionError(f"{source} 'auto': {err}") from None
 
 
 def probe_cluster_to_join(address: str | None, timeout_s: float = PROBE_TIMEOUT_S) -> None:
@@ -67,6 +94,15 @@ def probe_cluster_to_join(address: str | None, timeout_s: float = PROBE_TIMEOUT_
     target = cluster_to_join(address)
     if target is not None:
         probe(target[0], timeout_s, source=target[1])
+
+
+def import_ray():
+    """The ray module, or a RuntimeError that names the extra to install."""
+    try:
+        import ray
+    except ImportError as err:
+        raise RuntimeError("Ray is needed here (the ray extra): pip install -e '.[ray]'") from err
+    return ray
 
 
 class ClusterTooSmallError(RuntimeError):
@@ -91,17 +127,15 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     """(the ray module, whether this call started the cluster). Uses a cluster already initialised in
     this process; else joins ``address`` or, without one, the cluster the RAY_ADDRESS variable names (each probed
     first: ``ray.init`` retries a dead address for minutes), or starts a new local one with ``num_cpus`` CPUs (for
-    ``address="local"`` too; never the one a ``ray start`` left its address for: ``address="auto"`` joins that).
+    ``address="local"`` too; never the one a ``ray start`` left its address for: ``address="auto"`` joins that, probed
+    too).
     ``num_cpus`` with a cluster to join is a ValueError naming both, before anything starts (that cluster has its
     own CPUs; ray.init refuses the pair too)."""
     target = cluster_to_join(address)
     if target is not None and num_cpus is not None:
         raise ValueError(f"num_cpus={num_cpus}: only for a local cluster this call starts, but it joins "
                          f"{target[0]!r} ({target[1]}), whose CPUs are its own")
-    try:
-        import ray
-    except ImportError as err:
-        raise RuntimeError("Ray is needed here (the ray extra): pip install -e '.[ray]'") from err
+    ray = import_ray()
     if ray.is_initialized():
         return ray, False
     kwargs = {"include_dashboard": False, "log_to_driver": False}

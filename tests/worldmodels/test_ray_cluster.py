@@ -8,7 +8,7 @@ import sys
 import pytest
 
 from tests.helpers.paths import ROOT
-from worldmodels.ray_cluster import cluster_to_join, ensure_ray, host_port, probe
+from worldmodels.ray_cluster import cluster_to_join, ensure_ray, host_port, probe, probe_cluster_to_join
 
 
 def test_addresses_are_split_into_host_and_port():
@@ -33,11 +33,48 @@ def test_a_closed_port_is_refused_naming_the_address_and_an_open_one_passes():
 
 def test_the_cluster_to_join_is_the_address_else_the_ray_address_variable(monkeypatch):
     monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    assert cluster_to_join(None) is None  # a new local cluster
-    assert cluster_to_join("auto") == ("auto", "ray_address")
+    assert cluster_to_join(None) is None and cluster_to_join("local") is None  # a new local cluster
     monkeypatch.setenv("RAY_ADDRESS", "head:6379")  # ray.init reads it when the address is None or "auto"
     assert cluster_to_join(None) == cluster_to_join("auto") == ("head:6379", "RAY_ADDRESS")
     assert cluster_to_join("other:6379") == ("other:6379", "ray_address")
+    assert cluster_to_join("local") is None
+
+
+@pytest.fixture
+def no_other_ray_cluster(monkeypatch, tmp_path):
+    """This machine as Ray's "auto" lookup sees it, with no Ray cluster running (the suite's own may run: Ray
+    would join it) and an empty RAY_TMPDIR; yields the address file a `ray start` head writes there."""
+    import ray._private.services as services
+
+    monkeypatch.setattr(services, "find_gcs_addresses", frozenset)  # Ray greps the processes for running heads
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
+    (tmp_path / "ray").mkdir()
+    return tmp_path / "ray" / "ray_current_cluster"
+
+
+def test_auto_is_the_cluster_ray_finds_and_a_dead_heads_address_is_refused_at_once_naming_it(no_other_ray_cluster,
+                                                                                              monkeypatch):
+    """``ray.init(address="auto")`` joins the address that the last ``ray start`` wrote, and retries it for minutes
+    when that head was killed without ``ray stop`` (still retrying after 40 s, measured); ``probe_cluster_to_join``
+    (a run's check before its policy trains) and ``ensure_ray`` probe the address Ray finds (planted: "auto" left to
+    Ray -> no ConnectionError). Without a file or a running head, Ray's own error, naming the option."""
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        port = server.getsockname()[1]  # bound, never listening: refused
+        no_other_ray_cluster.write_text(f"127.0.0.1:{port}")
+        address, source = cluster_to_join("auto")
+        assert address.endswith(f":{port}") and source == "ray_address 'auto', as Ray resolves it"
+        with pytest.raises(ConnectionError, match=rf"ray_address 'auto', as Ray resolves it: no Ray cluster answers "
+                                                  rf"at '[\d.]+:{port}' \(the address a `ray start` left.*`ray stop`"):
+            probe_cluster_to_join("auto", timeout_s=5)
+        monkeypatch.setenv("RAY_ADDRESS", "auto")  # the variable's "auto" is Ray's lookup too
+        with pytest.raises(ConnectionError, match=rf"RAY_ADDRESS 'auto', as Ray resolves it: .*:{port}'.*"
+                                                  "unset RAY_ADDRESS"):
+            probe_cluster_to_join(None, timeout_s=5)
+    no_other_ray_cluster.unlink()
+    with pytest.raises(ConnectionError, match="RAY_ADDRESS 'auto': Could not find any running Ray instance"):
+        cluster_to_join("auto")
 
 
 def test_num_cpus_for_a_cluster_to_join_is_refused_naming_both(monkeypatch):
