@@ -37,7 +37,7 @@ def test_the_cluster_to_join_is_the_address_else_the_ray_address_variable(monkey
     monkeypatch.setenv("RAY_ADDRESS", "head:6379")  # ray.init reads it when the address is None or "auto"
     assert cluster_to_join(None) == cluster_to_join("auto") == ("head:6379", "RAY_ADDRESS")
     assert cluster_to_join("other:6379") == ("other:6379", "ray_address")
-    assert cluster_to_join("local") is None
+    assert cluster_to_join("local") is None  # whatever the variable says
 
 
 @pytest.fixture
@@ -56,7 +56,8 @@ def no_other_ray_cluster(monkeypatch, tmp_path):
 def test_auto_is_the_cluster_ray_finds_and_a_dead_heads_address_is_refused_at_once_naming_it(no_other_ray_cluster,
                                                                                               monkeypatch):
     """``ray.init(address="auto")`` joins the address that the last ``ray start`` wrote, and retries it for minutes
-    when that head was killed without ``ray stop`` (still retrying after 40 s, measured); ``probe_cluster_to_join``
+    when that head was killed without ``ray stop`` (a real head killed with SIGKILL: still retrying at 90 s,
+    docs/scale.md); ``probe_cluster_to_join``
     (a run's check before its policy trains) and ``ensure_ray`` probe the address Ray finds (planted: "auto" left to
     Ray -> no ConnectionError). Without a file or a running head, Ray's own error, naming the option."""
     with socket.socket() as server:
