@@ -177,6 +177,19 @@ def ray_cluster():
     yield ray
 
 
+@pytest.fixture
+def no_other_ray_cluster(monkeypatch, tmp_path):
+    """This machine as Ray's "auto" lookup sees it, with no Ray cluster running (the suite's own may run: Ray
+    would join it) and an empty RAY_TMPDIR; returns the path of the address file a `ray start` head writes there."""
+    import ray._private.services as services
+
+    monkeypatch.setattr(services, "find_gcs_addresses", frozenset)  # Ray greps the processes for running heads
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
+    (tmp_path / "ray").mkdir()
+    return tmp_path / "ray" / "ray_current_cluster"
+
+
 def _uses_ray_cluster(item) -> bool:
     return "ray_cluster" in item.fixturenames
 

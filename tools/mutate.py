@@ -222,6 +222,11 @@ MUTATIONS = (
              ("tests/worldmodels/test_ray_cluster.py::"
               "test_auto_is_the_cluster_ray_finds_and_a_dead_heads_address_is_refused_at_once_naming_it",),
              "--ray-address auto joins the address file of a dead `ray start` head and retries it for minutes"),
+    Mutation("ray cluster: the cluster to join looked up before the one initialised here", "worldmodels/ray_cluster.py",
+             (("    ray = import_ray()\n    if ray.is_initialized():",
+               "    ray = import_ray()\n    cluster_to_join(address)\n    if ray.is_initialized():"),),
+             ("tests/bench/test_ray.py::test_auto_uses_the_cluster_initialised_in_this_process",),
+             "ensure_ray(\"auto\") in a process on a Ray Client cluster fails: the lookup finds no head on this machine"),
     Mutation("cli: a run's options parsed plainly", "bench/__main__.py",
              (("args = subparser.parse_intermixed_args(", "args = subparser.parse_args("),),
              (f"{COMPARE}::test_across_pairs_one_method_episode_by_episode_between_runs",),

@@ -131,13 +131,13 @@ def ensure_ray(address: str | None = None, num_cpus: int | None = None, probe_ti
     too).
     ``num_cpus`` with a cluster to join is a ValueError naming both, before anything starts (that cluster has its
     own CPUs; ray.init refuses the pair too)."""
-    target = cluster_to_join(address)
-    if target is not None and num_cpus is not None:
+    if num_cpus is not None and (target := cluster_to_join(address)) is not None:
         raise ValueError(f"num_cpus={num_cpus}: only for a local cluster this call starts, but it joins "
                          f"{target[0]!r} ({target[1]}), whose CPUs are its own")
     ray = import_ray()
-    if ray.is_initialized():
-        return ray, False
+    if ray.is_initialized():  # before the cluster to join is looked up: "auto" may find no head on this machine
+        return ray, False     # (a cluster initialised through Ray Client)
+    target = cluster_to_join(address)
     kwargs = {"include_dashboard": False, "log_to_driver": False}
     if target is not None:
         probe(target[0], probe_timeout_s, source=target[1])

@@ -154,6 +154,16 @@ def test_an_address_where_no_cluster_listens_fails_fast_and_names_it(option, env
     assert not (tmp_path / "run" / "episodes").exists() or not any((tmp_path / "run" / "episodes").iterdir())
 
 
+def test_auto_uses_the_cluster_initialised_in_this_process(ray_cluster, no_other_ray_cluster):
+    """``ensure_ray`` uses a cluster already initialised in this process before it looks up the one to join: "auto"
+    may find no head on this machine (a cluster initialised through Ray Client; here the lookup is made to find
+    none), and the lookup first was a ConnectionError there (planted: lookup before the check -> ConnectionError)."""
+    from worldmodels.ray_cluster import ensure_ray
+
+    ray, started = ensure_ray("auto")
+    assert ray is ray_cluster and ray.is_initialized() and not started
+
+
 @pytest.mark.parametrize("address", [None, "local"])
 def test_a_cluster_without_a_cpu_is_refused_at_once_naming_it(address):
     """Units are tasks of 1 CPU: on a cluster with none (a head started with --num-cpus=0, no node joined)

@@ -40,19 +40,6 @@ def test_the_cluster_to_join_is_the_address_else_the_ray_address_variable(monkey
     assert cluster_to_join("local") is None  # whatever the variable says
 
 
-@pytest.fixture
-def no_other_ray_cluster(monkeypatch, tmp_path):
-    """This machine as Ray's "auto" lookup sees it, with no Ray cluster running (the suite's own may run: Ray
-    would join it) and an empty RAY_TMPDIR; yields the address file a `ray start` head writes there."""
-    import ray._private.services as services
-
-    monkeypatch.setattr(services, "find_gcs_addresses", frozenset)  # Ray greps the processes for running heads
-    monkeypatch.delenv("RAY_ADDRESS", raising=False)
-    monkeypatch.setenv("RAY_TMPDIR", str(tmp_path))
-    (tmp_path / "ray").mkdir()
-    return tmp_path / "ray" / "ray_current_cluster"
-
-
 def test_auto_is_the_cluster_ray_finds_and_a_dead_heads_address_is_refused_at_once_naming_it(no_other_ray_cluster,
                                                                                               monkeypatch):
     """``ray.init(address="auto")`` joins the address that the last ``ray start`` wrote, and retries it for minutes
