@@ -23,6 +23,7 @@ from policies.tabular import TabularPolicy
 from tests.helpers.paths import ROOT
 from tests.helpers.runs import load, run
 from worldmodels.discrete import TabularWorld
+from worldmodels.ray_cluster import ensure_ray
 
 
 STEPS = 10
@@ -158,8 +159,6 @@ def test_auto_uses_the_cluster_initialised_in_this_process(ray_cluster, no_other
     """``ensure_ray`` uses a cluster already initialised in this process before it looks up the one to join: "auto"
     may find no head on this machine (a cluster initialised through Ray Client; here the lookup is made to find
     none), and the lookup first was a ConnectionError there (planted: lookup before the check -> ConnectionError)."""
-    from worldmodels.ray_cluster import ensure_ray
-
     ray, started = ensure_ray("auto")
     assert ray is ray_cluster and ray.is_initialized() and not started
 

@@ -44,9 +44,9 @@ def test_auto_is_the_cluster_ray_finds_and_a_dead_heads_address_is_refused_at_on
                                                                                               monkeypatch):
     """``ray.init(address="auto")`` joins the address that the last ``ray start`` wrote, and retries it for minutes
     when that head was killed without ``ray stop`` (a real head killed with SIGKILL: still retrying at 90 s,
-    docs/scale.md); ``probe_cluster_to_join``
-    (a run's check before its policy trains) and ``ensure_ray`` probe the address Ray finds (planted: "auto" left to
-    Ray -> no ConnectionError). Without a file or a running head, Ray's own error, naming the option."""
+    docs/scale.md); ``probe_cluster_to_join`` (a run's check before its policy trains) and ``ensure_ray`` probe the
+    address Ray finds (planted: "auto" left to Ray -> no ConnectionError). Without a file or a running head, Ray's
+    own error, naming the option."""
     with socket.socket() as server:
         server.bind(("127.0.0.1", 0))
         port = server.getsockname()[1]  # bound, never listening: refused
