@@ -13,6 +13,7 @@ and OOD average as in every report). Valid where the runs share their episodes (
 episode indices: initial states and environment noise are then the same), e.g. one lever added per
 run; refused when the seeds differ. Pairs exist only on the settings and episodes every run holds (a later
 run may cover fewer settings or fewer episodes: its splits are then over those, and the table says which).
+With ``--per-setting METRIC``, also a row per paired setting.
 """
 from __future__ import annotations
 
@@ -169,9 +170,10 @@ def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
 
 
 def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] | None = None,
-                    num_resamples: int = 2000) -> str:
+                    num_resamples: int = 2000, per_setting: str | None = None) -> str:
     """The table of ``--across``: ``method`` of each later run minus the first run's, paired by
-    (setting, episode), per split (see the module docstring)."""
+    (setting, episode), per split (see the module docstring); with ``per_setting`` (a metric), also a row
+    per paired setting: ``method``'s value in each run and each later run's paired difference."""
     runs = [load_run(f) for f in folders]
     check_splits(runs, splits)
     for what, values in (("seeds", {r.config.get("seed") for r in runs}), ("worlds", {world_name(r) for r in runs})):
@@ -223,7 +225,11 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
                   *(format_difference(metric, (block.get(lab) or {}).get(metric)) for lab in labels[1:])]
                  for j, metric in enumerate(SPLIT_METRICS)]
     header = ["Split", "Metric", *(f"run {i} - run 0" for i in range(1, len(runs)))]
-    return "\n".join(lines + [""] + markdown_table(header, rows)) + "\n"
+    markdown = "\n".join(lines + [""] + markdown_table(header, rows)) + "\n"
+    if per_setting:
+        paired = Run(f"{method_label(method)} across runs", summary, {}, {}, "")
+        markdown += "\n" + settings_table(paired, per_setting)
+    return markdown
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -232,7 +238,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="only these splits: axis names (training, vision, ...) and/or ood_average")
     parser.add_argument("--per-setting", default=None, choices=SPLIT_METRICS, metavar="METRIC",
                         help="also one table per run with a row per setting for METRIC "
-                             f"({', '.join(SPLIT_METRICS)}) and the paired differences to the baseline")
+                             f"({', '.join(SPLIT_METRICS)}) and the paired differences to the baseline "
+                             "(with --across: one table, METHOD's METRIC per setting in each run and the "
+                             "paired differences to the first run)")
     parser.add_argument("--across", default=None, metavar="METHOD",
                         help="instead: METHOD of each later run minus the first run's, paired by episode (the runs "
                              "must share seed and episodes)")
@@ -245,7 +253,7 @@ def main(args: argparse.Namespace) -> int:
     if args.across:
         if len(args.folders) < 2:
             args._parser.error("argument --across: give at least two run folders")
-        markdown = across_markdown(args.folders, args.across, args.splits)
+        markdown = across_markdown(args.folders, args.across, args.splits, per_setting=args.per_setting)
     else:
         markdown = compare_markdown([load_run(f) for f in args.folders], args.splits, args.per_setting)
     print(markdown)

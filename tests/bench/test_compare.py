@@ -186,6 +186,28 @@ def test_across_pairs_one_method_episode_by_episode_between_runs(tmp_path, capsy
     assert rows and all("+0.000 [+0.000, +0.000]" in r or "+0.00 [+0.00, +0.00]" in r for r in rows)
 
 
+def test_across_per_setting_pairs_each_setting_on_its_own(tmp_path, capsys):
+    """--across psmc --per-setting actions: a row per setting with psmc's value in each run and the paired
+    difference, b's psmc mean minus a's on that setting (the option was ignored with --across)."""
+    one = Profile(name="tiny", episodes=6, replan_every=3, note="tiny test scale",
+                  methods=(PROFILE.methods[0], MethodSpec.power_smc("psmc", num_particles=1, horizon=3, ramp_chunks=0)))
+    a = run(tmp_path / "a", "clone")
+    b = run(tmp_path / "b", "resampled", one)
+    assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--across", "psmc",
+                     "--per-setting", "actions"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    title = lines.index("Actions ↓ per setting, Power-SMC across runs")
+    assert lines[title + 2] == "| Setting | run 0 | run 1 | run 1 - run 0 |"
+    rows = [line.split(" | ") for line in lines[title + 4:] if line.startswith("| ")]
+    expected = [b["settings"][s]["psmc"]["actions"]["value"] - a["settings"][s]["psmc"]["actions"]["value"]
+                for s in ("training", "shifted")]
+    assert len(rows) == 2 and max(map(abs, expected)) > 0.05, (rows, expected)
+    for row, s, diff in zip(rows, ("training", "shifted"), expected):
+        assert row[1:3] == [f"{a['settings'][s]['psmc']['actions']['value']:.1f}",
+                            f"{b['settings'][s]['psmc']['actions']['value']:.1f}"], row
+        assert row[3].replace("**", "").startswith(f"{diff:+.2f} ["), (row, diff)
+
+
 def test_across_pairs_only_the_settings_every_run_holds(tmp_path, capsys):
     """A later run with fewer settings (resampled on the shifted setting only): --across pairs over that
     setting, says so, and leaves out the splits it cannot pair (here the training axis)."""
