@@ -1,5 +1,6 @@
 """``python -m bench compare``: runs of the real tabular world under two world models, side by side,
 with each row naming its setting and the paired differences read from the runs' summary.json."""
+import dataclasses
 import json
 
 import numpy as np
@@ -18,6 +19,8 @@ from worldmodels.discrete import TabularWorld
 PROFILE = Profile(name="tiny", episodes=6, replan_every=3, note="tiny test scale",
                   methods=(MethodSpec.decoding("baseline", 0.6),
                            MethodSpec.power_smc("psmc", num_particles=8, horizon=3, ramp_chunks=0)))
+ONE_PARTICLE = dataclasses.replace(PROFILE, methods=(PROFILE.methods[0], MethodSpec.power_smc(
+    "psmc", num_particles=1, horizon=3, ramp_chunks=0)))  # psmc with one particle, the same baseline
 
 
 def noisy_world():
@@ -166,10 +169,8 @@ def test_across_pairs_one_method_episode_by_episode_between_runs(tmp_path, capsy
     """--across psmc: psmc with 1 particle in the resampled model minus psmc with 8 in the clone, per
     episode; its OOD value is the difference of the two runs' psmc means (same episodes), and the
     baseline of both runs (the same decoding episodes) differs by exactly zero."""
-    one = Profile(name="tiny", episodes=6, replan_every=3, note="tiny test scale",
-                  methods=(PROFILE.methods[0], MethodSpec.power_smc("psmc", num_particles=1, horizon=3, ramp_chunks=0)))
     a = run(tmp_path / "a", "clone")
-    b = run(tmp_path / "b", "resampled", one)
+    b = run(tmp_path / "b", "resampled", ONE_PARTICLE)
     folders = [str(tmp_path / "a"), str(tmp_path / "b")]
     assert cli.main(["compare", *folders, "--across", "psmc"]) == 0
     md = capsys.readouterr().out
@@ -189,10 +190,8 @@ def test_across_pairs_one_method_episode_by_episode_between_runs(tmp_path, capsy
 def test_across_per_setting_pairs_each_setting_on_its_own(tmp_path, capsys):
     """--across psmc --per-setting actions: a row per setting with psmc's value in each run and the paired
     difference, b's psmc mean minus a's on that setting (the option was ignored with --across)."""
-    one = Profile(name="tiny", episodes=6, replan_every=3, note="tiny test scale",
-                  methods=(PROFILE.methods[0], MethodSpec.power_smc("psmc", num_particles=1, horizon=3, ramp_chunks=0)))
     a = run(tmp_path / "a", "clone")
-    b = run(tmp_path / "b", "resampled", one)
+    b = run(tmp_path / "b", "resampled", ONE_PARTICLE)
     assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--across", "psmc",
                      "--per-setting", "actions"]) == 0
     lines = capsys.readouterr().out.splitlines()
