@@ -28,7 +28,7 @@ import numpy as np
 
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS, episode_arrays
-from bench.names import folder_setting, method_label, setting_label
+from bench.names import TRAINING_AXIS, folder_setting, method_label, setting_label
 from bench.store import CONFIG_NAME, RunFolderError, RunStore, writable_file, write_text_atomic
 from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import MISSING, format_difference, markdown_table, split_label
@@ -131,9 +131,10 @@ def differences_table(runs: Sequence[Run], splits: Sequence[str] | None = None) 
     return "\n".join(markdown_table(header, rows)) + "\n"
 
 
-def settings_table(run: Run, metric: str = "success_once") -> str:
+def settings_table(run: Run, metric: str = "success_once", splits: Sequence[str] | None = None) -> str:
     """One row per setting of one run: each method's ``metric`` and the paired differences to the
-    baseline with their intervals (the per-setting view of Tables A3-A5)."""
+    baseline with their intervals (the per-setting view of Tables A3-A5); with ``splits``, the settings of
+    the axes named there (``ood_average``: of every OOD axis)."""
     s = run.summary
     base = s.baseline or "baseline"
     others = [m for m in s.methods if m != base]
@@ -142,7 +143,8 @@ def settings_table(run: Run, metric: str = "success_once") -> str:
     rows = [[setting_label(setting),
              *(_value((s.settings[setting].get(m) or {}).get(metric), decimals) for m in s.methods),
              *(format_difference(metric, (diffs.get(setting, {}).get(m) or {}).get(metric)) for m in others)]
-            for settings in s.axis_settings.values() for setting in settings]
+            for axis, settings in s.axis_settings.items() for setting in settings
+            if not splits or axis in splits or (OOD_AVERAGE in splits and axis != TRAINING_AXIS)]
     header = ["Setting", *map(method_label, s.methods), *(f"{method_label(m)} - {method_label(base)}" for m in others)]
     return "\n".join([f"{METRIC_LABELS[metric]} per setting, {run.label}", ""] + markdown_table(header, rows)) + "\n"
 
@@ -162,7 +164,7 @@ def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
         runs = [r._replace(label=f"{world_name(r)}: {r.label}") for r in runs]
     if len({r.label for r in runs}) < len(runs):  # runs the label cannot tell apart (another seed, alpha, policy, ...)
         runs = [r._replace(label=f"{r.label}, {r.folder}") for r in runs]
-    detail = "".join("\n" + settings_table(r, per_setting) for r in runs) if per_setting else ""
+    detail = "".join("\n" + settings_table(r, per_setting, splits) for r in runs) if per_setting else ""
     return ("### Values: Success@once / Success@end / Actions (lower is better) per split\n\n"
             + values_table(runs, splits)
             + "\n### Paired differences to the baseline, 95% paired bootstrap intervals (**bold**: excludes 0)\n\n"
@@ -228,7 +230,7 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     markdown = "\n".join(lines + [""] + markdown_table(header, rows)) + "\n"
     if per_setting:
         paired = Run(f"{method_label(method)} across runs", summary, {}, {}, "")
-        markdown += "\n" + settings_table(paired, per_setting)
+        markdown += "\n" + settings_table(paired, per_setting, splits)
     return markdown
 
 
@@ -240,7 +242,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="also one table per run with a row per setting for METRIC "
                              f"({', '.join(SPLIT_METRICS)}) and the paired differences to the baseline "
                              "(with --across: one table, METHOD's METRIC per setting in each run and the "
-                             "paired differences to the first run)")
+                             "paired differences to the first run); with --splits, the settings of those axes")
     parser.add_argument("--across", default=None, metavar="METHOD",
                         help="instead: METHOD of each later run minus the first run's, paired by episode (the runs "
                              "must share seed and episodes)")
