@@ -28,7 +28,7 @@ import numpy as np
 
 from bench.bootstrap import Estimate
 from bench.metrics import METRIC_LABELS, episode_arrays
-from bench.names import TRAINING_AXIS, folder_setting, method_label, setting_label
+from bench.names import folder_setting, method_label, setting_label
 from bench.store import CONFIG_NAME, RunFolderError, RunStore, writable_file, write_text_atomic
 from bench.summary import OOD_AVERAGE, Summary, summarize
 from bench.tables import MISSING, format_difference, markdown_table, split_label
@@ -140,11 +140,11 @@ def settings_table(run: Run, metric: str = "success_once", splits: Sequence[str]
     others = [m for m in s.methods if m != base]
     decimals = 1 if metric == "actions" else 3
     diffs = (s.differences or {}).get("settings", {})
+    shown = {setting for split in (splits or s.split_keys()) for setting in s.split_settings(split)}
     rows = [[setting_label(setting),
              *(_value((s.settings[setting].get(m) or {}).get(metric), decimals) for m in s.methods),
              *(format_difference(metric, (diffs.get(setting, {}).get(m) or {}).get(metric)) for m in others)]
-            for axis, settings in s.axis_settings.items() for setting in settings
-            if not splits or axis in splits or (OOD_AVERAGE in splits and axis != TRAINING_AXIS)]
+            for settings in s.axis_settings.values() for setting in settings if setting in shown]
     header = ["Setting", *map(method_label, s.methods), *(f"{method_label(m)} - {method_label(base)}" for m in others)]
     return "\n".join([f"{METRIC_LABELS[metric]} per setting, {run.label}", ""] + markdown_table(header, rows)) + "\n"
 

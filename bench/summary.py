@@ -8,7 +8,7 @@ to the baseline's in the same setting; axis latency is the mean of the per-setti
 from __future__ import annotations
 
 import zlib
-from typing import Mapping, NamedTuple, Sequence
+from typing import Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
@@ -17,6 +17,11 @@ from bench.metrics import METRICS
 from bench.names import TRAINING_AXIS
 
 OOD_AVERAGE = "ood_average"
+
+
+def ood_axes(axis_settings: Iterable[str]) -> list[str]:
+    """The axes the OOD average is over: every axis but the training axis, in the given order."""
+    return [a for a in axis_settings if a != TRAINING_AXIS]
 
 
 class Summary(NamedTuple):
@@ -37,7 +42,12 @@ class Summary(NamedTuple):
         """The report's splits, in table order: each axis (the training axis as the run lists it), then
         ``OOD_AVERAGE`` when there is an OOD axis."""
         keys = list(self.axis_settings)
-        return keys + [OOD_AVERAGE] if any(a != TRAINING_AXIS for a in keys) else keys
+        return keys + [OOD_AVERAGE] if ood_axes(keys) else keys
+
+    def split_settings(self, split: str) -> list[str]:
+        """The settings a split is over, in table order: an axis's own; ``OOD_AVERAGE``'s, every OOD axis's."""
+        axes = ood_axes(self.axis_settings) if split == OOD_AVERAGE else [split]
+        return [s for a in axes for s in self.axis_settings.get(a, ())]
 
     def values(self, split: str) -> dict:
         """method -> metric -> Estimate | None of one split (an axis or ``OOD_AVERAGE``)."""
@@ -173,9 +183,9 @@ def _aggregate(per_setting: Mapping, axis_settings: Mapping, methods: Sequence[s
             for k in metrics:
                 axis_reps[a][m][k], axes_est[a][m][k] = mean([per_setting[s].get(m, {}).get(k) for s in ss],
                                                              episodes(m, ss))
-    ood_axes = [a for a in axis_settings if a != TRAINING_AXIS]
-    ood_settings = [s for a in ood_axes for s in axis_settings[a]]
-    ood_est = {m: {k: mean([axis_reps[a][m].get(k) for a in ood_axes], episodes(m, ood_settings))[1]
+    ood = ood_axes(axis_settings)
+    ood_settings = [s for a in ood for s in axis_settings[a]]
+    ood_est = {m: {k: mean([axis_reps[a][m].get(k) for a in ood], episodes(m, ood_settings))[1]
                    for k in metrics} for m in methods}
     return axes_est, ood_est
 

@@ -13,7 +13,7 @@ from typing import Sequence
 from bench.bootstrap import Estimate
 from bench.metrics import HIGHER_IS_BETTER, METRIC_LABELS, METRICS
 from bench.names import TRAINING_AXIS, axis_label, axis_short_label, method_label, setting_label
-from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, Summary
+from bench.summary import DIFFERENCE_METRICS, OOD_AVERAGE, Summary, ood_axes
 
 DECIMALS = {"success_once": 3, "success_at_end": 3, "actions": 2, "latency": 3}
 MISSING = "—"
@@ -86,7 +86,7 @@ def split_label(key: str, ood_label: str = "OOD average") -> str:
 
 def axis_summary_table(summary: Summary, header: str = "", intervals: bool = True) -> str:
     """Table A2: the training setting, each OOD axis, and the axis-balanced OOD average."""
-    ood = [a for a in summary.axis_settings if a != TRAINING_AXIS]
+    ood = ood_axes(summary.axis_settings)
     axes_text = f"{len(ood)} axes" if len(ood) != 1 else "1 axis"
     blocks = [(split_label(k, f"OOD average ({axes_text}, axis-balanced)"), summary.values(k))
               for k in summary.split_keys()]
