@@ -24,6 +24,12 @@ def ood_axes(axis_settings: Iterable[str]) -> list[str]:
     return [a for a in axis_settings if a != TRAINING_AXIS]
 
 
+def settings_of_split(axis_settings: Mapping, split: str) -> list[str]:
+    """The settings a split is over, in table order: an axis's own; ``OOD_AVERAGE``'s, every OOD axis's."""
+    axes = ood_axes(axis_settings) if split == OOD_AVERAGE else [split]
+    return [s for a in axes for s in axis_settings.get(a, ())]
+
+
 class Summary(NamedTuple):
     """Estimates keyed [name][method][metric] -> Estimate | None (None: not available)."""
 
@@ -45,9 +51,8 @@ class Summary(NamedTuple):
         return keys + [OOD_AVERAGE] if ood_axes(keys) else keys
 
     def split_settings(self, split: str) -> list[str]:
-        """The settings a split is over, in table order: an axis's own; ``OOD_AVERAGE``'s, every OOD axis's."""
-        axes = ood_axes(self.axis_settings) if split == OOD_AVERAGE else [split]
-        return [s for a in axes for s in self.axis_settings.get(a, ())]
+        """``settings_of_split`` of this summary's axes."""
+        return settings_of_split(self.axis_settings, split)
 
     def values(self, split: str) -> dict:
         """method -> metric -> Estimate | None of one split (an axis or ``OOD_AVERAGE``)."""
@@ -184,7 +189,7 @@ def _aggregate(per_setting: Mapping, axis_settings: Mapping, methods: Sequence[s
                 axis_reps[a][m][k], axes_est[a][m][k] = mean([per_setting[s].get(m, {}).get(k) for s in ss],
                                                              episodes(m, ss))
     ood = ood_axes(axis_settings)
-    ood_settings = [s for a in ood for s in axis_settings[a]]
+    ood_settings = settings_of_split(axis_settings, OOD_AVERAGE)
     ood_est = {m: {k: mean([axis_reps[a][m].get(k) for a in ood], episodes(m, ood_settings))[1]
                    for k in metrics} for m in methods}
     return axes_est, ood_est

@@ -248,7 +248,7 @@ MUTATIONS = (
              ("tests/bench/test_bootstrap.py::test_percentile_interval_cuts_half_the_missing_mass_from_each_tail",),
              "a 90% interval printed as the 95% one"),
     Mutation("summary: OOD episode count includes the training setting", "bench/summary.py",
-             (("ood_settings = [s for a in ood for s in axis_settings[a]]",
+             (("ood_settings = settings_of_split(axis_settings, OOD_AVERAGE)",
                "ood_settings = [s for a in axis_settings for s in axis_settings[a]]"),),
              ("tests/bench/test_metrics.py::test_axis_and_ood_estimates_count_the_episodes_of_their_settings",),
              "summary.json's n of the OOD average counts the in-distribution episodes"),
