@@ -131,22 +131,23 @@ def differences_table(runs: Sequence[Run], splits: Sequence[str] | None = None) 
     return "\n".join(markdown_table(header, rows)) + "\n"
 
 
-def settings_table(run: Run, metric: str = "success_once", splits: Sequence[str] | None = None) -> str:
-    """One row per setting of one run: each method's ``metric`` and the paired differences to the
-    baseline with their intervals (the per-setting view of Tables A3-A5); with ``splits``, the settings of
-    the axes named there (``ood_average``: of every OOD axis)."""
-    s = run.summary
-    base = s.baseline or "baseline"
-    others = [m for m in s.methods if m != base]
+def settings_table(summary: Summary, label: str, metric: str = "success_once",
+                   splits: Sequence[str] | None = None) -> str:
+    """One row per setting of a run's ``summary`` (titled with its ``label``): each method's ``metric`` and
+    the paired differences to the baseline with their intervals (the per-setting view of Tables A3-A5);
+    with ``splits``, the settings of the axes named there (``ood_average``: of every OOD axis)."""
+    base = summary.baseline or "baseline"
+    others = [m for m in summary.methods if m != base]
     decimals = 1 if metric == "actions" else 3
-    diffs = (s.differences or {}).get("settings", {})
-    shown = {setting for split in (splits or s.split_keys()) for setting in s.split_settings(split)}
+    diffs = (summary.differences or {}).get("settings", {})
+    shown = {setting for split in (splits or summary.split_keys()) for setting in summary.split_settings(split)}
     rows = [[setting_label(setting),
-             *(_value((s.settings[setting].get(m) or {}).get(metric), decimals) for m in s.methods),
+             *(_value((summary.settings[setting].get(m) or {}).get(metric), decimals) for m in summary.methods),
              *(format_difference(metric, (diffs.get(setting, {}).get(m) or {}).get(metric)) for m in others)]
-            for settings in s.axis_settings.values() for setting in settings if setting in shown]
-    header = ["Setting", *map(method_label, s.methods), *(f"{method_label(m)} - {method_label(base)}" for m in others)]
-    return "\n".join([f"{METRIC_LABELS[metric]} per setting, {run.label}", ""] + markdown_table(header, rows)) + "\n"
+            for settings in summary.axis_settings.values() for setting in settings if setting in shown]
+    header = ["Setting", *map(method_label, summary.methods),
+              *(f"{method_label(m)} - {method_label(base)}" for m in others)]
+    return "\n".join([f"{METRIC_LABELS[metric]} per setting, {label}", ""] + markdown_table(header, rows)) + "\n"
 
 
 def check_splits(runs: Sequence[Run], splits: Sequence[str] | None) -> None:
@@ -164,7 +165,8 @@ def compare_markdown(runs: Sequence[Run], splits: Sequence[str] | None = None,
         runs = [r._replace(label=f"{world_name(r)}: {r.label}") for r in runs]
     if len({r.label for r in runs}) < len(runs):  # runs the label cannot tell apart (another seed, alpha, policy, ...)
         runs = [r._replace(label=f"{r.label}, {r.folder}") for r in runs]
-    detail = "".join("\n" + settings_table(r, per_setting, splits) for r in runs) if per_setting else ""
+    detail = ("".join("\n" + settings_table(r.summary, r.label, per_setting, splits) for r in runs)
+              if per_setting else "")
     return ("### Values: Success@once / Success@end / Actions (lower is better) per split\n\n"
             + values_table(runs, splits)
             + "\n### Paired differences to the baseline, 95% paired bootstrap intervals (**bold**: excludes 0)\n\n"
@@ -229,8 +231,7 @@ def across_markdown(folders: Sequence[str], method: str, splits: Sequence[str] |
     header = ["Split", "Metric", *(f"run {i} - run 0" for i in range(1, len(runs)))]
     markdown = "\n".join(lines + [""] + markdown_table(header, rows)) + "\n"
     if per_setting:
-        paired = Run(f"{method_label(method)} across runs", summary, {}, {}, "")
-        markdown += "\n" + settings_table(paired, per_setting, splits)
+        markdown += "\n" + settings_table(summary, f"{method_label(method)} across runs", per_setting, splits)
     return markdown
 
 

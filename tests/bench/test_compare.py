@@ -157,14 +157,14 @@ def test_compare_tables_print_the_run_values_costs_and_differences_of_a_hand_bui
         ["", "", "Actions ↓", "-4.50 [-14.50, +5.50]"],
     ]
     assert diffs[6] == ["", "OOD average", "Success@once ↑", "**+0.175** [+0.125, +0.225]"]
-    per_setting = _rows(settings_table(run, "actions"))[1:]
+    per_setting = _rows(settings_table(run.summary, run.label, "actions"))[1:]
     assert per_setting == [["Training (IND)", "40.0", "35.5", "-4.50 [-14.50, +5.50]"],
                            ["Unseen table", "65.0", "55.0", "-10.00 [-20.00, +0.00]"],
                            ["Dynamic noise (weak)", "75.0", "65.5", "-9.50 [-19.50, +0.50]"]]
     # --splits selects the axes whose settings get a row (ood_average: every OOD axis)
-    assert _rows(settings_table(run, "actions", ["training"]))[1:] == per_setting[:1]
-    assert _rows(settings_table(run, "actions", ["ood_average"]))[1:] == per_setting[1:]
-    assert _rows(settings_table(run, "actions", ["vision", "training"]))[1:] == per_setting
+    assert _rows(settings_table(run.summary, run.label, "actions", ["training"]))[1:] == per_setting[:1]
+    assert _rows(settings_table(run.summary, run.label, "actions", ["ood_average"]))[1:] == per_setting[1:]
+    assert _rows(settings_table(run.summary, run.label, "actions", ["vision", "training"]))[1:] == per_setting
     assert [r[1] for r in _rows(values_table([run], splits=["ood_average"]))[1:]] == \
         ["OOD average", "cost: latency, plans/episode"]
 
